@@ -1,0 +1,38 @@
+# Every target creates the virtualenv it needs (.venv, or $(VENV)).
+PYTHON ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.kinegrasp-installed
+
+.PHONY: install demo test test-fast bench lint clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+install: $(STAMP)
+
+## Solve paper Example 1 (planar two-finger hand, ellipse) and print the ranked table.
+demo: $(STAMP)
+	$(BIN)/kinegrasp validate configs/example1.yaml
+	$(BIN)/kinegrasp solve configs/example1.yaml --restarts 32 -o results/demo_example1.h5
+	$(BIN)/kinegrasp check results/demo_example1.h5
+
+## The whole test suite, slow solver tests included.
+test: $(STAMP)
+	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q
+
+test-fast: $(STAMP)
+	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q -m "not slow"
+
+## Throughput figures (not tests): prints a table and writes benchmarks/out/bench.json.
+bench: $(STAMP)
+	$(BIN)/python benchmarks/bench.py --out benchmarks/out/bench.json
+
+lint: $(STAMP)
+	$(BIN)/ruff check kinegrasp_cli tests benchmarks
+
+clean:
+	rm -rf $(VENV) results benchmarks/out .pytest_cache

@@ -1,0 +1,230 @@
+"""Many restarts: seeds, the process pool, ranking, and the arrays a results file holds.
+
+Reproducibility: restart ``i`` always gets child ``i`` of ``SeedSequence(seed).spawn(N)``, and a
+restart depends on nothing else, so the same seed gives identical ranked results with any
+number of workers.  Ranking is by (objective, restart index) among verified-feasible restarts.
+
+Each worker builds its own Pinocchio model from the (picklable) problem spec in its
+initializer, with BLAS limited to one thread; models are never pickled.  Worker processes ignore
+SIGINT: on Ctrl-C the parent stops the pool and returns what is done.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+import traceback
+from collections.abc import Callable, Iterable
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from typing import NamedTuple
+
+import multiprocessing as mp
+import numpy as np
+
+from .model import Kinestatic, build_kinestatic
+from .solve import STATUS_NAMES, RestartResult, Status, solve_restart
+from .specs import ProblemSpec
+
+
+class BatchResult(NamedTuple):
+    """All restarts (by restart index) and the ranking of the verified ones.
+
+    ranked: restart indices of verified-feasible restarts, best first.
+    interrupted: True when Ctrl-C stopped the run; ``results`` then holds the finished restarts.
+    """
+
+    results: list[RestartResult]
+    ranked: list[int]
+    interrupted: bool
+    wall_time: float
+    workers: int
+
+
+def restart_seeds(seed: int, restarts: int) -> list[np.random.SeedSequence]:
+    return np.random.SeedSequence(seed).spawn(restarts)
+
+
+def default_workers(requested: int) -> int:
+    if requested and requested > 0:
+        return requested
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _limit_threads() -> None:
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = "1"
+    try:
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(1)
+    except Exception:  # pragma: no cover - threadpoolctl is a dependency; be lenient
+        pass
+
+
+# Per-worker state, set by the initializer (never at import, never pickled).
+_WORKER_MODEL: Kinestatic | None = None
+
+
+def _init_worker(spec: ProblemSpec) -> None:
+    global _WORKER_MODEL
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _limit_threads()
+    _WORKER_MODEL = build_kinestatic(spec)
+
+
+def _safe_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence) -> RestartResult:
+    t0 = time.monotonic()
+    try:
+        return solve_restart(model, restart, seed)
+    except Exception as exc:  # a bug or a pathological point: record it, keep the run going
+        return crashed_result(restart, seed, f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}",
+                              time.monotonic() - t0)
+
+
+def _task(restart: int, seed: np.random.SeedSequence) -> RestartResult:
+    assert _WORKER_MODEL is not None, "worker not initialised"
+    return _safe_restart(_WORKER_MODEL, restart, seed)
+
+
+def crashed_result(restart: int, seed: np.random.SeedSequence, message: str, wall: float = 0.0) -> RestartResult:
+    return RestartResult(
+        restart=restart, seed=int(seed.generate_state(1, dtype=np.uint32)[0]), status=Status.CRASHED,
+        message=message, feasible=False, objective=float("nan"), max_violation=float("inf"),
+        iterations=0, wall_time=wall, grasp=None, verification=None, stage_violations={},
+    )
+
+
+def run_restarts(spec: ProblemSpec, restarts: Iterable[int], seeds: list[np.random.SeedSequence],
+                 workers: int, progress: Callable[[RestartResult], None] | None = None,
+                 model: Kinestatic | None = None) -> tuple[list[RestartResult], bool]:
+    """Run the given restart indices; returns (results in completion order, interrupted)."""
+    todo = list(restarts)
+    done: list[RestartResult] = []
+    interrupted = False
+    if workers <= 1:
+        model = model if model is not None else build_kinestatic(spec)
+        try:
+            for i in todo:
+                r = _safe_restart(model, i, seeds[i])
+                done.append(r)
+                if progress:
+                    progress(r)
+        except KeyboardInterrupt:
+            interrupted = True
+        return done, interrupted
+
+    ctx = mp.get_context("spawn")
+    attempts: dict[int, int] = {}
+    while todo and not interrupted:
+        pool = ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx,
+                                   initializer=_init_worker, initargs=(spec,))
+        futures = {pool.submit(_task, i, seeds[i]): i for i in todo}
+        todo = []
+        broken = False
+        try:
+            pending = set(futures)
+            while pending:
+                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for f in finished:
+                    i = futures[f]
+                    try:
+                        r = f.result()
+                    except BrokenProcessPool:
+                        broken = True
+                        attempts[i] = attempts.get(i, 0) + 1
+                        if attempts[i] >= 2:
+                            r = crashed_result(i, seeds[i], "worker process died")
+                        else:
+                            todo.append(i)
+                            continue
+                    done.append(r)
+                    if progress:
+                        progress(r)
+        except KeyboardInterrupt:
+            interrupted = True
+            for proc in list(getattr(pool, "_processes", {}).values()):
+                proc.terminate()
+            pool.shutdown(wait=False, cancel_futures=True)
+            break
+        pool.shutdown(wait=not broken, cancel_futures=True)
+        if broken and len(todo) > 1:
+            # Re-run survivors one per pool so that the restart that kills a worker is identified.
+            workers = max(1, workers)
+    return done, interrupted
+
+
+def run_batch(spec: ProblemSpec, restarts: int | None = None, workers: int | None = None,
+              seed: int | None = None, progress: Callable[[RestartResult], None] | None = None,
+              model: Kinestatic | None = None) -> BatchResult:
+    """Run a whole problem: N restarts, ranked."""
+    s = spec.solver
+    restarts = s.restarts if restarts is None else restarts
+    seed = s.seed if seed is None else seed
+    workers = default_workers(s.workers if workers is None else workers)
+    seeds = restart_seeds(seed, restarts)
+    t0 = time.monotonic()
+    done, interrupted = run_restarts(spec, range(restarts), seeds, workers, progress, model)
+    results = sorted(done, key=lambda r: r.restart)
+    return BatchResult(results, rank(results), interrupted, time.monotonic() - t0, workers)
+
+
+def rank(results: list[RestartResult]) -> list[int]:
+    ok = [r for r in results if r.feasible]
+    ok.sort(key=lambda r: (r.objective, r.restart))
+    return [r.restart for r in ok]
+
+
+# ------------------------------------------------------------------------------ storage arrays
+def solution_arrays(model: Kinestatic, batch: BatchResult, keep: int) -> dict[str, np.ndarray]:
+    """The ``/solutions`` datasets (SPEC §4) for the best ``keep`` verified restarts."""
+    by_index = {r.restart: r for r in batch.results}
+    best = [by_index[i] for i in batch.ranked[:keep]]
+    n, m = model.n, model.m
+    N = len(best)
+    out = {
+        "objective": np.array([r.objective for r in best], dtype=float),
+        "max_violation": np.array([r.max_violation for r in best], dtype=float),
+        "restart": np.array([r.restart for r in best], dtype=np.int64),
+        "q_touch": np.zeros((N, m)), "q_grasp": np.zeros((N, m)), "q_ref": np.zeros((N, m)),
+        "palm_pose": np.zeros((N, 4, 4)), "gamma": np.full((N, n, 2), np.nan),
+        "contact_points": np.zeros((N, n, 3)), "contact_normals": np.zeros((N, n, 3)),
+        "fingertip_points_grasp": np.zeros((N, n, 3)), "contact_wrenches": np.zeros((N, n, 6)),
+        "joint_torques": np.zeros((N, m)),
+    }
+    for k, r in enumerate(best):
+        g, v = r.grasp, r.verification
+        out["q_touch"][k], out["q_grasp"][k], out["q_ref"][k] = g.q_touch, g.q_grasp, g.q_ref
+        out["palm_pose"][k] = g.palm_pose
+        for c, gc in enumerate(g.gamma):
+            gc = model.surface.wrap(np.asarray(gc, dtype=float)) if len(gc) else gc
+            out["gamma"][k, c, : len(gc)] = gc
+        out["contact_points"][k] = v.contact_points
+        out["contact_normals"][k] = v.contact_normals
+        out["fingertip_points_grasp"][k] = v.fingertip_points_grasp
+        out["contact_wrenches"][k] = v.contact_wrenches
+        out["joint_torques"][k] = v.joint_torques
+    return out
+
+
+def restart_arrays(batch: BatchResult) -> dict[str, np.ndarray]:
+    """The ``/restarts`` datasets (SPEC §4), one row per restart that ran."""
+    rs = batch.results
+    return {
+        "status": np.array([int(r.status) for r in rs], dtype=np.int64),
+        "message": np.array([r.message for r in rs], dtype=object),
+        "objective": np.array([r.objective for r in rs], dtype=float),
+        "max_violation": np.array([r.max_violation for r in rs], dtype=float),
+        "iterations": np.array([r.iterations for r in rs], dtype=np.int64),
+        "wall_time": np.array([r.wall_time for r in rs], dtype=float),
+        "seed": np.array([r.seed for r in rs], dtype=np.int64),
+        "restart": np.array([r.restart for r in rs], dtype=np.int64),
+        "feasible": np.array([r.feasible for r in rs], dtype=bool),
+    }
+
+
+__all__ = ["BatchResult", "STATUS_NAMES", "run_batch", "rank", "solution_arrays", "restart_arrays"]

@@ -1,0 +1,46 @@
+"""One exception hierarchy for everything kinegrasp reports to a user.
+
+Every error a user can cause (a malformed problem file, a URDF that does not parse, a results
+file that is not ours) derives from :class:`KinegraspError`; the CLI turns those into exit code 2
+and one line per problem, without a traceback.  Anything else is a bug.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+
+class KinegraspError(Exception):
+    """Base of every error kinegrasp raises on purpose.
+
+    ``problems`` holds one human-readable line per problem, already prefixed with its location
+    (``file: key.path: expected X, got Y``).
+    """
+
+    def __init__(self, problems: str | Iterable[str]):
+        if isinstance(problems, str):
+            problems = [problems]
+        self.problems: tuple[str, ...] = tuple(problems)
+        if not self.problems:
+            raise ValueError("an error needs at least one problem line")
+        super().__init__("\n".join(self.problems))
+
+
+class ConfigError(KinegraspError):
+    """A problem or sweep file is malformed (collected: one line per problem)."""
+
+
+class HandModelError(KinegraspError):
+    """A URDF or a hand description does not make a usable hand."""
+
+
+class ShapeError(KinegraspError):
+    """An object description does not make a usable surface."""
+
+
+class StoreError(KinegraspError):
+    """A results file cannot be read or written."""
+
+
+class SolverError(KinegraspError):
+    """A solve cannot be set up (never raised for a restart that merely fails: that is a status)."""

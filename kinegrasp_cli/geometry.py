@@ -1,0 +1,91 @@
+"""Small SO(3) helpers used by the kinestatic model (pure numpy, single-point hot path).
+
+Conventions: rotation vectors ``phi`` [rad], shape (3,); a palm rotation is parametrised as
+``R_WH = R0 @ exp(phi)`` (a body-frame increment about the restart's initial rotation ``R0``), so
+the optimizer starts at ``phi = 0`` and never meets the ``|phi| = π`` singularity in practice.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """The matrix [v]× with [v]× w = v × w.  v: shape (3,)."""
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def so3_exp(phi: np.ndarray) -> np.ndarray:
+    """Rodrigues' formula: the rotation matrix of rotation vector ``phi``, shape (3,) -> (3, 3)."""
+    theta2 = float(phi @ phi)
+    K = skew(phi)
+    if theta2 < 1e-16:
+        return np.eye(3) + K + 0.5 * K @ K
+    theta = math.sqrt(theta2)
+    return np.eye(3) + (math.sin(theta) / theta) * K + ((1.0 - math.cos(theta)) / theta2) * K @ K
+
+
+def so3_right_jacobian(phi: np.ndarray) -> np.ndarray:
+    """Right Jacobian J_r of SO(3): exp(phi + dphi) ≈ exp(phi) exp(J_r(phi) dphi).  (3,) -> (3, 3)."""
+    theta2 = float(phi @ phi)
+    K = skew(phi)
+    if theta2 < 1e-12:
+        return np.eye(3) - 0.5 * K + (1.0 / 6.0) * K @ K
+    theta = math.sqrt(theta2)
+    a = (1.0 - math.cos(theta)) / theta2
+    b = (theta - math.sin(theta)) / (theta2 * theta)
+    return np.eye(3) - a * K + b * K @ K
+
+
+def so3_log(R: np.ndarray) -> np.ndarray:
+    """Rotation vector of a rotation matrix, shape (3, 3) -> (3,), angle in [0, π]."""
+    cos_t = max(-1.0, min(1.0, 0.5 * (np.trace(R) - 1.0)))
+    theta = math.acos(cos_t)
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if theta < 1e-6:
+        return 0.5 * w
+    if math.pi - theta < 1e-6:
+        # Near π: use the symmetric part (axis from the largest diagonal entry).
+        B = 0.5 * (R + np.eye(3))
+        k = int(np.argmax(np.diag(B)))
+        axis = B[:, k] / math.sqrt(max(B[k, k], 1e-300))
+        return theta * axis / np.linalg.norm(axis)
+    return (theta / (2.0 * math.sin(theta))) * w
+
+
+def so3_left_jacobian_inverse(phi: np.ndarray) -> np.ndarray:
+    """J_l^{-1}(phi): d log(exp(eps) R) / d eps at eps = 0 for phi = log(R).  (3,) -> (3, 3)."""
+    theta2 = float(phi @ phi)
+    K = skew(phi)
+    if theta2 < 1e-12:
+        return np.eye(3) - 0.5 * K + (1.0 / 12.0) * K @ K
+    theta = math.sqrt(theta2)
+    c = (1.0 / theta2) - (1.0 + math.cos(theta)) / (2.0 * theta * math.sin(theta))
+    return np.eye(3) - 0.5 * K + c * K @ K
+
+
+def rotation_z(theta: float) -> np.ndarray:
+    c, s = math.cos(theta), math.sin(theta)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def rotation_aligning(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """A rotation R with R a = b for unit vectors a, b, shape (3,) each -> (3, 3)."""
+    v = np.cross(a, b)
+    c = float(a @ b)
+    if c < -1.0 + 1e-12:
+        # Opposite: rotate by π about any axis orthogonal to a.
+        axis = np.cross(a, np.eye(3)[int(np.argmin(np.abs(a)))])
+        axis /= np.linalg.norm(axis)
+        return so3_exp(math.pi * axis)
+    K = skew(v)
+    return np.eye(3) + K + K @ K / (1.0 + c)
+
+
+def least_aligned_axis(m: np.ndarray) -> np.ndarray:
+    """The world axis e_k least aligned with the unit vector m (|e_k · m| minimal), shape (3,)."""
+    e = np.zeros(3)
+    e[int(np.argmin(np.abs(m)))] = 1.0
+    return e

@@ -1,0 +1,136 @@
+"""The kinestatic grasp model in numbers: what the NLP and the verifier share.
+
+:class:`Kinestatic` gathers, for one problem, the hand model, the object surface and every
+coefficient resolved to arrays in the hand's joint order (SPEC §1).  It is built inside each
+worker from the (picklable) :class:`~kinegrasp_cli.specs.ProblemSpec`; it is never pickled.
+
+Natural units (SPEC §1.5) used to nondimensionalise the solver's variables and residuals:
+
+- length ``L``: the object's largest semi-axis [m];
+- torque ``tau0``: the largest lower torque bound, or a tenth of the smallest finite upper bound
+  when there is no lower bound, or ``min(K_q)·0.1 rad`` when neither exists [N·m];
+- force ``F0 = tau0 / L`` [N] and moment ``F0·L`` [N·m].
+
+All of them scale consistently with the unit system, so a problem written in mm solves exactly
+as the same problem in m.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config import resolve_problem_arrays
+from .hand import HandModel
+from .shapes import Surface, make_surface
+from .specs import ProblemSpec
+
+
+@dataclass(frozen=True)
+class Kinestatic:
+    """One problem, numerically.
+
+    stiffness, tau_lower, tau_upper: shape (m,) [N·m/rad], [N·m].
+    loaded: shape (m,) bool — joint moves at least one contact link (eqs. 13, 15, 16 apply).
+    k_contact: (k_n, k_t, k_torsion) [N/m, N/m, N·m/rad] (unused entries 0).
+    gamma_fixed: per contact, the fixed surface parameters (a_c = 0) or None.
+    gamma_bounds: per contact, shape (a, 2) bounds of its surface parameters.
+    """
+
+    spec: ProblemSpec
+    hand: HandModel
+    surface: Surface
+    stiffness: np.ndarray
+    tau_lower: np.ndarray
+    tau_upper: np.ndarray
+    loaded: np.ndarray
+    contact_model: str
+    mu: float
+    nu: float
+    k_contact: tuple[float, float, float]
+    alignment: bool
+    gamma_fixed: tuple[np.ndarray | None, ...]
+    gamma_bounds: tuple[np.ndarray, ...]
+    L: float
+    tau0: float
+
+    @property
+    def planar(self) -> bool:
+        return self.spec.planar
+
+    @property
+    def m(self) -> int:
+        return self.hand.m
+
+    @property
+    def n(self) -> int:
+        return self.hand.n_fingers
+
+    @property
+    def F0(self) -> float:
+        return self.tau0 / self.L
+
+    @property
+    def torsion(self) -> bool:
+        return self.contact_model == "SF"
+
+
+def build_kinestatic(spec: ProblemSpec, hand: HandModel | None = None) -> Kinestatic:
+    """Resolve a problem spec into numbers (loads the URDF unless ``hand`` is given)."""
+    hand = hand if hand is not None else HandModel(spec.hand, planar=spec.planar)
+    surface = make_surface(spec.object)
+    arrays = resolve_problem_arrays(spec, hand.joint_names)
+    m = hand.m
+    loaded = np.zeros(m, dtype=bool)
+    for idx in hand.finger_joints:
+        loaded[np.asarray(idx, dtype=int)] = True
+
+    c = spec.contacts
+    k = list(c.stiffness)
+    k_n = float(k[0])
+    k_t = float(k[1]) if c.model in ("PCWF", "SF") else 0.0
+    k_tor = float(k[-1]) if c.model == "SF" else 0.0
+
+    gamma_fixed: list[np.ndarray | None] = []
+    gamma_bounds: list[np.ndarray] = []
+    regions = c.regions or (None,) * hand.n_fingers
+    natural = np.column_stack([surface.gamma_lower, surface.gamma_upper]).astype(float)
+    for region in regions:
+        fixed = None
+        bounds = natural.copy()
+        if region is not None and region.point is not None:
+            fixed = np.asarray(region.point, dtype=float)
+        elif region is not None and region.gamma_bounds is not None:
+            bounds = np.asarray(region.gamma_bounds, dtype=float).reshape(surface.dim, 2)
+        gamma_fixed.append(fixed)
+        gamma_bounds.append(bounds)
+
+    tau_lower = np.asarray(arrays.torque_lower, dtype=float)
+    tau_upper = np.asarray(arrays.torque_upper, dtype=float)
+    stiffness = np.asarray(arrays.stiffness, dtype=float)
+    if np.any(tau_lower[loaded] > 0):
+        tau0 = float(np.max(tau_lower[loaded]))
+    elif np.any(np.isfinite(tau_upper[loaded])):
+        tau0 = 0.1 * float(np.min(tau_upper[loaded][np.isfinite(tau_upper[loaded])]))
+    else:
+        tau0 = 0.1 * float(np.min(stiffness))
+
+    return Kinestatic(
+        spec=spec,
+        hand=hand,
+        surface=surface,
+        stiffness=stiffness,
+        tau_lower=tau_lower,
+        tau_upper=tau_upper,
+        loaded=loaded,
+        contact_model=c.model,
+        mu=float(c.friction),
+        nu=float(c.torsional_friction),
+        k_contact=(k_n, k_t, k_tor),
+        alignment=bool(c.normal_alignment),
+        gamma_fixed=tuple(gamma_fixed),
+        gamma_bounds=tuple(gamma_bounds),
+        L=float(spec.object.size),
+        tau0=tau0,
+    )

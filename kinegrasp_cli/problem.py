@@ -1,0 +1,499 @@
+"""The grasp NLP: variable layout, objective, constraints and their exact Jacobians.
+
+Decision vector (SPEC §1.2), addressed only through :class:`Layout`'s named slices::
+
+    y = (palm pose, q^t, q^g, q^r, γ_1 .. γ_n)
+
+The palm pose is ``(x, y, θ)`` for planar problems and ``(t, φ)`` otherwise, with
+``R_WH = R0 exp(φ)`` about the restart's initial rotation ``R0`` (no singularity near the start).
+Contacts with a fixed region point have no γ variables.
+
+The optimizer works on the scaled vector ``z = y / scale`` (translations in units of the object
+size ``L``, everything else as is) and sees residuals in natural units (lengths / L, forces / F0,
+moments / (F0 L), torques / τ0); see :mod:`kinegrasp_cli.model`.
+
+Everything at one point is computed once (:meth:`GraspNLP.evaluate`, cached on ``z``): SLSQP asks
+for the objective, the constraints and their Jacobians separately at the same ``z``.
+
+Constraint groups, in the order they are stacked (paper equation numbers in brackets):
+
+=================  ====  ==================================================================
+name               kind  residual
+=================  ====  ==================================================================
+reach              eq    (x^t_c − s(γ_c)) / L                                        [1]
+align              eq    u^t_c · t_i(γ_c)  (tangent components of the pad normal)    [2]
+equilibrium        eq    Σ_c F_c / F0,  Σ_c (s_c × F_c + f_τ m_c) / (F0 L)            [9]
+controllability    eq    (K_q (q^r − q^g) − Σ_c J_c(q^g)^T W_c) / τ0                  [13]
+align_cos          ineq  u^t_c · m_c ≥ 0                                             [2]
+nonpenetration     ineq  m_c · (s_c − r_i) / L ≥ 0 for every chain origin r_i         [3]
+friction           ineq  (μ f_n − sqrt(|f_t|² + (ε F0)²)) / F0 ≥ 0 (PCWF; SF: two
+                         sign-split halves of ||f_t||/μ + |f_τ|/ν ≤ f_n; PC: f_n ≥ 0) [10]
+torque_upper       ineq  (τ^u ∓ τ_j) / τ0 ≥ 0                                         [15]
+torque_lower       ineq  (τ_j² − (τ^l_j)²) / τ0² ≥ 0                                   [16]
+=================  ====  ==================================================================
+
+Joint limits [4, 14] are variable bounds.  The smoothed friction cone is *conservative*: it
+implies the exact cone, so verification with the exact form can only be easier.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from .geometry import rotation_z, skew, so3_exp, so3_right_jacobian
+from .model import Kinestatic
+
+# Smoothing of ||f_t|| in the friction cone, as a fraction of F0 (conservative).
+CONE_EPS = 1e-3
+
+
+class Layout:
+    """Named slices of the decision vector (never raw offsets)."""
+
+    def __init__(self, planar: bool, m: int, gamma_dims: tuple[int, ...]):
+        self.planar = planar
+        self.m = m
+        n_pose = 3 if planar else 6
+        self.pose = slice(0, n_pose)
+        self.trans = slice(0, 2) if planar else slice(0, 3)
+        self.rot = slice(2, 3) if planar else slice(3, 6)
+        o = n_pose
+        self.qt = slice(o, o + m)
+        self.qg = slice(o + m, o + 2 * m)
+        self.qr = slice(o + 2 * m, o + 3 * m)
+        o += 3 * m
+        gam = []
+        for a in gamma_dims:
+            gam.append(slice(o, o + a))
+            o += a
+        self.gamma = tuple(gam)
+        self.size = o
+
+    @property
+    def n_rot(self) -> int:
+        return self.rot.stop - self.rot.start
+
+
+class Group(NamedTuple):
+    name: str
+    kind: str  # "eq" | "ineq"
+    rows: slice
+
+
+class Evaluation(NamedTuple):
+    """Everything at one point z (scaled)."""
+
+    f: float
+    df: np.ndarray  # (nz,)
+    ceq: np.ndarray  # (n_eq,)
+    Jeq: np.ndarray  # (n_eq, nz)
+    cin: np.ndarray  # (n_in,)  feasible when >= 0
+    Jin: np.ndarray  # (n_in, nz)
+
+
+@dataclass(frozen=True)
+class Stage:
+    """Which constraint groups and objective a solve uses.
+
+    touch: only feasibility of the touching configuration (groups reach, align, align_cos,
+        nonpenetration); the objective is a proximal term pulling toward ``anchor``.
+    tau_lower_scale: multiplies τ^l (homotopy on the lower torque bound).
+    """
+
+    touch: bool = False
+    tau_lower_scale: float = 1.0
+
+
+class GraspNLP:
+    """Objective, constraints and exact Jacobians of one restart's NLP.
+
+    R0: shape (3, 3), the palm rotation about which ``φ`` is measured (spatial problems).
+    align_axes: shape (n, 3), per contact a world axis far from the expected normal, used to build
+        a smooth tangent basis ``t1 = normalize(e × m)``, ``t2 = m × t1`` for the alignment
+        equations (avoids the pole singularity of any one global tangent field).
+    """
+
+    def __init__(self, model: Kinestatic, R0: np.ndarray, align_axes: np.ndarray, stage: Stage):
+        self.model = model
+        self.hand = model.hand
+        self.surface = model.surface
+        self.stage = stage
+        self.R0 = np.asarray(R0, dtype=float)
+        self.align_axes = np.asarray(align_axes, dtype=float)
+        m, n = model.m, model.n
+        self.planar = model.planar
+        dims = tuple(0 if g is not None else model.surface.dim for g in model.gamma_fixed)
+        self.layout = Layout(self.planar, m, dims)
+        self.scale = np.ones(self.layout.size)
+        self.scale[self.layout.trans] = model.L
+        self.dpos = 2 if self.planar else 3
+        self.loaded_idx = np.flatnonzero(model.loaded)
+        self.upper_idx = self.loaded_idx[np.isfinite(model.tau_upper[self.loaded_idx])]
+        self.tau_lower = model.tau_lower * stage.tau_lower_scale
+        self.lower_idx = self.loaded_idx[self.tau_lower[self.loaded_idx] > 0]
+        self.chain_finger = np.asarray(self.hand.chain_finger, dtype=int)
+        self._energy_unit = model.tau0**2 / float(np.min(model.stiffness))
+        self._build_groups()
+        self._cache_key: bytes | None = None
+        self._cache: Evaluation | None = None
+        self.n_evaluations = 0
+
+    # ----------------------------------------------------------------------------------------
+    def _build_groups(self) -> None:
+        n, m = self.model.n, self.model.m
+        touch = self.stage.touch
+        eq: list[tuple[str, int]] = [("reach", n * self.dpos)]
+        if self.model.alignment:
+            eq.append(("align", n * (1 if self.planar else 2)))
+        ineq: list[tuple[str, int]] = []
+        if self.model.alignment:
+            ineq.append(("align_cos", n))
+        ineq.append(("nonpenetration", len(self.chain_finger)))
+        if not touch:
+            eq.append(("equilibrium", 3 if self.planar else 6))
+            eq.append(("controllability", m))
+            n_cone = n * (2 if self.model.torsion else 1)
+            ineq.append(("friction", n_cone))
+            ineq.append(("torque_upper", 2 * len(self.upper_idx)))
+            ineq.append(("torque_lower", len(self.lower_idx)))
+        self.groups: list[Group] = []
+        for kind, lst in (("eq", eq), ("ineq", ineq)):
+            o = 0
+            for name, k in lst:
+                self.groups.append(Group(name, kind, slice(o, o + k)))
+                o += k
+            setattr(self, f"n_{kind}", o)
+        self._rows = {g.name: g.rows for g in self.groups}
+
+    # ------------------------------------------------------------------------- variable maps
+    def y_from_z(self, z: np.ndarray) -> np.ndarray:
+        return z * self.scale
+
+    def z_from_y(self, y: np.ndarray) -> np.ndarray:
+        return y / self.scale
+
+    def palm_rotation(self, y: np.ndarray) -> np.ndarray:
+        """R_WH, shape (3, 3)."""
+        if self.planar:
+            return rotation_z(float(y[self.layout.rot][0]))
+        return self.R0 @ so3_exp(y[self.layout.rot])
+
+    def palm_pose(self, y: np.ndarray) -> np.ndarray:
+        """X_WH, shape (4, 4)."""
+        X = np.eye(4)
+        X[:3, :3] = self.palm_rotation(y)
+        X[: self.dpos, 3] = y[self.layout.trans]
+        return X
+
+    def gammas(self, y: np.ndarray) -> list[np.ndarray]:
+        out = []
+        for c, fixed in enumerate(self.model.gamma_fixed):
+            out.append(fixed if fixed is not None else y[self.layout.gamma[c]])
+        return out
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds on z: joint limits on q^t, q^g [4, 14], region bounds on γ."""
+        lo = np.full(self.layout.size, -np.inf)
+        hi = np.full(self.layout.size, np.inf)
+        L = self.layout
+        for s in (L.qt, L.qg):
+            lo[s] = self.hand.lower
+            hi[s] = self.hand.upper
+        for c, sl in enumerate(L.gamma):
+            if sl.stop > sl.start:
+                b = self.model.gamma_bounds[c]
+                lo[sl], hi[sl] = b[:, 0], b[:, 1]
+        return lo / self.scale, hi / self.scale
+
+    # ------------------------------------------------------------------------------ evaluate
+    def evaluate(self, z: np.ndarray) -> Evaluation:
+        key = z.tobytes()
+        if key == self._cache_key:
+            return self._cache
+        ev = self._evaluate(self.y_from_z(z))
+        # Chain rule for the variable scaling.
+        ev = Evaluation(ev.f, ev.df * self.scale, ev.ceq, ev.Jeq * self.scale, ev.cin, ev.Jin * self.scale)
+        self._cache_key, self._cache = key, ev
+        self.n_evaluations += 1
+        return ev
+
+    def _rot_derivative(self, R: np.ndarray, Jr: np.ndarray | None, v_H: np.ndarray) -> np.ndarray:
+        """d(R v_H)/d(rotation params), shape (3, n_rot) for v_H fixed in the palm frame."""
+        if self.planar:
+            w = R @ v_H
+            return np.array([[-w[1]], [w[0]], [0.0]])
+        return -R @ skew(v_H) @ Jr
+
+    def _rotT_derivative(self, R: np.ndarray, Jr: np.ndarray | None, w_W: np.ndarray) -> np.ndarray:
+        """d(R^T w_W)/d(rotation params), shape (3, n_rot) for w_W fixed in the world."""
+        v = R.T @ w_W
+        if self.planar:
+            return np.array([[v[1]], [-v[0]], [0.0]])
+        return skew(v) @ Jr
+
+    def _evaluate(self, y: np.ndarray) -> Evaluation:
+        model, L, lay = self.model, self.model.L, self.layout
+        hand, n, m, dpos = self.hand, model.n, model.m, self.dpos
+        nz = lay.size
+        touch = self.stage.touch
+        R = self.palm_rotation(y)
+        Jr = None if self.planar else so3_right_jacobian(y[lay.rot])
+        t = np.zeros(3)
+        t[:dpos] = y[lay.trans]
+        ntr = dpos
+
+        qt = y[lay.qt]
+        kt = hand.kinematics(qt)
+        gam = self.gammas(y)
+        sps = [self.surface.evaluate(g) for g in gam]
+
+        ceq = np.zeros(self.n_eq)
+        Jeq = np.zeros((self.n_eq, nz))
+        cin = np.zeros(self.n_in)
+        Jin = np.zeros((self.n_in, nz))
+
+        # ---- reachability [1]
+        r0 = self._rows["reach"].start
+        xt = np.empty((n, 3))
+        for c in range(n):
+            p = kt.p_HC[c]
+            xt[c] = R @ p + t
+            rows = slice(r0 + c * dpos, r0 + (c + 1) * dpos)
+            ceq[rows] = (xt[c] - sps[c].s)[:dpos] / L
+            J = Jeq[rows]
+            J[:, lay.trans] = np.eye(dpos) / L
+            J[:, lay.rot] = self._rot_derivative(R, Jr, p)[:dpos] / L
+            J[:, lay.qt] = (R @ kt.J_HC[c])[:dpos] / L
+            gs = lay.gamma[c]
+            if gs.stop > gs.start:
+                J[:, gs] = -sps[c].ds[:dpos] / L
+
+        # ---- normal alignment [2]
+        if model.alignment:
+            ra = self._rows["align"].start
+            rc = self._rows["align_cos"].start
+            for c in range(n):
+                uH = kt.u_HC[c]
+                u = R @ uH
+                du_rot = self._rot_derivative(R, Jr, uH)
+                du_qt = R @ (-skew(uH) @ kt.Jw_HL[c])
+                mvec, dm = sps[c].m, sps[c].dm
+                gs = lay.gamma[c]
+                has_g = gs.stop > gs.start
+                if self.planar:
+                    tang = [(np.array([-mvec[1], mvec[0], 0.0]), np.vstack([-dm[1], dm[0], np.zeros(dm.shape[1])]))]
+                else:
+                    e = self.align_axes[c]
+                    v = np.cross(e, mvec)
+                    nv = np.linalg.norm(v)
+                    t1 = v / nv
+                    dt1 = ((np.eye(3) - np.outer(t1, t1)) / nv) @ (skew(e) @ dm)
+                    t2 = np.cross(mvec, t1)
+                    dt2 = skew(mvec) @ dt1 - skew(t1) @ dm
+                    tang = [(t1, dt1), (t2, dt2)]
+                for i, (ti, dti) in enumerate(tang):
+                    row = ra + c * len(tang) + i
+                    ceq[row] = u @ ti
+                    Jeq[row, lay.rot] = ti @ du_rot
+                    Jeq[row, lay.qt] = ti @ du_qt
+                    if has_g:
+                        Jeq[row, gs] = u @ dti
+                row = rc + c
+                cin[row] = u @ mvec
+                Jin[row, lay.rot] = mvec @ du_rot
+                Jin[row, lay.qt] = mvec @ du_qt
+                if has_g:
+                    Jin[row, gs] = u @ dm
+
+        # ---- non-penetration [3]
+        rn = self._rows["nonpenetration"].start
+        for i, c in enumerate(self.chain_finger):
+            p = kt.p_HR[i]
+            r = R @ p + t
+            mvec, s = sps[c].m, sps[c].s
+            row = rn + i
+            cin[row] = mvec @ (s - r) / L
+            Jin[row, lay.trans] = -mvec[:dpos] / L
+            Jin[row, lay.rot] = -(mvec @ self._rot_derivative(R, Jr, p)) / L
+            Jin[row, lay.qt] = -(mvec @ (R @ kt.J_HR[i])) / L
+            gs = lay.gamma[c]
+            if gs.stop > gs.start:
+                Jin[row, gs] = ((s - r) @ sps[c].dm + mvec @ sps[c].ds) / L
+
+        if touch:
+            return Evaluation(0.0, np.zeros(nz), ceq, Jeq, cin, Jin)
+
+        # ---- contact springs [5-8], equilibrium [9], friction [10], controllability [13]
+        qg, qr = y[lay.qg], y[lay.qr]
+        kg = hand.kinematics(qg)
+        Hg = hand.contact_hessians(kg)  # (n, 3, m, m): d J_HC[c, :, a] / d q_b
+        k_n, k_t, k_tor = model.k_contact
+        F0 = model.F0
+        pc = model.contact_model != "PC"
+        eq_rows = self._rows["equilibrium"]
+        ctrl_rows = self._rows["controllability"]
+        fr0 = self._rows["friction"].start
+        # Accumulators: total force / moment (world) and Σ J^T W (palm frame, joint space).
+        Fsum = np.zeros(3)
+        Msum = np.zeros(3)
+        dFsum = np.zeros((3, nz))
+        dMsum = np.zeros((3, nz))
+        tau_c = np.zeros(m)
+        dtau_c = np.zeros((m, nz))
+        forces = np.zeros((n, 3))
+        for c in range(n):
+            mvec, dm, s, ds = sps[c].m, sps[c].dm, sps[c].s, sps[c].ds
+            gs = lay.gamma[c]
+            has_g = gs.stop > gs.start
+            dH = kg.p_HC[c] - kt.p_HC[c]
+            D = R @ dH  # Δ_W = x^g − x^t
+            dD = np.zeros((3, nz))
+            dD[:, lay.rot] = self._rot_derivative(R, Jr, dH)
+            dD[:, lay.qg] = R @ kg.J_HC[c]
+            dD[:, lay.qt] = -R @ kt.J_HC[c]
+            dn = float(mvec @ D)
+            ddn = mvec @ dD
+            if has_g:
+                ddn[gs] += D @ dm
+            if pc:
+                # F = k_t Δ + (k_n − k_t)(m·Δ) m
+                F = k_t * D + (k_n - k_t) * dn * mvec
+                dF = k_t * dD + (k_n - k_t) * np.outer(mvec, ddn)
+                if has_g:
+                    dF[:, gs] += (k_n - k_t) * dn * dm
+            else:
+                F = k_n * dn * mvec
+                dF = k_n * np.outer(mvec, ddn)
+                if has_g:
+                    dF[:, gs] += k_n * dn * dm
+            forces[c] = F
+            Fsum += F
+            dFsum += dF
+            # moment about the object origin of F applied at s(γ_c)
+            Msum += np.cross(s, F)
+            dMsum += skew(s) @ dF
+            if has_g:
+                dMsum[:, gs] -= skew(F) @ ds
+            # palm-frame force and the joint torques it needs: τ = J_HC(q^g)^T F_H
+            FH = R.T @ F
+            dFH = R.T @ dF
+            dFH[:, lay.rot] += self._rotT_derivative(R, Jr, F)
+            Jc = kg.J_HC[c]
+            tau_c += Jc.T @ FH
+            dtau_c += Jc.T @ dFH
+            dtau_c[:, lay.qg] += np.einsum("x,xab->ab", FH, Hg[c])
+            # friction cone [10]
+            fn = k_n * dn
+            dfn = k_n * ddn
+            row = fr0 + c
+            if pc:
+                # |f_t|² = k_t² (|Δ|² − (m·Δ)²)
+                ft2 = k_t**2 * max(float(D @ D) - dn * dn, 0.0)
+                dft2 = k_t**2 * (2.0 * (D @ dD) - 2.0 * dn * ddn)
+                eps2 = (CONE_EPS * F0) ** 2
+                sq = math.sqrt(ft2 + eps2)
+                cin[row] = (model.mu * fn - sq) / F0
+                Jin[row] = (model.mu * dfn - 0.5 * dft2 / sq) / F0
+            else:
+                cin[row] = fn / F0
+                Jin[row] = dfn / F0
+        if self.planar:
+            ceq[eq_rows] = np.array([Fsum[0] / F0, Fsum[1] / F0, Msum[2] / (F0 * L)])
+            Jeq[eq_rows] = np.vstack([dFsum[0] / F0, dFsum[1] / F0, dMsum[2] / (F0 * L)])
+        else:
+            ceq[eq_rows] = np.concatenate([Fsum / F0, Msum / (F0 * L)])
+            Jeq[eq_rows] = np.vstack([dFsum / F0, dMsum / (F0 * L)])
+
+        K = model.stiffness
+        dq = qr - qg
+        tau = K * dq
+        ceq[ctrl_rows] = (tau - tau_c) / model.tau0
+        Jc_rows = -dtau_c
+        Jc_rows[:, lay.qr] += np.diag(K)
+        Jc_rows[:, lay.qg] -= np.diag(K)
+        Jeq[ctrl_rows] = Jc_rows / model.tau0
+
+        # ---- torque limits [15, 16] on loaded joints
+        tau0 = model.tau0
+        ru = self._rows["torque_upper"].start
+        for i, j in enumerate(self.upper_idx):
+            for sgn, row in ((1.0, ru + 2 * i), (-1.0, ru + 2 * i + 1)):
+                cin[row] = (model.tau_upper[j] - sgn * tau[j]) / tau0
+                Jin[row, lay.qr.start + j] = -sgn * K[j] / tau0
+                Jin[row, lay.qg.start + j] = sgn * K[j] / tau0
+        rl = self._rows["torque_lower"].start
+        for i, j in enumerate(self.lower_idx):
+            row = rl + i
+            cin[row] = (tau[j] ** 2 - self.tau_lower[j] ** 2) / tau0**2
+            g = 2.0 * tau[j] * K[j] / tau0**2
+            Jin[row, lay.qr.start + j] = g
+            Jin[row, lay.qg.start + j] = -g
+
+        # ---- objective
+        df = np.zeros(nz)
+        if model.spec.objective == "joint_energy":
+            E = 0.5 * float(dq @ (K * dq))
+            f = E / self._energy_unit
+            df[lay.qr] = K * dq / self._energy_unit
+            df[lay.qg] = -K * dq / self._energy_unit
+        else:
+            f, df = self._stiffness_match(R, Jr, kg, Hg, sps, y)
+        return Evaluation(f, df, ceq, Jeq, cin, Jin)
+
+    # ---------------------------------------------------------------------------------------
+    def _stiffness_match(self, R, Jr, kg, Hg, sps, y):
+        """||K_q − J^T K' J||_F at q^g (paper eq. 22), in units of min(K_q); with its gradient.
+
+        J stacks the world contact-point Jacobians; K'_c = k_t I + (k_n − k_t) m mᵀ (PCWF) or
+        k_n m mᵀ (PC) is the contact stiffness in world coordinates.  Since Jᵀ K' J is
+        invariant to the palm rotation, it is computed in the palm frame with m_H = R^T m.
+        """
+        model, lay = self.model, self.layout
+        m, nz = model.m, lay.size
+        k_n, k_t, _ = model.k_contact
+        pc = model.contact_model != "PC"
+        A = np.diag(model.stiffness).astype(float)
+        dA = np.zeros((m, m, nz))
+        for c in range(model.n):
+            mW, dmW = sps[c].m, sps[c].dm
+            mH = R.T @ mW
+            dmH = np.zeros((3, nz))
+            dmH[:, lay.rot] = self._rotT_derivative(R, Jr, mW)
+            gs = lay.gamma[c]
+            if gs.stop > gs.start:
+                dmH[:, gs] = R.T @ dmW
+            kt_, kn_ = (k_t, k_n) if pc else (0.0, k_n)
+            Kc = kt_ * np.eye(3) + (kn_ - kt_) * np.outer(mH, mH)
+            J = kg.J_HC[c]
+            A -= J.T @ Kc @ J
+            # d(J^T Kc J) = dJ^T Kc J + J^T Kc dJ + J^T dKc J
+            H = Hg[c]  # (3, m, m): d J[:, a] / d q_b
+            KJ = Kc @ J
+            T = np.einsum("xab,xc->acb", H, KJ)  # (m, m, m): (dJ/dq_b)^T Kc J
+            dA[:, :, lay.qg] -= T + T.transpose(1, 0, 2)
+            # dKc = (kn − kt)(dm m^T + m dm^T)
+            Jm = J.T @ mH  # (m,)
+            JdM = J.T @ dmH  # (m, nz)
+            dA -= (kn_ - kt_) * (np.einsum("a,bz->abz", Jm, JdM) + np.einsum("az,b->abz", JdM, Jm))
+        unit = float(np.min(model.stiffness))
+        nrm = math.sqrt(float(np.sum(A * A)))
+        f = nrm / unit
+        df = np.einsum("ab,abz->z", A, dA) / (max(nrm, 1e-300) * unit)
+        return f, df
+
+    # ---------------------------------------------------------------------------------------
+    def group_violations(self, ev: Evaluation) -> dict[str, float]:
+        """Largest scaled violation per constraint group at an evaluation (for diagnosis)."""
+        out = {}
+        for g in self.groups:
+            if g.kind == "eq":
+                v = ev.ceq[g.rows]
+                out[g.name] = float(np.max(np.abs(v))) if v.size else 0.0
+            else:
+                v = ev.cin[g.rows]
+                out[g.name] = float(max(0.0, -np.min(v))) if v.size else 0.0
+        return out

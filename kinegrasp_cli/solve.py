@@ -1,0 +1,413 @@
+"""One restart: staged initialisation, the scipy solve, status mapping and verification.
+
+The paper initialised its second example "by introducing the constraints sequentially".
+kinegrasp does the same for every restart (:func:`solve_restart`):
+
+1. **Placement.** Sample an approach direction ``d`` (uniform on the circle / sphere) and a roll
+   about it; turn the palm so that its approach axis (palm origin → fingertip centroid at the
+   neutral configuration) points at the object's centre from the ``d`` side, with the fingertip
+   centroid on the centre; perturb the neutral joint configuration; project each fingertip
+   radially onto the surface for its initial γ.
+2. **Touch.** Solve reachability, alignment and non-penetration [1-4] over (palm, q^t, γ) with a
+   proximal objective (stay near the placement).
+3. **Force seed.** Pick squeezing contact forces that balance the object as well as possible
+   (a small least-squares problem), scale them so that the joint torques fall inside
+   [τ^l, τ^u], invert the contact springs for the fingertip displacements, solve the finger IK
+   for q^g and set q^r = q^g + K_q⁻¹ J^T W.
+4. **Full problem** from that point, with the chosen objective.  If it does not verify, retry it
+   once with the lower torque bound reduced by homotopy (0 → full).
+5. **Verify** from scratch (:mod:`kinegrasp_cli.verify`); only a verified point is feasible.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import time
+from typing import NamedTuple
+
+import numpy as np
+from scipy.optimize import Bounds, NonlinearConstraint, minimize
+
+from .geometry import least_aligned_axis, rotation_aligning, rotation_z, skew, so3_exp
+from .model import Kinestatic
+from .problem import GraspNLP, Stage
+from .verify import Grasp, Verification, verify_grasp
+
+
+class Status(enum.IntEnum):
+    """How a restart ended.  Feasibility is separate: it is decided by verification."""
+
+    CONVERGED = 0
+    INFEASIBLE = 1
+    ITERATION_LIMIT = 2
+    NUMERICAL_FAILURE = 3
+    TIMEOUT = 4
+    CRASHED = 5
+
+
+STATUS_NAMES = tuple(s.name.lower() for s in Status)
+
+
+class RestartResult(NamedTuple):
+    """One restart's outcome (never an exception).
+
+    feasible: verified (max_violation <= tolerance).  grasp/verification are None only for a
+    restart that crashed before producing a point.  stage_violations: per constraint group, the
+    NLP's scaled violation at the final point (for the infeasibility diagnosis).
+    """
+
+    restart: int
+    seed: int
+    status: Status
+    message: str
+    feasible: bool
+    objective: float
+    max_violation: float
+    iterations: int
+    wall_time: float
+    grasp: Grasp | None
+    verification: Verification | None
+    stage_violations: dict
+
+
+class _Timeout(Exception):
+    pass
+
+
+class _Run(NamedTuple):
+    z: np.ndarray
+    status: Status
+    message: str
+    iterations: int
+
+
+def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_iter: int,
+              tol: float, deadline: float, proximal: float = 0.0) -> _Run:
+    """Solve ``nlp`` over the variables ``free`` (index array), the rest fixed at ``z0``."""
+    z_full = z0.copy()
+    anchor = z0[free].copy()
+    lo, hi = nlp.bounds()
+    lo, hi = lo[free], hi[free]
+    x0 = np.clip(anchor, lo, hi)
+
+    def full(x):
+        if time.monotonic() > deadline:
+            raise _Timeout
+        z = z_full.copy()
+        z[free] = x
+        return nlp.evaluate(z)
+
+    def fun(x):
+        ev = full(x)
+        d = x - anchor
+        return ev.f + 0.5 * proximal * float(d @ d)
+
+    def jac(x):
+        ev = full(x)
+        return ev.df[free] + proximal * (x - anchor)
+
+    def ceq(x):
+        return full(x).ceq
+
+    def jeq(x):
+        return full(x).Jeq[:, free]
+
+    def cin(x):
+        return full(x).cin
+
+    def jin(x):
+        return full(x).Jin[:, free]
+
+    last = {"x": x0}
+
+    def remember(xk, *args):
+        last["x"] = np.array(xk if not hasattr(xk, "x") else xk.x, dtype=float)
+
+    bounds = Bounds(lo, hi)
+    try:
+        if method == "slsqp":
+            cons = []
+            if nlp.n_eq:
+                cons.append({"type": "eq", "fun": ceq, "jac": jeq})
+            if nlp.n_in:
+                cons.append({"type": "ineq", "fun": cin, "jac": jin})
+            res = minimize(fun, x0, jac=jac, method="SLSQP", bounds=bounds, constraints=cons,
+                           callback=remember, options={"maxiter": max_iter, "ftol": tol * 1e-3})
+            status = _slsqp_status(res)
+        else:
+            cons = []
+            if nlp.n_eq:
+                cons.append(NonlinearConstraint(ceq, 0.0, 0.0, jac=jeq))
+            if nlp.n_in:
+                cons.append(NonlinearConstraint(cin, 0.0, np.inf, jac=jin))
+            res = minimize(fun, x0, jac=jac, method="trust-constr", bounds=bounds, constraints=cons,
+                           options={"maxiter": max_iter, "gtol": tol, "xtol": tol * 1e-3,
+                                    "verbose": 0})
+            status = _trust_status(res)
+        x = np.asarray(res.x, dtype=float)
+        message = str(res.message)
+        iterations = int(getattr(res, "nit", 0) or 0)
+    except _Timeout:
+        x, status, message, iterations = last["x"], Status.TIMEOUT, "time limit reached", -1
+    if not np.all(np.isfinite(x)):
+        x, status = last["x"], Status.NUMERICAL_FAILURE
+        message = "non-finite iterate; " + message
+    z = z_full.copy()
+    z[free] = x
+    return _Run(z, status, message, iterations)
+
+
+def _slsqp_status(res) -> Status:
+    # scipy SLSQP exit modes: 0 success, 4 incompatible constraints, 8 line search, 9 iter limit
+    mode = int(getattr(res, "status", -1))
+    if mode == 0:
+        return Status.CONVERGED
+    if mode == 9:
+        return Status.ITERATION_LIMIT
+    if mode in (3, 4, 6):
+        return Status.INFEASIBLE
+    return Status.NUMERICAL_FAILURE
+
+
+def _trust_status(res) -> Status:
+    mode = int(getattr(res, "status", -1))
+    if mode in (1, 2):
+        return Status.CONVERGED
+    if mode == 0:
+        return Status.ITERATION_LIMIT
+    return Status.NUMERICAL_FAILURE
+
+
+# ------------------------------------------------------------------------------ initialisation
+class Placement(NamedTuple):
+    R0: np.ndarray  # (3, 3)
+    y0: np.ndarray  # full physical vector (q^g, q^r copied from q^t)
+    align_axes: np.ndarray  # (n, 3)
+
+
+def initial_placement(model: Kinestatic, rng: np.random.Generator) -> Placement:
+    """Stage 1: palm facing the object from a random direction, fingertips around its centre."""
+    hand, surface, planar = model.hand, model.surface, model.planar
+    q_mid = hand.neutral()
+    lo, hi = hand.lower, hand.upper
+    half = np.where(np.isfinite(hi - lo), 0.5 * (hi - lo), 0.5)
+    qt = np.clip(q_mid + 0.5 * half * rng.uniform(-1.0, 1.0, size=model.m), lo, hi)
+    centroid = hand.contact_points(qt).mean(axis=0)  # palm frame
+    norm = float(np.linalg.norm(centroid))
+    a_H = centroid / norm if norm > 1e-12 else np.array([0.0, 1.0, 0.0] if planar else [0.0, 0.0, 1.0])
+    if planar:
+        phi = rng.uniform(-math.pi, math.pi)
+        d = np.array([math.cos(phi), math.sin(phi), 0.0])
+        theta = math.atan2(-d[1], -d[0]) - math.atan2(a_H[1], a_H[0])
+        R0 = rotation_z(theta)
+    else:
+        d = rng.normal(size=3)
+        d /= np.linalg.norm(d)
+        roll = rng.uniform(-math.pi, math.pi)
+        R0 = so3_exp(roll * d) @ rotation_aligning(a_H, -d)
+    t = -R0 @ centroid
+    lay = GraspNLP(model, R0, np.tile(np.eye(3)[0], (model.n, 1)), Stage(touch=True)).layout
+    y = np.zeros(lay.size)
+    if planar:
+        y[lay.trans] = t[:2]
+        y[lay.rot] = theta
+        R0 = np.eye(3)  # planar problems carry θ explicitly
+    else:
+        y[lay.trans] = t
+    y[lay.qt] = qt
+    y[lay.qg] = qt
+    y[lay.qr] = qt
+    Rw = rotation_z(theta) if planar else R0
+    xt = hand.contact_points(qt) @ Rw.T + t
+    axes = np.zeros((model.n, 3))
+    for c in range(model.n):
+        sl = lay.gamma[c]
+        g = surface.gamma_from_point(xt[c])
+        if sl.stop > sl.start:
+            b = model.gamma_bounds[c]
+            y[sl] = np.clip(g, b[:, 0], b[:, 1])
+            g = y[sl]
+        else:
+            g = model.gamma_fixed[c]
+        axes[c] = least_aligned_axis(surface.normals(np.asarray(g, dtype=float)))
+    return Placement(R0, y, axes)
+
+
+def seed_forces(model: Kinestatic, nlp: GraspNLP, y: np.ndarray) -> np.ndarray:
+    """Stage 3: from a touching configuration, a consistent (q^g, q^r) that squeezes the object.
+
+    Returns the physical vector with q^g and q^r filled in.
+    """
+    hand, lay, n, m = model.hand, nlp.layout, model.n, model.m
+    R = nlp.palm_rotation(y)
+    qt = y[lay.qt]
+    kt = hand.kinematics(qt)
+    gam = nlp.gammas(y)
+    s = np.array([model.surface.points(np.asarray(g, dtype=float)) for g in gam])
+    mW = np.array([model.surface.normals(np.asarray(g, dtype=float)) for g in gam])
+    k_n, k_t, _ = model.k_contact
+    pc = model.contact_model != "PC"
+    L = model.L
+
+    # Forces F (3n): min |ΣF|² + |Σ s×F|²/L² + ρ Σ|F_t|²  s.t.  Σ m_c·F_c = n  (least squares).
+    rows, rhs = [], []
+    A_f = np.hstack([np.eye(3)] * n)
+    A_m = np.hstack([skew(s[c]) for c in range(n)]) / L
+    rows += [A_f * 10.0, A_m * 10.0]
+    rhs += [np.zeros(3), np.zeros(3)]
+    rho = 1.0 if pc else 1e6
+    for c in range(n):
+        P = np.zeros((3, 3 * n))
+        P[:, 3 * c:3 * c + 3] = np.eye(3) - np.outer(mW[c], mW[c])
+        rows.append(P * math.sqrt(rho))
+        rhs.append(np.zeros(3))
+    A = np.vstack(rows)
+    b = np.concatenate(rhs)
+    C = np.concatenate([mW[c] for c in range(n)])[None, :]
+    KKT = np.block([[A.T @ A, C.T], [C, np.zeros((1, 1))]])
+    sol = np.linalg.lstsq(KKT, np.concatenate([A.T @ b, [float(n)]]), rcond=None)[0]
+    F = sol[: 3 * n].reshape(n, 3)
+    # Keep each force inside its cone (shrink the tangential part).
+    for c in range(n):
+        fn = max(float(F[c] @ mW[c]), 0.2)
+        ft = F[c] - (F[c] @ mW[c]) * mW[c]
+        lim = 0.8 * model.mu * fn if pc else 0.0
+        nt = float(np.linalg.norm(ft))
+        if nt > lim:
+            ft *= lim / max(nt, 1e-300)
+        F[c] = fn * mW[c] + ft
+
+    # Scale so that the loaded joints' torques fall inside [τ^l, τ^u].
+    tau_unit = np.zeros(m)
+    for c in range(n):
+        tau_unit += kt.J_HC[c].T @ (R.T @ F[c])
+    loaded = model.loaded
+    at = np.abs(tau_unit[loaded])
+    at = np.maximum(at, 1e-9 * max(float(at.max(initial=0.0)), 1e-300))
+    lo_scale = float(np.max(model.tau_lower[loaded] / at, initial=0.0))
+    hi_scale = float(np.min(model.tau_upper[loaded] / at, initial=np.inf))
+    if lo_scale > 0:
+        scale = min(1.3 * lo_scale, 0.8 * hi_scale) if np.isfinite(hi_scale) else 1.3 * lo_scale
+    elif np.isfinite(hi_scale):
+        scale = 0.3 * hi_scale
+    else:
+        scale = model.tau0 / float(np.max(at))
+    F *= scale
+
+    # Spring inversion: fingertip displacement of each contact, then finger IK for q^g.
+    D = np.zeros((n, 3))
+    for c in range(n):
+        fn = float(F[c] @ mW[c])
+        ft = F[c] - fn * mW[c]
+        D[c] = (fn / k_n) * mW[c] + (ft / k_t if pc and k_t > 0 else 0.0)
+    target = kt.p_HC + D @ R  # palm frame: p^t + R^T Δ
+    qg = qt.copy()
+    lo, hi = hand.lower, hand.upper
+    for _ in range(20):
+        k = hand.kinematics(qg)
+        err = (target - k.p_HC).reshape(-1)
+        if float(np.max(np.abs(err))) < 1e-9 * L:
+            break
+        J = k.J_HC.reshape(3 * n, m)
+        lam = 1e-6 * L * L
+        dq = np.linalg.solve(J.T @ J + lam * np.eye(m), J.T @ err)
+        qg = np.clip(qg + dq, lo, hi)
+    kg = hand.kinematics(qg)
+    # Forces actually produced by the achieved displacement, and the torques they need.
+    tau = np.zeros(m)
+    for c in range(n):
+        Dw = R @ (kg.p_HC[c] - kt.p_HC[c])
+        dn = float(mW[c] @ Dw)
+        Fc = k_n * dn * mW[c] + (k_t * (Dw - dn * mW[c]) if pc else 0.0)
+        tau += kg.J_HC[c].T @ (R.T @ Fc)
+    y = y.copy()
+    y[lay.qg] = qg
+    y[lay.qr] = qg + tau / model.stiffness
+    return y
+
+
+# ----------------------------------------------------------------------------------- restart
+def grasp_from_y(nlp: GraspNLP, y: np.ndarray) -> Grasp:
+    lay = nlp.layout
+    return Grasp(
+        palm_pose=nlp.palm_pose(y),
+        q_touch=y[lay.qt].copy(),
+        q_grasp=y[lay.qg].copy(),
+        q_ref=y[lay.qr].copy(),
+        gamma=tuple(np.asarray(g, dtype=float).copy() for g in nlp.gammas(y)),
+    )
+
+
+def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence) -> RestartResult:
+    """Run one restart end to end; never raises for a numerical failure (it is a status)."""
+    t_start = time.monotonic()
+    spec = model.spec.solver
+    deadline = t_start + spec.time_limit
+    rng = np.random.default_rng(seed)
+    seed_int = int(seed.generate_state(1, dtype=np.uint32)[0])
+    tol = spec.tolerance
+    iterations = 0
+    place = initial_placement(model, rng)
+    touch = GraspNLP(model, place.R0, place.align_axes, Stage(touch=True))
+    lay = touch.layout
+    free_touch = np.r_[np.arange(lay.size)[lay.pose], np.arange(lay.size)[lay.qt],
+                       *[np.arange(lay.size)[g] for g in lay.gamma]].astype(int)
+    run = _minimize(touch, touch.z_from_y(place.y0), free_touch, "slsqp", spec.max_iter, tol,
+                    deadline, proximal=1e-3)
+    iterations += max(run.iterations, 0)
+    y = touch.y_from_z(run.z)
+    if run.status != Status.TIMEOUT:
+        y = seed_forces(model, touch, y)
+    full = GraspNLP(model, place.R0, place.align_axes, Stage())
+    all_vars = np.arange(full.layout.size)
+    final = run
+    if run.status != Status.TIMEOUT:
+        final = _minimize(full, full.z_from_y(y), all_vars, spec.method, spec.max_iter, tol, deadline)
+        iterations += max(final.iterations, 0)
+    y = full.y_from_z(final.z)
+    grasp = grasp_from_y(full, y)
+    ver = verify_grasp(model, grasp)
+    if ver.max_violation > tol and final.status != Status.TIMEOUT and np.any(model.tau_lower > 0):
+        # Homotopy on the lower torque bound: solve without it, then restore it.
+        y_h = y
+        for scale in (0.0, 1.0):
+            nlp_h = GraspNLP(model, place.R0, place.align_axes, Stage(tau_lower_scale=scale))
+            run_h = _minimize(nlp_h, nlp_h.z_from_y(y_h), all_vars, spec.method, spec.max_iter,
+                              tol, deadline)
+            iterations += max(run_h.iterations, 0)
+            y_h = nlp_h.y_from_z(run_h.z)
+            if run_h.status == Status.TIMEOUT:
+                break
+        grasp_h = grasp_from_y(full, y_h)
+        ver_h = verify_grasp(model, grasp_h)
+        if ver_h.max_violation < ver.max_violation:
+            y, grasp, ver, final = y_h, grasp_h, ver_h, run_h
+    ev = full.evaluate(full.z_from_y(y))
+    feasible = bool(ver.max_violation <= tol)
+    status = final.status
+    if not feasible and status == Status.CONVERGED:
+        status = Status.INFEASIBLE
+    objective = physical_objective(model, grasp, ev.f)
+    return RestartResult(
+        restart=restart,
+        seed=seed_int,
+        status=status,
+        message=final.message,
+        feasible=feasible,
+        objective=objective,
+        max_violation=ver.max_violation,
+        iterations=iterations,
+        wall_time=time.monotonic() - t_start,
+        grasp=grasp,
+        verification=ver,
+        stage_violations=full.group_violations(ev),
+    )
+
+
+def physical_objective(model: Kinestatic, grasp: Grasp, scaled: float) -> float:
+    """The objective in physical units: joint energy [J], or ||K_q − JᵀK'J||_F [N·m/rad]."""
+    if model.spec.objective == "joint_energy":
+        dq = grasp.q_ref - grasp.q_grasp
+        return 0.5 * float(dq @ (model.stiffness * dq))
+    return scaled * float(np.min(model.stiffness))

@@ -1,0 +1,182 @@
+"""Feasible means verified: re-evaluate every constraint of a grasp from scratch (SPEC §1.5).
+
+This module does not reuse the NLP's residuals or its scaling.  From a grasp (palm pose, the
+three configurations and the surface parameters) it recomputes, in physical units, the contact
+points and normals, the spring forces, the wrenches and torques, and measures each constraint's
+violation in the natural unit of *that* grasp:
+
+- lengths by the object's largest semi-axis ``L``;
+- forces (equilibrium, friction cones) by the grasp's largest contact force, moments by that
+  force times ``L``;
+- torques (controllability, torque bounds) by the grasp's largest joint torque;
+- angles (normal alignment, joint limits) in radians, as they are.
+
+``max_violation`` is the largest of them; a grasp is feasible when it is at most the tolerance.
+NaN anywhere makes it infinite.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from .geometry import so3_log
+from .model import Kinestatic
+
+
+class Grasp(NamedTuple):
+    """A candidate grasp in physical units.
+
+    palm_pose: shape (4, 4), X_WH.  q_touch, q_grasp, q_ref: shape (m,) [rad].
+    gamma: list of n arrays, shape (a_c,) surface parameters of each contact.
+    """
+
+    palm_pose: np.ndarray
+    q_touch: np.ndarray
+    q_grasp: np.ndarray
+    q_ref: np.ndarray
+    gamma: tuple[np.ndarray, ...]
+
+
+class Verification(NamedTuple):
+    """What a grasp does, and how far it is from feasible.
+
+    violations: per constraint group, the largest violation in natural units (see module doc).
+    contact_points, contact_normals, fingertip_points_grasp: shape (n, 3), world.
+    contact_wrenches: shape (n, 6), world, applied by each finger on the object,
+        [force [N], moment about s(γ_c) [N·m]].
+    contact_forces_local: shape (n, 3), (f_n, |f_t|, f_τ) [N, N, N·m].
+    joint_torques: shape (m,) [N·m], K_q (q^r − q^g).
+    """
+
+    max_violation: float
+    violations: dict[str, float]
+    contact_points: np.ndarray
+    contact_normals: np.ndarray
+    fingertip_points_grasp: np.ndarray
+    contact_wrenches: np.ndarray
+    contact_forces_local: np.ndarray
+    joint_torques: np.ndarray
+
+
+def verify_grasp(model: Kinestatic, grasp: Grasp) -> Verification:
+    hand, surface = model.hand, model.surface
+    n, L = model.n, model.L
+    X = np.asarray(grasp.palm_pose, dtype=float)
+    R, t = X[:3, :3], X[:3, 3]
+    qt = np.asarray(grasp.q_touch, dtype=float)
+    qg = np.asarray(grasp.q_grasp, dtype=float)
+    qr = np.asarray(grasp.q_ref, dtype=float)
+    viol: dict[str, float] = {}
+
+    kt = hand.kinematics(qt)
+    kg = hand.kinematics(qg)
+    s = np.array([surface.points(np.asarray(g, dtype=float)) for g in grasp.gamma])
+    mW = np.array([surface.normals(np.asarray(g, dtype=float)) for g in grasp.gamma])
+    xt = kt.p_HC @ R.T + t
+    xg = kg.p_HC @ R.T + t
+
+    # Feasibility of the touching configuration [1-4].
+    viol["reach"] = float(np.max(np.abs(xt - s))) / L
+    if model.alignment:
+        u = kt.u_HC @ R.T
+        cosang = np.clip(np.sum(u * mW, axis=1), -1.0, 1.0)
+        viol["align"] = float(np.max(np.arccos(cosang)))
+    r = kt.p_HR @ R.T + t
+    fingers = np.asarray(hand.chain_finger, dtype=int)
+    depth = np.sum(mW[fingers] * (s[fingers] - r), axis=1)
+    viol["nonpenetration"] = float(max(0.0, -np.min(depth))) / L if depth.size else 0.0
+    lo, hi = hand.lower, hand.upper
+    viol["joint_limits"] = float(
+        max(0.0, np.max(lo - qt), np.max(qt - hi), np.max(lo - qg), np.max(qg - hi))
+    )
+    worst = 0.0
+    for c, g in enumerate(grasp.gamma):
+        g = np.asarray(g, dtype=float)
+        if model.gamma_fixed[c] is not None:
+            worst = max(worst, float(np.max(np.abs(g - model.gamma_fixed[c]), initial=0.0)))
+            continue
+        b = model.gamma_bounds[c]
+        finite = np.isfinite(b)
+        below = np.where(finite[:, 0], b[:, 0] - g, -np.inf)
+        above = np.where(finite[:, 1], g - b[:, 1], -np.inf)
+        worst = max(worst, float(np.max(np.concatenate([below, above, [0.0]]))))
+    viol["gamma_bounds"] = worst
+
+    # Contact springs [5-8]: displacement of the fingertip point between touch and grasp.
+    k_n, k_t, k_tor = model.k_contact
+    forces = np.zeros((n, 3))
+    local = np.zeros((n, 3))
+    torsion_moment = np.zeros((n, 3))
+    for c in range(n):
+        D = xg[c] - xt[c]
+        dn = float(mW[c] @ D)
+        Dt = D - dn * mW[c]
+        fn = k_n * dn
+        ft = k_t * Dt if model.contact_model != "PC" else np.zeros(3)
+        forces[c] = fn * mW[c] + ft
+        ftau = 0.0
+        if model.torsion:
+            Rt = R @ kt.R_HL[c]
+            Rg = R @ kg.R_HL[c]
+            ftau = k_tor * float(mW[c] @ so3_log(Rg @ Rt.T))
+            torsion_moment[c] = ftau * mW[c]
+        local[c] = (fn, float(np.linalg.norm(ft)), ftau)
+
+    Fmax = float(np.max(np.linalg.norm(forces, axis=1)))
+    tau = model.stiffness * (qr - qg)
+    loaded = model.loaded
+    tau_max = float(np.max(np.abs(tau[loaded]))) if loaded.any() else 0.0
+    f_unit = Fmax if Fmax > 0 else math.inf
+    t_unit = tau_max if tau_max > 0 else math.inf
+
+    # Object equilibrium [9] (moments about the object origin).
+    Fsum = forces.sum(axis=0)
+    Msum = np.cross(s, forces).sum(axis=0) + torsion_moment.sum(axis=0)
+    if model.planar:
+        viol["equilibrium"] = max(float(np.max(np.abs(Fsum[:2]))) / f_unit, abs(Msum[2]) / (f_unit * L))
+    else:
+        viol["equilibrium"] = max(float(np.max(np.abs(Fsum))) / f_unit, float(np.max(np.abs(Msum))) / (f_unit * L))
+
+    # Friction cones [10] (exact forms); a grasp that does not push at all is not prehensile.
+    fn, ftn, ftau = local[:, 0], local[:, 1], local[:, 2]
+    if model.contact_model == "PC":
+        cone = -fn
+    elif model.contact_model == "PCWF":
+        cone = ftn - model.mu * fn
+    else:
+        cone = ftn / model.mu + np.abs(ftau) / model.nu - fn
+    viol["friction"] = float(max(0.0, np.max(cone))) / f_unit if Fmax > 0 else math.inf
+
+    # Force controllability [13]: K_q (q^r − q^g) = Σ_c J_c(q^g)^T W_c.
+    tau_c = np.zeros(model.m)
+    for c in range(n):
+        tau_c += kg.J_HC[c].T @ (R.T @ forces[c])
+        if model.torsion:
+            tau_c += kg.Jw_HL[c].T @ (R.T @ torsion_moment[c])
+    viol["controllability"] = float(np.max(np.abs(tau - tau_c))) / t_unit
+
+    # Torque limits [15, 16] on the joints that carry load.
+    at = np.abs(tau[loaded])
+    viol["torque_upper"] = float(max(0.0, np.max(at - model.tau_upper[loaded], initial=0.0))) / t_unit
+    viol["torque_lower"] = float(max(0.0, np.max(model.tau_lower[loaded] - at, initial=0.0))) / t_unit
+
+    values = np.array(list(viol.values()), dtype=float)
+    finite_inputs = all(np.all(np.isfinite(a)) for a in (X, qt, qg, qr, s, mW, forces, tau))
+    max_violation = float(np.max(values)) if finite_inputs and np.all(np.isfinite(values)) else math.inf
+
+    wrenches = np.zeros((n, 6))
+    wrenches[:, :3] = forces
+    wrenches[:, 3:] = torsion_moment  # moment about s(γ_c): only the torsional part
+    return Verification(
+        max_violation=max_violation,
+        violations=viol,
+        contact_points=s,
+        contact_normals=mW,
+        fingertip_points_grasp=xg,
+        contact_wrenches=wrenches,
+        contact_forces_local=local,
+        joint_torques=tau,
+    )
