@@ -44,8 +44,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .geometry import rotation_z, skew, so3_exp, so3_right_jacobian
+from .geometry import rotation_z, skew, so3_exp, so3_left_jacobian_inverse, so3_log, so3_right_jacobian
 from .model import Kinestatic
+
+_Z = np.array([0.0, 0.0, 1.0])
 
 # Smoothing of ||f_t|| in the friction cone, as a fraction of F0 (conservative).
 CONE_EPS = 1e-3
@@ -166,7 +168,7 @@ class GraspNLP:
             for name, k in lst:
                 self.groups.append(Group(name, kind, slice(o, o + k)))
                 o += k
-            setattr(self, f"n_{kind}", o)
+            setattr(self, "n_eq" if kind == "eq" else "n_in", o)
         self._rows = {g.name: g.rows for g in self.groups}
 
     # ------------------------------------------------------------------------- variable maps
@@ -331,6 +333,7 @@ class GraspNLP:
         qg, qr = y[lay.qg], y[lay.qr]
         kg = hand.kinematics(qg)
         Hg = hand.contact_hessians(kg)  # (n, 3, m, m): d J_HC[c, :, a] / d q_b
+        Hw = hand.contact_angular_hessians(kg) if model.torsion else None
         k_n, k_t, k_tor = model.k_contact
         F0 = model.F0
         pc = model.contact_model != "PC"
@@ -386,11 +389,45 @@ class GraspNLP:
             tau_c += Jc.T @ FH
             dtau_c += Jc.T @ dFH
             dtau_c[:, lay.qg] += np.einsum("x,xab->ab", FH, Hg[c])
+            # soft finger: torsion about the normal (planar: about z, the only rotation axis),
+            # φ = a_H · log(R^g_HL R^t_HLᵀ) [rad]
+            if model.torsion:
+                Q = kg.R_HL[c] @ kt.R_HL[c].T
+                psi = so3_log(Q)
+                Jli = so3_left_jacobian_inverse(psi)
+                axis = _Z if self.planar else mvec
+                aH = R.T @ axis
+                daH = np.zeros((3, nz))
+                if not self.planar:
+                    daH[:, lay.rot] = self._rotT_derivative(R, Jr, mvec)
+                    if has_g:
+                        daH[:, gs] = R.T @ dm
+                dpsi = np.zeros((3, nz))
+                dpsi[:, lay.qg] = Jli @ kg.Jw_HL[c]
+                dpsi[:, lay.qt] = -Jli @ Q @ kt.Jw_HL[c]
+                ftau = k_tor * float(aH @ psi)
+                dftau = k_tor * (psi @ daH + aH @ dpsi)
+                # moment f_τ a on the object; its joint torques Jw(q^g)ᵀ f_τ a_H
+                Msum += ftau * axis
+                dMsum += np.outer(axis, dftau)
+                if has_g and not self.planar:
+                    dMsum[:, gs] += ftau * dm
+                Jw = kg.Jw_HL[c]
+                tau_c += ftau * (Jw.T @ aH)
+                dtau_c += np.outer(Jw.T @ aH, dftau) + ftau * (Jw.T @ daH)
+                dtau_c[:, lay.qg] += ftau * np.einsum("x,xab->ab", aH, Hw[c])
             # friction cone [10]
             fn = k_n * dn
             dfn = k_n * ddn
-            row = fr0 + c
-            if pc:
+            row = fr0 + c * (2 if model.torsion else 1)
+            if model.torsion:
+                ft2 = k_t**2 * max(float(D @ D) - dn * dn, 0.0)
+                dft2 = k_t**2 * (2.0 * (D @ dD) - 2.0 * dn * ddn)
+                sq = math.sqrt(ft2 + (CONE_EPS * F0) ** 2)
+                for i, sgn in enumerate((1.0, -1.0)):
+                    cin[row + i] = (fn - sq / model.mu - sgn * ftau / model.nu) / F0
+                    Jin[row + i] = (dfn - 0.5 * dft2 / (sq * model.mu) - sgn * dftau / model.nu) / F0
+            elif pc:
                 # |f_t|² = k_t² (|Δ|² − (m·Δ)²)
                 ft2 = k_t**2 * max(float(D @ D) - dn * dn, 0.0)
                 dft2 = k_t**2 * (2.0 * (D @ dD) - 2.0 * dn * ddn)

@@ -121,8 +121,9 @@ def verify_grasp(model: Kinestatic, grasp: Grasp) -> Verification:
         if model.torsion:
             Rt = R @ kt.R_HL[c]
             Rg = R @ kg.R_HL[c]
-            ftau = k_tor * float(mW[c] @ so3_log(Rg @ Rt.T))
-            torsion_moment[c] = ftau * mW[c]
+            axis = np.array([0.0, 0.0, 1.0]) if model.planar else mW[c]
+            ftau = k_tor * float(axis @ so3_log(Rg @ Rt.T))
+            torsion_moment[c] = ftau * axis
         local[c] = (fn, float(np.linalg.norm(ft)), ftau)
 
     Fmax = float(np.max(np.linalg.norm(forces, axis=1)))

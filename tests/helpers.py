@@ -1,0 +1,45 @@
+"""Problem specs built in code for the tests (the shipped configs are tested separately)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from kinegrasp_cli.specs import ContactSpec, FingerSpec, HandSpec, ObjectSpec, ProblemSpec, SolverSpec
+
+REPO = Path(__file__).resolve().parents[1]
+HANDS = REPO / "hands"
+SHARED_HANDS = REPO.parent / "shared" / "hands"
+
+
+def example1(tau_lower: float = 0.005, model: str = "PCWF", objective: str = "joint_energy",
+             restarts: int = 8, **solver) -> ProblemSpec:
+    stiffness = {"PC": (100.0,), "PCWF": (100.0, 100.0), "SF": (100.0, 100.0, 1e-4)}[model]
+    return ProblemSpec(
+        name="example1-test", planar=True,
+        hand=HandSpec(urdf=str(HANDS / "planar_2f.urdf"), palm_link="palm",
+                      fingers=(FingerSpec("right", "right_distal", (0.0, 0.01, 0.0), (0.0, 1.0, 0.0)),
+                               FingerSpec("left", "left_distal", (0.0, 0.01, 0.0), (0.0, 1.0, 0.0))),
+                      stiffness=0.01, torque_lower=tau_lower, torque_upper=0.1),
+        object=ObjectSpec("ellipse", (0.008, 0.007)),
+        contacts=ContactSpec(model, 0.5, stiffness, torsional_friction=0.01 if model == "SF" else 0.0),
+        objective=objective,
+        solver=SolverSpec(restarts=restarts, max_iter=300, **solver),
+    )
+
+
+def example2(tau_lower: float = 0.01, model: str = "PCWF", objective: str = "joint_energy",
+             restarts: int = 8, alignment: bool = True, **solver) -> ProblemSpec:
+    stiffness = {"PC": (5000.0,), "PCWF": (5000.0, 5000.0, 5000.0), "SF": (5000.0, 5000.0, 5000.0, 0.05)}[model]
+    fingers = tuple(FingerSpec(f, f"{f}_distal", (0.0295, 0.0, 0.0), (1.0, 0.0, 0.0))
+                    for f in ("thumb", "index", "middle"))
+    return ProblemSpec(
+        name="example2-test", planar=False,
+        hand=HandSpec(urdf=str(HANDS / "sah_3f.urdf"), palm_link="palm", fingers=fingers,
+                      stiffness=(0.4, 0.3, 0.2, 0.1, 0.3, 0.2, 0.1, 0.3, 0.2, 0.1),
+                      torque_lower=tau_lower, torque_upper=1.0),
+        object=ObjectSpec("ellipsoid", (0.060, 0.040, 0.020)),
+        contacts=ContactSpec(model, 0.25, stiffness, torsional_friction=0.01 if model == "SF" else 0.0,
+                             normal_alignment=alignment),
+        objective=objective,
+        solver=SolverSpec(restarts=restarts, max_iter=500, **solver),
+    )

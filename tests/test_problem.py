@@ -1,0 +1,69 @@
+"""The NLP's analytic Jacobians against central finite differences, block by block."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from kinegrasp_cli.model import build_kinestatic
+from kinegrasp_cli.problem import GraspNLP, Stage
+from kinegrasp_cli.solve import initial_placement, seed_forces
+
+from helpers import example1, example2
+
+
+def _random_point(spec, seed):
+    model = build_kinestatic(spec)
+    rng = np.random.default_rng(seed)
+    place = initial_placement(model, rng)
+    touch = GraspNLP(model, place.R0, place.align_axes, Stage(touch=True))
+    y = seed_forces(model, touch, place.y0)
+    lay = touch.layout
+    y = y + rng.normal(scale=0.05, size=y.shape) * np.where(np.arange(lay.size) < lay.pose.stop, model.L, 1.0)
+    return model, place, y
+
+
+def _fd_check(nlp, z, h=1e-6):
+    ev = nlp.evaluate(z)
+    nz = z.size
+    Jeq = np.zeros_like(ev.Jeq)
+    Jin = np.zeros_like(ev.Jin)
+    df = np.zeros(nz)
+    for k in range(nz):
+        e = np.zeros(nz)
+        e[k] = h
+        a, b = nlp.evaluate(z + e), nlp.evaluate(z - e)
+        Jeq[:, k] = (a.ceq - b.ceq) / (2 * h)
+        Jin[:, k] = (a.cin - b.cin) / (2 * h)
+        df[k] = (a.f - b.f) / (2 * h)
+    ev = nlp.evaluate(z)
+    for g in nlp.groups:
+        A = ev.Jeq[g.rows] if g.kind == "eq" else ev.Jin[g.rows]
+        B = Jeq[g.rows] if g.kind == "eq" else Jin[g.rows]
+        scale = max(1.0, float(np.max(np.abs(B), initial=0.0)))
+        err = float(np.max(np.abs(A - B), initial=0.0)) / scale
+        assert err < 1e-5, f"group {g.name}: analytic vs FD mismatch {err:.2e}"
+    scale = max(1.0, float(np.max(np.abs(df))))
+    assert float(np.max(np.abs(ev.df - df))) / scale < 1e-5, "objective gradient"
+
+
+CASES = [
+    ("ex1-PCWF", lambda: example1()),
+    ("ex1-PC", lambda: example1(model="PC")),
+    ("ex1-SF", lambda: example1(model="SF")),
+    ("ex1-stiffness", lambda: example1(objective="stiffness_match")),
+    ("ex2-PCWF", lambda: example2()),
+    ("ex2-PC", lambda: example2(model="PC")),
+    ("ex2-SF", lambda: example2(model="SF")),
+    ("ex2-noalign", lambda: example2(alignment=False)),
+    ("ex2-stiffness", lambda: example2(objective="stiffness_match")),
+]
+
+
+@pytest.mark.parametrize("name,make", CASES, ids=[c[0] for c in CASES])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_jacobians_match_finite_differences(name, make, seed):
+    model, place, y = _random_point(make(), seed)
+    for stage in (Stage(touch=True), Stage()):
+        nlp = GraspNLP(model, place.R0, place.align_axes, stage)
+        _fd_check(nlp, nlp.z_from_y(y))
