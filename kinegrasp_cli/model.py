@@ -54,6 +54,7 @@ class Kinestatic:
     gamma_bounds: tuple[np.ndarray, ...]
     L: float
     tau0: float
+    table: "SurfaceTable"
 
     @property
     def planar(self) -> bool:
@@ -80,6 +81,12 @@ def build_kinestatic(spec: ProblemSpec, hand: HandModel | None = None) -> Kinest
     """Resolve a problem spec into numbers (loads the URDF unless ``hand`` is given)."""
     hand = hand if hand is not None else HandModel(spec.hand, planar=spec.planar)
     surface = make_surface(spec.object)
+    if surface.pole_axes:
+        # Put the parametrisation's poles on the longest axis: its tips are the least likely
+        # contact locations, while the flat faces (poles of the natural chart) are the likeliest.
+        longest = int(np.argmax(spec.object.semi_axes))
+        if longest in surface.pole_axes and longest != surface.pole_axis:
+            surface = make_surface(spec.object, pole_axis=longest)
     arrays = resolve_problem_arrays(spec, hand.joint_names)
     m = hand.m
     loaded = np.zeros(m, dtype=bool)
@@ -133,4 +140,30 @@ def build_kinestatic(spec: ProblemSpec, hand: HandModel | None = None) -> Kinest
         gamma_bounds=tuple(gamma_bounds),
         L=float(spec.object.size),
         tau0=tau0,
+        table=SurfaceTable.build(surface),
     )
+
+
+@dataclass(frozen=True)
+class SurfaceTable:
+    """A fixed, deterministic sample of the surface used to seed γ.
+
+    gammas: shape (K, a); points, normals: shape (K, 3) (inward unit normals).
+    """
+
+    gammas: np.ndarray
+    points: np.ndarray
+    normals: np.ndarray
+
+    @staticmethod
+    def build(surface: Surface, count: int = 2000) -> "SurfaceTable":
+        g = surface.sample_gammas(np.random.default_rng(12345), count if surface.dim > 1 else 360)
+        return SurfaceTable(g, surface.points(g), surface.normals(g))
+
+    def nearest(self, p: np.ndarray, u: np.ndarray | None, L: float, weight: float = 4.0) -> int:
+        """Index of the sample closest to point p (shape (3,)), and, when ``u`` is given, whose
+        inward normal best matches the unit vector u (normal alignment)."""
+        cost = np.sum((self.points - p) ** 2, axis=1) / (L * L)
+        if u is not None:
+            cost = cost + weight * (1.0 - self.normals @ u)
+        return int(np.argmin(cost))

@@ -56,7 +56,7 @@ CONE_EPS = 1e-3
 class Layout:
     """Named slices of the decision vector (never raw offsets)."""
 
-    def __init__(self, planar: bool, m: int, gamma_dims: tuple[int, ...]):
+    def __init__(self, planar: bool, m: int, gamma_dims: tuple[int, ...], torsion: bool = False):
         self.planar = planar
         self.m = m
         n_pose = 3 if planar else 6
@@ -73,6 +73,12 @@ class Layout:
             gam.append(slice(o, o + a))
             o += a
         self.gamma = tuple(gam)
+        self.n_core = o  # variables of the compliant problem (everything but the force block)
+        # Contact forces (world) of the rigid stage only: (F_x, F_y[, F_z][, f_τ]) per contact.
+        self.force_dim = (2 if planar else 3) + (1 if torsion else 0)
+        self.force = tuple(slice(o + c * self.force_dim, o + (c + 1) * self.force_dim)
+                           for c in range(len(gamma_dims)))
+        o += self.force_dim * len(gamma_dims)
         self.size = o
 
     @property
@@ -102,12 +108,30 @@ class Stage:
     """Which constraint groups and objective a solve uses.
 
     touch: only feasibility of the touching configuration (groups reach, align, align_cos,
-        nonpenetration); the objective is a proximal term pulling toward ``anchor``.
+        nonpenetration); zero objective.
+    rigid: the touching configuration plus contact forces as free variables (the force block of
+        the layout) in rigid-body statics: equilibrium [9] and friction [10] on those forces, and
+        torque bounds [15, 16] on τ = Σ J_c(q^t)ᵀ W_c.  The objective is the joint energy those
+        torques would store, ½ τᵀ K_q⁻¹ τ.  Its solution seeds the compliant problem.
     tau_lower_scale: multiplies τ^l (homotopy on the lower torque bound).
     """
 
     touch: bool = False
+    rigid: bool = False
     tau_lower_scale: float = 1.0
+
+
+class _Wrenches:
+    """Accumulates Σ_c of contact wrenches on the object and the joint torques they need.
+
+    F, M: total force and moment about the object origin (world) with Jacobians dF, dM (3, nz);
+    tau: Σ_c J_c(q)ᵀ W_c (palm frame, joint space) with Jacobian dtau (m, nz).
+    """
+
+    def __init__(self, m: int, nz: int):
+        self.F, self.M = np.zeros(3), np.zeros(3)
+        self.dF, self.dM = np.zeros((3, nz)), np.zeros((3, nz))
+        self.tau, self.dtau = np.zeros(m), np.zeros((m, nz))
 
 
 class GraspNLP:
@@ -129,9 +153,13 @@ class GraspNLP:
         m, n = model.m, model.n
         self.planar = model.planar
         dims = tuple(0 if g is not None else model.surface.dim for g in model.gamma_fixed)
-        self.layout = Layout(self.planar, m, dims)
+        self.layout = Layout(self.planar, m, dims, model.torsion)
         self.scale = np.ones(self.layout.size)
         self.scale[self.layout.trans] = model.L
+        for c, sl in enumerate(self.layout.force):
+            self.scale[sl] = model.F0
+            if model.torsion:
+                self.scale[sl.stop - 1] = model.F0 * model.L
         self.dpos = 2 if self.planar else 3
         self.loaded_idx = np.flatnonzero(model.loaded)
         self.upper_idx = self.loaded_idx[np.isfinite(model.tau_upper[self.loaded_idx])]
@@ -157,7 +185,10 @@ class GraspNLP:
         ineq.append(("nonpenetration", len(self.chain_finger)))
         if not touch:
             eq.append(("equilibrium", 3 if self.planar else 6))
-            eq.append(("controllability", m))
+            if not self.stage.rigid:
+                eq.append(("controllability", m))
+            elif not len(self.lower_idx):
+                ineq.append(("squeeze", 1))
             n_cone = n * (2 if self.model.torsion else 1)
             ineq.append(("friction", n_cone))
             ineq.append(("torque_upper", 2 * len(self.upper_idx)))
@@ -328,6 +359,8 @@ class GraspNLP:
 
         if touch:
             return Evaluation(0.0, np.zeros(nz), ceq, Jeq, cin, Jin)
+        if self.stage.rigid:
+            return self._rigid(y, R, Jr, kt, sps, ceq, Jeq, cin, Jin)
 
         # ---- contact springs [5-8], equilibrium [9], friction [10], controllability [13]
         qg, qr = y[lay.qg], y[lay.qr]
@@ -337,19 +370,12 @@ class GraspNLP:
         k_n, k_t, k_tor = model.k_contact
         F0 = model.F0
         pc = model.contact_model != "PC"
-        eq_rows = self._rows["equilibrium"]
         ctrl_rows = self._rows["controllability"]
         fr0 = self._rows["friction"].start
-        # Accumulators: total force / moment (world) and Σ J^T W (palm frame, joint space).
-        Fsum = np.zeros(3)
-        Msum = np.zeros(3)
-        dFsum = np.zeros((3, nz))
-        dMsum = np.zeros((3, nz))
-        tau_c = np.zeros(m)
-        dtau_c = np.zeros((m, nz))
-        forces = np.zeros((n, 3))
+        acc = _Wrenches(m, nz)
         for c in range(n):
-            mvec, dm, s, ds = sps[c].m, sps[c].dm, sps[c].s, sps[c].ds
+            sp = sps[c]
+            mvec, dm = sp.m, sp.dm
             gs = lay.gamma[c]
             has_g = gs.stop > gs.start
             dH = kg.p_HC[c] - kt.p_HC[c]
@@ -362,88 +388,35 @@ class GraspNLP:
             ddn = mvec @ dD
             if has_g:
                 ddn[gs] += D @ dm
-            if pc:
-                # F = k_t Δ + (k_n − k_t)(m·Δ) m
-                F = k_t * D + (k_n - k_t) * dn * mvec
-                dF = k_t * dD + (k_n - k_t) * np.outer(mvec, ddn)
-                if has_g:
-                    dF[:, gs] += (k_n - k_t) * dn * dm
-            else:
-                F = k_n * dn * mvec
-                dF = k_n * np.outer(mvec, ddn)
-                if has_g:
-                    dF[:, gs] += k_n * dn * dm
-            forces[c] = F
-            Fsum += F
-            dFsum += dF
-            # moment about the object origin of F applied at s(γ_c)
-            Msum += np.cross(s, F)
-            dMsum += skew(s) @ dF
+            # spring law [5-8]: F = k_t Δ + (k_n − k_t)(m·Δ) m  (PC: k_n (m·Δ) m)
+            kt_ = k_t if pc else 0.0
+            F = kt_ * D + (k_n - kt_) * dn * mvec
+            dF = kt_ * dD + (k_n - kt_) * np.outer(mvec, ddn)
             if has_g:
-                dMsum[:, gs] -= skew(F) @ ds
-            # palm-frame force and the joint torques it needs: τ = J_HC(q^g)^T F_H
-            FH = R.T @ F
-            dFH = R.T @ dF
-            dFH[:, lay.rot] += self._rotT_derivative(R, Jr, F)
-            Jc = kg.J_HC[c]
-            tau_c += Jc.T @ FH
-            dtau_c += Jc.T @ dFH
-            dtau_c[:, lay.qg] += np.einsum("x,xab->ab", FH, Hg[c])
-            # soft finger: torsion about the normal (planar: about z, the only rotation axis),
-            # φ = a_H · log(R^g_HL R^t_HLᵀ) [rad]
+                dF[:, gs] += (k_n - kt_) * dn * dm
+            ftau, dftau = 0.0, None
             if model.torsion:
+                # φ = a_H · log(R^g_HL R^t_HLᵀ) [rad], a = m_c (planar: z)
                 Q = kg.R_HL[c] @ kt.R_HL[c].T
                 psi = so3_log(Q)
                 Jli = so3_left_jacobian_inverse(psi)
                 axis = _Z if self.planar else mvec
                 aH = R.T @ axis
-                daH = np.zeros((3, nz))
-                if not self.planar:
-                    daH[:, lay.rot] = self._rotT_derivative(R, Jr, mvec)
-                    if has_g:
-                        daH[:, gs] = R.T @ dm
                 dpsi = np.zeros((3, nz))
                 dpsi[:, lay.qg] = Jli @ kg.Jw_HL[c]
                 dpsi[:, lay.qt] = -Jli @ Q @ kt.Jw_HL[c]
+                dftau = k_tor * (aH @ dpsi)
+                if not self.planar:
+                    daH = np.zeros((3, nz))
+                    daH[:, lay.rot] = self._rotT_derivative(R, Jr, mvec)
+                    if has_g:
+                        daH[:, gs] = R.T @ dm
+                    dftau += k_tor * (psi @ daH)
                 ftau = k_tor * float(aH @ psi)
-                dftau = k_tor * (psi @ daH + aH @ dpsi)
-                # moment f_τ a on the object; its joint torques Jw(q^g)ᵀ f_τ a_H
-                Msum += ftau * axis
-                dMsum += np.outer(axis, dftau)
-                if has_g and not self.planar:
-                    dMsum[:, gs] += ftau * dm
-                Jw = kg.Jw_HL[c]
-                tau_c += ftau * (Jw.T @ aH)
-                dtau_c += np.outer(Jw.T @ aH, dftau) + ftau * (Jw.T @ daH)
-                dtau_c[:, lay.qg] += ftau * np.einsum("x,xab->ab", aH, Hw[c])
-            # friction cone [10]
-            fn = k_n * dn
-            dfn = k_n * ddn
-            row = fr0 + c * (2 if model.torsion else 1)
-            if model.torsion:
-                ft2 = k_t**2 * max(float(D @ D) - dn * dn, 0.0)
-                dft2 = k_t**2 * (2.0 * (D @ dD) - 2.0 * dn * ddn)
-                sq = math.sqrt(ft2 + (CONE_EPS * F0) ** 2)
-                for i, sgn in enumerate((1.0, -1.0)):
-                    cin[row + i] = (fn - sq / model.mu - sgn * ftau / model.nu) / F0
-                    Jin[row + i] = (dfn - 0.5 * dft2 / (sq * model.mu) - sgn * dftau / model.nu) / F0
-            elif pc:
-                # |f_t|² = k_t² (|Δ|² − (m·Δ)²)
-                ft2 = k_t**2 * max(float(D @ D) - dn * dn, 0.0)
-                dft2 = k_t**2 * (2.0 * (D @ dD) - 2.0 * dn * ddn)
-                eps2 = (CONE_EPS * F0) ** 2
-                sq = math.sqrt(ft2 + eps2)
-                cin[row] = (model.mu * fn - sq) / F0
-                Jin[row] = (model.mu * dfn - 0.5 * dft2 / sq) / F0
-            else:
-                cin[row] = fn / F0
-                Jin[row] = dfn / F0
-        if self.planar:
-            ceq[eq_rows] = np.array([Fsum[0] / F0, Fsum[1] / F0, Msum[2] / (F0 * L)])
-            Jeq[eq_rows] = np.vstack([dFsum[0] / F0, dFsum[1] / F0, dMsum[2] / (F0 * L)])
-        else:
-            ceq[eq_rows] = np.concatenate([Fsum / F0, Msum / (F0 * L)])
-            Jeq[eq_rows] = np.vstack([dFsum / F0, dMsum / (F0 * L)])
+            self._add_wrench(acc, c, sp, F, dF, ftau, dftau, R, Jr, kg, Hg, Hw, lay.qg)
+            self._cone_rows(c, fr0, F, dF, k_n * dn, k_n * ddn, ftau, dftau, cin, Jin, pc)
+        self._equilibrium_rows(acc.F, acc.M, acc.dF, acc.dM, ceq, Jeq)
+        tau_c, dtau_c = acc.tau, acc.dtau
 
         K = model.stiffness
         dq = qr - qg
@@ -455,20 +428,10 @@ class GraspNLP:
         Jeq[ctrl_rows] = Jc_rows / model.tau0
 
         # ---- torque limits [15, 16] on loaded joints
-        tau0 = model.tau0
-        ru = self._rows["torque_upper"].start
-        for i, j in enumerate(self.upper_idx):
-            for sgn, row in ((1.0, ru + 2 * i), (-1.0, ru + 2 * i + 1)):
-                cin[row] = (model.tau_upper[j] - sgn * tau[j]) / tau0
-                Jin[row, lay.qr.start + j] = -sgn * K[j] / tau0
-                Jin[row, lay.qg.start + j] = sgn * K[j] / tau0
-        rl = self._rows["torque_lower"].start
-        for i, j in enumerate(self.lower_idx):
-            row = rl + i
-            cin[row] = (tau[j] ** 2 - self.tau_lower[j] ** 2) / tau0**2
-            g = 2.0 * tau[j] * K[j] / tau0**2
-            Jin[row, lay.qr.start + j] = g
-            Jin[row, lay.qg.start + j] = -g
+        dtau = np.zeros((m, nz))
+        dtau[:, lay.qr] = np.diag(K)
+        dtau[:, lay.qg] = -np.diag(K)
+        self._torque_rows(tau, dtau, cin, Jin)
 
         # ---- objective
         df = np.zeros(nz)
@@ -480,6 +443,146 @@ class GraspNLP:
         else:
             f, df = self._stiffness_match(R, Jr, kg, Hg, sps, y)
         return Evaluation(f, df, ceq, Jeq, cin, Jin)
+
+    # ---------------------------------------------------------------------------------------
+    def _rigid(self, y, R, Jr, kt, sps, ceq, Jeq, cin, Jin) -> Evaluation:
+        """Rigid-body statics at the touching configuration with free contact forces."""
+        model, lay = self.model, self.layout
+        n, m, dpos, nz = model.n, model.m, self.dpos, lay.size
+        F0 = model.F0
+        Ht = self.hand.contact_hessians(kt)
+        Hw = self.hand.contact_angular_hessians(kt) if model.torsion else None
+        pc = model.contact_model != "PC"
+        acc = _Wrenches(m, nz)
+        fr0 = self._rows["friction"].start
+        fn_total, dfn_total = 0.0, np.zeros(nz)
+        for c in range(n):
+            fs = lay.force[c]
+            sp = sps[c]
+            gs = lay.gamma[c]
+            F = np.zeros(3)
+            dF = np.zeros((3, nz))
+            if pc:
+                F[:dpos] = y[fs.start:fs.start + dpos]
+                dF[:dpos, fs.start:fs.start + dpos] = np.eye(dpos)
+            else:
+                # frictionless: the force is f_n m_c (first force variable)
+                F = y[fs.start] * sp.m
+                dF[:, fs.start] = sp.m
+                if gs.stop > gs.start:
+                    dF[:, gs] = y[fs.start] * sp.dm
+            fn = float(sp.m @ F)
+            dfn = sp.m @ dF
+            if gs.stop > gs.start:
+                dfn[gs] += F @ sp.dm
+            fn_total += fn
+            dfn_total += dfn
+            ftau, dftau = 0.0, None
+            if model.torsion:
+                ftau = float(y[fs.stop - 1])
+                dftau = np.zeros(nz)
+                dftau[fs.stop - 1] = 1.0
+            self._add_wrench(acc, c, sp, F, dF, ftau, dftau, R, Jr, kt, Ht, Hw, lay.qt)
+            self._cone_rows(c, fr0, F, dF, fn, dfn, ftau, dftau, cin, Jin, pc)
+        self._equilibrium_rows(acc.F, acc.M, acc.dF, acc.dM, ceq, Jeq)
+        tau, dtau = acc.tau, acc.dtau
+        if "squeeze" in self._rows:
+            row = self._rows["squeeze"].start
+            cin[row] = fn_total / F0 - 0.1 * n
+            Jin[row] = dfn_total / F0
+        self._torque_rows(tau, dtau, cin, Jin)
+        K = model.stiffness
+        E = 0.5 * float(tau @ (tau / K))
+        f = E / self._energy_unit
+        df = (tau / K) @ dtau / self._energy_unit
+        return Evaluation(f, df, ceq, Jeq, cin, Jin)
+
+    def _add_wrench(self, acc: _Wrenches, c: int, sp, F, dF, ftau, dftau, R, Jr, kin, H, Hw,
+                    qs: slice) -> None:
+        """Add contact c's force F (world, Jacobian dF) and torsional moment f_τ about its axis
+        to the equilibrium sums, and the torques J(q)ᵀ W it needs at configuration block ``qs``.
+
+        H, Hw: contact (angular) Jacobian derivatives at that configuration, shape (n, 3, m, m).
+        """
+        lay = self.layout
+        gs = lay.gamma[c]
+        has_g = gs.stop > gs.start
+        acc.F += F
+        acc.dF += dF
+        acc.M += np.cross(sp.s, F)
+        acc.dM += skew(sp.s) @ dF
+        if has_g:
+            acc.dM[:, gs] -= skew(F) @ sp.ds
+        FH = R.T @ F
+        dFH = R.T @ dF
+        dFH[:, lay.rot] += self._rotT_derivative(R, Jr, F)
+        J = kin.J_HC[c]
+        acc.tau += J.T @ FH
+        acc.dtau += J.T @ dFH
+        acc.dtau[:, qs] += np.einsum("x,xab->ab", FH, H[c])
+        if not self.model.torsion:
+            return
+        # torsional moment f_τ a (a = m_c; planar: z) and its torques Jw(q)ᵀ f_τ a_H
+        axis = _Z if self.planar else sp.m
+        aH = R.T @ axis
+        daH = np.zeros((3, dF.shape[1]))
+        if not self.planar:
+            daH[:, lay.rot] = self._rotT_derivative(R, Jr, sp.m)
+            if has_g:
+                daH[:, gs] = R.T @ sp.dm
+        acc.M += ftau * axis
+        acc.dM += np.outer(axis, dftau)
+        if has_g and not self.planar:
+            acc.dM[:, gs] += ftau * sp.dm
+        Jw = kin.Jw_HL[c]
+        acc.tau += ftau * (Jw.T @ aH)
+        acc.dtau += np.outer(Jw.T @ aH, dftau) + ftau * (Jw.T @ daH)
+        acc.dtau[:, qs] += ftau * np.einsum("x,xab->ab", aH, Hw[c])
+
+    def _cone_rows(self, c, fr0, F, dF, fn, dfn, ftau, dftau, cin, Jin, pc) -> None:
+        """Friction cone [10] rows of contact c for a world force F with normal part fn."""
+        model = self.model
+        F0 = model.F0
+        row = fr0 + c * (2 if model.torsion else 1)
+        if not pc:
+            cin[row] = fn / F0
+            Jin[row] = dfn / F0
+            return
+        ft2 = max(float(F @ F) - fn * fn, 0.0)
+        dft2 = 2.0 * (F @ dF) - 2.0 * fn * dfn
+        sq = math.sqrt(ft2 + (CONE_EPS * F0) ** 2)
+        if model.torsion:
+            for i, sgn in enumerate((1.0, -1.0)):
+                cin[row + i] = (fn - sq / model.mu - sgn * ftau / model.nu) / F0
+                Jin[row + i] = (dfn - 0.5 * dft2 / (sq * model.mu) - sgn * dftau / model.nu) / F0
+        else:
+            cin[row] = (model.mu * fn - sq) / F0
+            Jin[row] = (model.mu * dfn - 0.5 * dft2 / sq) / F0
+
+    def _equilibrium_rows(self, Fsum, Msum, dFsum, dMsum, ceq, Jeq) -> None:
+        F0, L = self.model.F0, self.model.L
+        rows = self._rows["equilibrium"]
+        if self.planar:
+            ceq[rows] = np.array([Fsum[0] / F0, Fsum[1] / F0, Msum[2] / (F0 * L)])
+            Jeq[rows] = np.vstack([dFsum[0] / F0, dFsum[1] / F0, dMsum[2] / (F0 * L)])
+        else:
+            ceq[rows] = np.concatenate([Fsum / F0, Msum / (F0 * L)])
+            Jeq[rows] = np.vstack([dFsum / F0, dMsum / (F0 * L)])
+
+    def _torque_rows(self, tau, dtau, cin, Jin) -> None:
+        """Torque bounds [15, 16] on loaded joints, for torques tau with Jacobian dtau."""
+        model = self.model
+        tau0 = model.tau0
+        ru = self._rows["torque_upper"].start
+        for i, j in enumerate(self.upper_idx):
+            cin[ru + 2 * i] = (model.tau_upper[j] - tau[j]) / tau0
+            Jin[ru + 2 * i] = -dtau[j] / tau0
+            cin[ru + 2 * i + 1] = (model.tau_upper[j] + tau[j]) / tau0
+            Jin[ru + 2 * i + 1] = dtau[j] / tau0
+        rl = self._rows["torque_lower"].start
+        for i, j in enumerate(self.lower_idx):
+            cin[rl + i] = (tau[j] ** 2 - self.tau_lower[j] ** 2) / tau0**2
+            Jin[rl + i] = 2.0 * tau[j] * dtau[j] / tau0**2
 
     # ---------------------------------------------------------------------------------------
     def _stiffness_match(self, R, Jr, kg, Hg, sps, y):

@@ -219,56 +219,60 @@ def initial_placement(model: Kinestatic, rng: np.random.Generator) -> Placement:
     y[lay.qg] = qt
     y[lay.qr] = qt
     Rw = rotation_z(theta) if planar else R0
-    xt = hand.contact_points(qt) @ Rw.T + t
+    kin = hand.kinematics(qt)
+    xt = kin.p_HC @ Rw.T + t
+    uW = kin.u_HC @ Rw.T
+    targets = np.zeros((model.n, 3))
+    gam = []
+    for c in range(model.n):
+        if model.gamma_fixed[c] is not None:
+            g = model.gamma_fixed[c]
+        else:
+            k = model.table.nearest(xt[c], uW[c] if model.alignment else None, model.L)
+            g = np.clip(model.table.gammas[k], model.gamma_bounds[c][:, 0], model.gamma_bounds[c][:, 1])
+        gam.append(np.asarray(g, dtype=float))
+        targets[c] = surface.points(gam[c])
+    # Shift the palm so that the fingertips' centroid sits on the targets' centroid.
+    t = t + (targets - xt).mean(axis=0)
+    y[lay.trans] = t[: 2 if planar else 3]
     axes = np.zeros((model.n, 3))
     for c in range(model.n):
         sl = lay.gamma[c]
-        g = surface.gamma_from_point(xt[c])
         if sl.stop > sl.start:
-            b = model.gamma_bounds[c]
-            y[sl] = np.clip(g, b[:, 0], b[:, 1])
-            g = y[sl]
-        else:
-            g = model.gamma_fixed[c]
-        axes[c] = least_aligned_axis(surface.normals(np.asarray(g, dtype=float)))
+            y[sl] = gam[c]
+        axes[c] = least_aligned_axis(surface.normals(gam[c]))
     return Placement(R0, y, axes)
 
 
-def seed_forces(model: Kinestatic, nlp: GraspNLP, y: np.ndarray) -> np.ndarray:
-    """Stage 3: from a touching configuration, a consistent (q^g, q^r) that squeezes the object.
+def initial_forces(model: Kinestatic, nlp: GraspNLP, y: np.ndarray) -> np.ndarray:
+    """Squeezing contact forces for a touching configuration, shape (n, 3), world [N].
 
-    Returns the physical vector with q^g and q^r filled in.
+    The least-squares forces that balance the object best with unit total normal force and
+    small tangential parts, clipped into the friction cones, then scaled so that the joint
+    torques at q^t fall inside [τ^l, τ^u].
     """
     hand, lay, n, m = model.hand, nlp.layout, model.n, model.m
     R = nlp.palm_rotation(y)
-    qt = y[lay.qt]
-    kt = hand.kinematics(qt)
+    kt = hand.kinematics(y[lay.qt])
     gam = nlp.gammas(y)
     s = np.array([model.surface.points(np.asarray(g, dtype=float)) for g in gam])
     mW = np.array([model.surface.normals(np.asarray(g, dtype=float)) for g in gam])
-    k_n, k_t, _ = model.k_contact
     pc = model.contact_model != "PC"
     L = model.L
 
-    # Forces F (3n): min |ΣF|² + |Σ s×F|²/L² + ρ Σ|F_t|²  s.t.  Σ m_c·F_c = n  (least squares).
-    rows, rhs = [], []
-    A_f = np.hstack([np.eye(3)] * n)
-    A_m = np.hstack([skew(s[c]) for c in range(n)]) / L
-    rows += [A_f * 10.0, A_m * 10.0]
-    rhs += [np.zeros(3), np.zeros(3)]
+    # min |ΣF|² + |Σ s×F|²/L² + ρ Σ|F_t|²  s.t.  Σ m_c·F_c = n
+    rows = [np.hstack([np.eye(3)] * n) * 10.0, np.hstack([skew(s[c]) for c in range(n)]) * (10.0 / L)]
     rho = 1.0 if pc else 1e6
     for c in range(n):
         P = np.zeros((3, 3 * n))
         P[:, 3 * c:3 * c + 3] = np.eye(3) - np.outer(mW[c], mW[c])
         rows.append(P * math.sqrt(rho))
-        rhs.append(np.zeros(3))
     A = np.vstack(rows)
-    b = np.concatenate(rhs)
-    C = np.concatenate([mW[c] for c in range(n)])[None, :]
+    C = np.concatenate(list(mW))[None, :]
     KKT = np.block([[A.T @ A, C.T], [C, np.zeros((1, 1))]])
-    sol = np.linalg.lstsq(KKT, np.concatenate([A.T @ b, [float(n)]]), rcond=None)[0]
-    F = sol[: 3 * n].reshape(n, 3)
-    # Keep each force inside its cone (shrink the tangential part).
+    rhs = np.zeros(3 * n + 1)
+    rhs[-1] = float(n)
+    F = np.linalg.lstsq(KKT, rhs, rcond=None)[0][: 3 * n].reshape(n, 3)
     for c in range(n):
         fn = max(float(F[c] @ mW[c]), 0.2)
         ft = F[c] - (F[c] @ mW[c]) * mW[c]
@@ -278,7 +282,6 @@ def seed_forces(model: Kinestatic, nlp: GraspNLP, y: np.ndarray) -> np.ndarray:
             ft *= lim / max(nt, 1e-300)
         F[c] = fn * mW[c] + ft
 
-    # Scale so that the loaded joints' torques fall inside [τ^l, τ^u].
     tau_unit = np.zeros(m)
     for c in range(n):
         tau_unit += kt.J_HC[c].T @ (R.T @ F[c])
@@ -293,9 +296,52 @@ def seed_forces(model: Kinestatic, nlp: GraspNLP, y: np.ndarray) -> np.ndarray:
         scale = 0.3 * hi_scale
     else:
         scale = model.tau0 / float(np.max(at))
-    F *= scale
+    return F * scale
 
-    # Spring inversion: fingertip displacement of each contact, then finger IK for q^g.
+
+def set_forces(nlp: GraspNLP, y: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Write world contact forces (n, 3) into the rigid stage's force block of ``y``."""
+    y = y.copy()
+    lay, d = nlp.layout, nlp.dpos
+    mW = None
+    for c, sl in enumerate(lay.force):
+        if nlp.model.contact_model == "PC":
+            if mW is None:
+                mW = [nlp.surface.normals(np.asarray(g, dtype=float)) for g in nlp.gammas(y)]
+            y[sl.start] = float(F[c] @ mW[c])
+        else:
+            y[sl.start:sl.start + d] = F[c, :d]
+    return y
+
+
+def forces_of(nlp: GraspNLP, y: np.ndarray) -> np.ndarray:
+    """World contact forces (n, 3) held in the rigid stage's force block of ``y``."""
+    lay, d = nlp.layout, nlp.dpos
+    F = np.zeros((nlp.model.n, 3))
+    for c, sl in enumerate(lay.force):
+        if nlp.model.contact_model == "PC":
+            g = nlp.gammas(y)[c]
+            F[c] = y[sl.start] * nlp.surface.normals(np.asarray(g, dtype=float))
+        else:
+            F[c, :d] = y[sl.start:sl.start + d]
+    return F
+
+
+def compliant_seed(model: Kinestatic, nlp: GraspNLP, y: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """(q^g, q^r) consistent with contact forces F (n, 3) at a touching configuration.
+
+    Inverts the contact springs for the fingertip displacements, solves the finger IK for q^g
+    (damped Gauss-Newton within the joint limits) and sets q^r = q^g + K_q⁻¹ Σ J^T W with the
+    forces the achieved displacements produce.
+    """
+    hand, lay, n, m = model.hand, nlp.layout, model.n, model.m
+    R = nlp.palm_rotation(y)
+    qt = y[lay.qt]
+    kt = hand.kinematics(qt)
+    mW = np.array([model.surface.normals(np.asarray(g, dtype=float)) for g in nlp.gammas(y)])
+    k_n, k_t, _ = model.k_contact
+    pc = model.contact_model != "PC"
+    L = model.L
     D = np.zeros((n, 3))
     for c in range(n):
         fn = float(F[c] @ mW[c])
@@ -310,11 +356,9 @@ def seed_forces(model: Kinestatic, nlp: GraspNLP, y: np.ndarray) -> np.ndarray:
         if float(np.max(np.abs(err))) < 1e-9 * L:
             break
         J = k.J_HC.reshape(3 * n, m)
-        lam = 1e-6 * L * L
-        dq = np.linalg.solve(J.T @ J + lam * np.eye(m), J.T @ err)
+        dq = np.linalg.solve(J.T @ J + 1e-6 * L * L * np.eye(m), J.T @ err)
         qg = np.clip(qg + dq, lo, hi)
     kg = hand.kinematics(qg)
-    # Forces actually produced by the achieved displacement, and the torques they need.
     tau = np.zeros(m)
     for c in range(n):
         Dw = R @ (kg.p_HC[c] - kt.p_HC[c])
@@ -325,6 +369,11 @@ def seed_forces(model: Kinestatic, nlp: GraspNLP, y: np.ndarray) -> np.ndarray:
     y[lay.qg] = qg
     y[lay.qr] = qg + tau / model.stiffness
     return y
+
+
+def seed_forces(model: Kinestatic, nlp: GraspNLP, y: np.ndarray) -> np.ndarray:
+    """A compliant (q^g, q^r) seed directly from a touching configuration (no rigid stage)."""
+    return compliant_seed(model, nlp, y, initial_forces(model, nlp, y))
 
 
 # ----------------------------------------------------------------------------------- restart
@@ -358,9 +407,16 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
     iterations += max(run.iterations, 0)
     y = touch.y_from_z(run.z)
     if run.status != Status.TIMEOUT:
-        y = seed_forces(model, touch, y)
+        rigid = GraspNLP(model, place.R0, place.align_axes, Stage(rigid=True))
+        y = set_forces(rigid, y, initial_forces(model, rigid, y))
+        free_rigid = np.r_[free_touch, *[np.arange(lay.size)[f] for f in lay.force]].astype(int)
+        run = _minimize(rigid, rigid.z_from_y(y), free_rigid, "slsqp", spec.max_iter, tol,
+                        deadline, proximal=1e-4)
+        iterations += max(run.iterations, 0)
+        y = rigid.y_from_z(run.z)
+        y = compliant_seed(model, rigid, y, forces_of(rigid, y))
     full = GraspNLP(model, place.R0, place.align_axes, Stage())
-    all_vars = np.arange(full.layout.size)
+    all_vars = np.arange(full.layout.n_core)
     final = run
     if run.status != Status.TIMEOUT:
         final = _minimize(full, full.z_from_y(y), all_vars, spec.method, spec.max_iter, tol, deadline)

@@ -19,7 +19,7 @@ def _random_point(spec, seed):
     touch = GraspNLP(model, place.R0, place.align_axes, Stage(touch=True))
     y = seed_forces(model, touch, place.y0)
     lay = touch.layout
-    y = y + rng.normal(scale=0.05, size=y.shape) * np.where(np.arange(lay.size) < lay.pose.stop, model.L, 1.0)
+    y = y + rng.normal(scale=0.05, size=y.shape) * touch.scale
     return model, place, y
 
 
@@ -64,6 +64,6 @@ CASES = [
 @pytest.mark.parametrize("seed", [0, 1])
 def test_jacobians_match_finite_differences(name, make, seed):
     model, place, y = _random_point(make(), seed)
-    for stage in (Stage(touch=True), Stage()):
+    for stage in (Stage(touch=True), Stage(rigid=True), Stage(), Stage(tau_lower_scale=0.0)):
         nlp = GraspNLP(model, place.R0, place.align_axes, stage)
         _fd_check(nlp, nlp.z_from_y(y))

@@ -1,0 +1,405 @@
+"""The ``kinegrasp`` command line (typer).  No math here: every command is a thin call.
+
+Exit codes: 0 ran, 1 a bug or not implemented, 2 bad input (one ``error: ...`` line per
+problem on stderr, no traceback unless ``--debug``), 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import sys
+import traceback
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated, Any, NamedTuple
+
+import click
+import numpy as np
+import typer
+
+from . import __version__
+from .config import (
+    ProblemArrays,
+    expand_sweep,
+    load_problem,
+    load_sweep,
+    parse_problem_text,
+    resolve_problem_arrays,
+)
+from .errors import KinegraspError
+from .specs import ProblemSpec
+
+if TYPE_CHECKING:
+    from .hand import HandModel
+    from .shapes import Surface
+    from .store import Results
+
+app = typer.Typer(
+    name="kinegrasp",
+    help="Batch synthesis of feasible and prehensile precision grasps "
+         "(kinestatic formulation, Rosales et al., ICRA 2012).",
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+
+
+# --------------------------------------------------------------------------------------------
+# Error reporting
+
+
+def _debug(ctx: click.Context) -> bool:
+    root = ctx.find_root()
+    return bool(isinstance(root.obj, dict) and root.obj.get("debug"))
+
+
+def report(exc: KinegraspError) -> None:
+    """Print one ``error: ...`` line per problem on stderr."""
+    for line in exc.problems:
+        typer.echo(f"error: {line}", err=True)
+
+
+@contextlib.contextmanager
+def _reporting(ctx: click.Context) -> Iterator[None]:
+    """Turn user errors into exit 2 (traceback only with --debug), Ctrl-C into exit 130."""
+    try:
+        yield
+    except KinegraspError as exc:
+        report(exc)
+        if _debug(ctx):
+            traceback.print_exc(file=sys.stderr)
+        raise typer.Exit(2) from None
+    except NotImplementedError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(1) from None
+    except KeyboardInterrupt:
+        typer.echo("interrupted", err=True)
+        raise typer.Exit(130) from None
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"kinegrasp {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    ctx: typer.Context,
+    version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
+                                          help="Print the version and exit.")] = False,
+    debug: Annotated[bool, typer.Option("--debug",
+                                        help="Show tracebacks for reported errors.")] = False,
+) -> None:
+    ctx.obj = {"debug": debug}
+
+
+# --------------------------------------------------------------------------------------------
+# Shared input handling
+
+
+class Prepared(NamedTuple):
+    """A problem with its runtime objects: everything ``validate`` checks."""
+
+    spec: ProblemSpec
+    hand: HandModel
+    surface: Surface
+    arrays: ProblemArrays
+
+
+def prepare(spec: ProblemSpec) -> Prepared:
+    """Build the hand and the surface and resolve the per-joint values (raises on bad input)."""
+    from .hand import HandModel  # Pinocchio is slow to import: only when needed
+    from .shapes import make_surface
+
+    failures: list[KinegraspError] = []
+    hand = surface = None
+    try:
+        hand = HandModel(spec.hand, planar=spec.planar)
+    except KinegraspError as exc:
+        failures.append(exc)
+    try:
+        surface = make_surface(spec.object)
+    except KinegraspError as exc:
+        failures.append(exc)
+    if len(failures) == 1:
+        raise failures[0]
+    if failures:  # report both at once
+        raise KinegraspError([line for exc in failures for line in exc.problems]) from failures[0]
+    arrays = resolve_problem_arrays(spec, hand.joint_names)
+    return Prepared(spec, hand, surface, arrays)
+
+
+class Dimensions(NamedTuple):
+    """Problem size (SPEC §1.2-1.3).
+
+    n_v = D_pose + 3m + Σ a_c variables; n_e = Σ (D − b_c) + D + m equations, with b_c the
+    orientation freedom a contact leaves (spatial: 3, 1 with normal alignment; planar: 1, 0
+    with alignment); n_s = n_v − n_e = 2m + Σ (a_c + b_c − D).
+    """
+
+    D: int
+    m: int
+    a: tuple[int, ...]
+    b: tuple[int, ...]
+    n_v: int
+    n_e: int
+    n_s: int
+
+
+def dimensions(spec: ProblemSpec, m: int, surface_dim: int) -> Dimensions:
+    D = 3 if spec.planar else 6
+    regions = spec.contacts.regions or (None,) * spec.n_fingers
+    a = tuple(0 if r is not None and r.point is not None else surface_dim for r in regions)
+    if spec.planar:
+        b_c = 0 if spec.contacts.normal_alignment else 1
+    else:
+        b_c = 1 if spec.contacts.normal_alignment else 3
+    b = (b_c,) * spec.n_fingers
+    n_v = D + 3 * m + sum(a)
+    n_e = sum(D - bc for bc in b) + D + m
+    return Dimensions(D, m, a, b, n_v, n_e, n_v - n_e)
+
+
+def _fmt_vec(v: Sequence[float]) -> str:
+    return "[" + ", ".join(f"{x:.6g}" for x in v) + "]"
+
+
+def summary(p: Prepared) -> str:
+    """The text ``kinegrasp validate`` prints."""
+    spec, hand = p.spec, p.hand
+    c = spec.contacts
+    lines = [
+        f"problem      {spec.name}" + (f"  ({spec.source})" if spec.source else ""),
+        f"hand         {spec.hand.urdf}",
+        f"palm         {spec.hand.palm_link}",
+        f"joints ({hand.m} independent):",
+        (f"  {'#':>3}  {'name':<24} {'lower':>8} {'upper':>8}  {'K_q':>10}  "
+         f"{'|τ| lower':>10} {'|τ| upper':>10}"),
+        (f"  {'':>3}  {'':<24} {'[deg]':>8} {'[deg]':>8}  {'[N·m/rad]':>10}  "
+         f"{'[N·m]':>10} {'[N·m]':>10}"),
+    ]
+    for j, name in enumerate(hand.joint_names):
+        lines.append(
+            f"  {j:>3}  {name:<24} {np.degrees(hand.lower[j]):>8.2f} "
+            f"{np.degrees(hand.upper[j]):>8.2f}  {p.arrays.stiffness[j]:>10.4g}  "
+            f"{p.arrays.torque_lower[j]:>10.4g} {p.arrays.torque_upper[j]:>10.4g}"
+        )
+    lines.append(f"fingers ({spec.n_fingers}):")
+    for i, f in enumerate(spec.hand.fingers):
+        joints = ", ".join(hand.joint_names[j] for j in hand.finger_joints[i])
+        lines.append(f"  {f.name:<10} link {f.link:<16} contact point {_fmt_vec(f.contact_point)}"
+                     f" m, pad normal {_fmt_vec(f.contact_normal)}; joints: {joints}")
+    o = spec.object
+    shape = f"semi-axes {_fmt_vec(o.semi_axes)} m"
+    if o.type in ("superquadric", "cylinder"):
+        shape += f", exponents {_fmt_vec(o.exponents)}"
+    lines.append(f"object       {o.type}, {shape}")
+    contact = f"{c.model}, μ = {c.friction:g}"
+    if c.model == "SF":
+        contact += f", ν = {c.torsional_friction:g}"
+    contact += (f", springs {_fmt_vec(c.stiffness)}, normal alignment "
+                f"{'on' if c.normal_alignment else 'off'}")
+    lines.append(f"contacts     {contact}")
+    if c.regions is not None:
+        for f, r in zip(spec.hand.fingers, c.regions):
+            if r is None:
+                where = "whole surface"
+            elif r.point is not None:
+                where = f"fixed point γ = {_fmt_vec(r.point)}"
+            else:
+                where = "γ in " + ", ".join(f"[{lo:g}, {hi:g}]" for lo, hi in r.gamma_bounds)
+            lines.append(f"  region {f.name}: {where}")
+    s = spec.solver
+    lines.append(f"objective    {spec.objective}")
+    lines.append(f"solver       {s.method}, {s.restarts} restarts, seed {s.seed}, "
+                 f"workers {s.workers or 'all cores'}, max_iter {s.max_iter}, "
+                 f"tolerance {s.tolerance:g}, time limit {s.time_limit:g} s")
+    if spec.output is not None:
+        lines.append(f"output       {spec.output.path} (keep {spec.output.keep})")
+    d = dimensions(spec, hand.m, p.surface.dim)
+    lines.append(
+        f"dimensions   n_v = {d.n_v} (D_pose {d.D} + 3m {3 * d.m} + Σa_c {sum(d.a)}), "
+        f"n_e = {d.n_e} (Σ(D − b_c) {sum(d.D - b for b in d.b)} + D {d.D} + m {d.m}), "
+        f"n_s = {d.n_s}"
+    )
+    return "\n".join(lines)
+
+
+def _load(problem: Path, restarts: int | None = None, workers: int | None = None,
+          seed: int | None = None, output: Path | None = None) -> ProblemSpec:
+    """Load a problem file and apply the command-line overrides."""
+    spec = load_problem(problem)
+    solver = spec.solver
+    changes: dict[str, Any] = {}
+    if restarts is not None:
+        changes["restarts"] = restarts
+    if workers is not None:
+        changes["workers"] = workers
+    if seed is not None:
+        changes["seed"] = seed
+    if changes:
+        spec = dataclasses.replace(spec, solver=dataclasses.replace(solver, **changes))
+    if output is not None:
+        from .specs import OutputSpec
+
+        keep = spec.output.keep if spec.output is not None else OutputSpec("").keep
+        spec = dataclasses.replace(spec, output=OutputSpec(path=str(output.resolve()), keep=keep))
+    return spec
+
+
+# --------------------------------------------------------------------------------------------
+# Command bodies (replace these to implement the commands)
+
+
+def run_solve(prepared: Prepared, *, command: str, quiet: bool) -> None:
+    raise NotImplementedError("solve: not implemented yet")
+
+
+def run_check(results: Results, spec: ProblemSpec) -> None:
+    raise NotImplementedError("check: not implemented yet")
+
+
+def run_show(results: Results, spec: ProblemSpec, *, rank: int, count: int | None,
+             figure: Path, html: Path | None) -> None:
+    raise NotImplementedError("show: not implemented yet")
+
+
+def run_sweep(sweep: Any, points: list, *, workers: int | None, scheduler: str | None,
+              resume: bool) -> None:
+    raise NotImplementedError("sweep: not implemented yet")
+
+
+def stored_problem(results: Results) -> ProblemSpec:
+    """The problem a results file was solved from, with the stored URDF text."""
+    spec = parse_problem_text(results.problem_yaml, f"{results.path}:/problem/yaml",
+                              Path(results.path).resolve().parent, check_files=False)
+    hand = dataclasses.replace(spec.hand, urdf_text=results.urdf_text)
+    return dataclasses.replace(spec, hand=hand)
+
+
+def _command_line() -> str:
+    return " ".join(["kinegrasp", *sys.argv[1:]])
+
+
+# --------------------------------------------------------------------------------------------
+# Commands
+
+
+ProblemArg = Annotated[Path, typer.Argument(help="Problem file (YAML).", show_default=False)]
+ResultsArg = Annotated[Path, typer.Argument(help="Results file (HDF5).", show_default=False)]
+WorkersOpt = Annotated[int | None, typer.Option("--workers", min=0,
+                                                help="Worker processes, 0 = all cores.")]
+
+
+@app.command()
+def validate(ctx: typer.Context, problem: ProblemArg) -> None:
+    """Check a problem file and its URDF without solving; print a summary."""
+    with _reporting(ctx):
+        prepared = prepare(load_problem(problem))
+        typer.echo(summary(prepared))
+        typer.echo("ok")
+
+
+@app.command()
+def solve(
+    ctx: typer.Context,
+    problem: ProblemArg,
+    output: Annotated[Path | None, typer.Option(
+        "-o", "--output", help="Results file (default: output.path).")] = None,
+    restarts: Annotated[int | None, typer.Option(
+        "--restarts", min=1, help="Number of restarts (default: solver.restarts).")] = None,
+    workers: WorkersOpt = None,
+    seed: Annotated[int | None, typer.Option("--seed", min=0, help="Root random seed.")] = None,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+) -> None:
+    """Synthesize grasps: run the restarts, rank them, write the results file."""
+    with _reporting(ctx):
+        spec = _load(problem, restarts, workers, seed, output)
+        prepared = prepare(spec)
+        run_solve(prepared, command=_command_line(), quiet=quiet)
+
+
+@app.command()
+def check(ctx: typer.Context, results: ResultsArg) -> None:
+    """Re-verify every stored solution from the stored problem."""
+    with _reporting(ctx):
+        from .store import read_results
+
+        res = read_results(results)
+        run_check(res, stored_problem(res))
+
+
+@app.command()
+def show(
+    ctx: typer.Context,
+    results: ResultsArg,
+    figure: Annotated[Path, typer.Option(
+        "-o", "--output", help="Figure file (.png, .pdf, .svg).", show_default=False)],
+    rank: Annotated[int, typer.Option("--rank", min=0,
+                                      help="Which solution (0 = best).")] = 0,
+    count: Annotated[int | None, typer.Option(
+        "--all", min=1, help="Draw the N best solutions side by side.")] = None,
+    html: Annotated[Path | None, typer.Option(
+        "--html", help="Also write an interactive HTML figure.")] = None,
+) -> None:
+    """Draw the object, the hand in its three configurations, forces and friction cones."""
+    with _reporting(ctx):
+        if figure.suffix.lower() not in (".png", ".pdf", ".svg", ".jpg", ".jpeg"):
+            raise KinegraspError(f"-o: expected a figure file ending in .png, .pdf, .svg or "
+                                 f".jpg, got '{figure}'")
+        if html is not None and html.suffix.lower() not in (".html", ".htm"):
+            raise KinegraspError(f"--html: expected a file ending in .html, got '{html}'")
+        from .store import read_results
+
+        res = read_results(results)
+        spec = stored_problem(res)
+        n = res.n_solutions
+        if n == 0:
+            raise KinegraspError(f"{results}: expected at least one stored solution to show, "
+                                 "got none (the solve found no verified grasp)")
+        if rank >= n:
+            raise KinegraspError(f"--rank: expected a rank in 0..{n - 1} ({n} stored "
+                                 f"solutions), got {rank}")
+        run_show(res, spec, rank=rank, count=count, figure=figure, html=html)
+
+
+@app.command()
+def sweep(
+    ctx: typer.Context,
+    sweep_file: Annotated[Path, typer.Argument(metavar="SWEEP", help="Sweep file (YAML).",
+                                               show_default=False)],
+    output: Annotated[Path | None, typer.Option(
+        "-o", "--output", help="Output directory (default: the sweep's).")] = None,
+    workers: WorkersOpt = None,
+    scheduler: Annotated[str | None, typer.Option(
+        "--scheduler", help="Dask scheduler address (default: local processes).")] = None,
+    resume: Annotated[bool, typer.Option("--resume",
+                                         help="Skip points already written.")] = False,
+) -> None:
+    """Solve every point of a parameter grid."""
+    with _reporting(ctx):
+        spec = load_sweep(sweep_file)
+        if output is not None:
+            spec = dataclasses.replace(spec, output=str(output.resolve()))
+        points = expand_sweep(spec)
+        run_sweep(spec, points, workers=workers, scheduler=scheduler, resume=resume)
+
+
+# --------------------------------------------------------------------------------------------
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Console-script entry point: ``kinegrasp``."""
+    try:
+        app(args=None if argv is None else list(argv), prog_name="kinegrasp")
+    except KinegraspError as exc:  # raised outside a command body (should not happen)
+        report(exc)
+        if "--debug" in (sys.argv if argv is None else argv):
+            raise
+        sys.exit(2)
+    except KeyboardInterrupt:
+        typer.echo("interrupted", err=True)
+        sys.exit(130)

@@ -1,0 +1,651 @@
+"""The hand: forward kinematics and contact Jacobians over Pinocchio (the only Pinocchio user).
+
+Frames
+------
+Everything this module returns is expressed in the **palm frame** ``H`` (the frame of the link
+named ``HandSpec.palm_link``), not in the URDF's root frame.  Pinocchio computes in its world,
+which is the URDF root link (for the Shadow hand a forearm, for the SAH the palm itself); the
+constant transform ``X_H0`` from that root to the palm is computed once, and every position is
+re-expressed as ``p_H = R_H0 p_0 + p_H0`` and every Jacobian as ``R_H0 J_0``.  This is exact
+because no independent joint moves the palm (checked).
+
+Joints
+------
+``q ∈ R^m`` are the **independent** joints that move the contact links: the movable joints on the
+chains palm -> finger link, with every URDF ``<mimic>`` follower replaced by its leader.  They are
+ordered as their ``<joint>`` elements appear in the URDF file, which is also yourdfpy's order of
+actuated joints.  (Pinocchio's own joint order visits sibling branches sorted by joint name: it
+would put the SAH's thumb last and the planar hand's left finger first.)  Joints on no chain
+(above the palm, on unused fingers) are held at Pinocchio's neutral configuration (angle 0):
+they cannot move any point reported here.  Supported chain joints: revolute, continuous (two
+coordinates cos, sin in Pinocchio; one angle here) and prismatic.
+
+Mimic joints
+------------
+The model is built with ``mimic=False`` and the coupling ``q_f = multiplier · q_l + offset`` is
+applied here through a constant affine map from the independent joints to Pinocchio's joints,
+``θ_pin = A q + b``, so that ``J = J_pin A``: a follower's Jacobian column is added, scaled, to
+its leader's.  Pinocchio 4.1's own mimic support (``buildModelFromUrdf(..., mimic=True)`` and
+``transformJointIntoMimic``) refuses a follower that precedes its leader in its (name-sorted)
+joint order; the map has no such restriction and also resolves a follower of a follower.  A
+follower's joint limits are folded into its leader's range.
+
+Contacts
+--------
+Finger ``c`` touches with the point ``p_LC`` fixed on its link ``L`` (an operational frame is
+added there), with outward pad normal ``u_L``: ``u_HC = R_HL u_L`` and
+``d u_HC / d q_j = Jw_HL[:, j] × u_HC``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import difflib
+import logging
+import os
+import sys
+import tempfile
+import xml.etree.ElementTree as ET
+from collections.abc import Iterator
+from typing import NamedTuple
+
+import numpy as np
+import pinocchio as pin
+
+from .errors import HandModelError
+from .specs import HandSpec
+
+__all__ = ["HandKinematics", "HandModel"]
+
+_log = logging.getLogger(__name__)
+
+_REVOLUTE = frozenset({"JointModelRX", "JointModelRY", "JointModelRZ",
+                       "JointModelRevoluteUnaligned"})
+_CONTINUOUS = frozenset({"JointModelRUBX", "JointModelRUBY", "JointModelRUBZ",
+                         "JointModelRevoluteUnboundedUnaligned"})
+_PRISMATIC = frozenset({"JointModelPX", "JointModelPY", "JointModelPZ",
+                        "JointModelPrismaticUnaligned"})
+_SUPPORTED = _REVOLUTE | _CONTINUOUS | _PRISMATIC
+_LWA = pin.LOCAL_WORLD_ALIGNED
+_CONTACT_FRAME = "kinegrasp_contact_{}"
+_frame_jacobian = pin.getFrameJacobian
+_frame_placement = pin.updateFramePlacement
+
+
+class HandKinematics(NamedTuple):
+    """Kinematics of the hand at one configuration ``q``, all in the palm frame ``H`` [m].
+
+    n fingers, m independent joints, k chain points (all fingers' chains concatenated).
+
+    p_HC: shape (n, 3), contact points.
+    R_HL: shape (n, 3, 3), orientation of each contact link.
+    u_HC: shape (n, 3), outward unit pad normals ``R_HL u_L``.
+    J_HC: shape (n, 3, m), ``d p_HC / d q`` [m/rad or m/m].
+    Jw_HL: shape (n, 3, m), angular Jacobian of each contact link [1/rad]:
+        ``d u_HC / d q_j = Jw_HL[:, :, j] × u_HC``.
+    p_HR: shape (k, 3), origins of the links on the chains (joint positions), per finger in
+        chain order (palm -> tip), fingers one after the other.
+    J_HR: shape (k, 3, m), ``d p_HR / d q``.
+    Jj_HC, Jwj_HL: shape (n, 3, a), the same Jacobians as J_HC and Jw_HL with one column per
+        moving Pinocchio joint (before the mimic coupling, in Pinocchio order), for
+        :meth:`HandModel.contact_hessians`.
+    """
+
+    p_HC: np.ndarray
+    R_HL: np.ndarray
+    u_HC: np.ndarray
+    J_HC: np.ndarray
+    Jw_HL: np.ndarray
+    p_HR: np.ndarray
+    J_HR: np.ndarray
+    Jj_HC: np.ndarray
+    Jwj_HL: np.ndarray
+
+
+# ------------------------------------------------------------------------------ URDF loading
+class _UrdfJoint(NamedTuple):
+    name: str
+    mimic: tuple[str, float, float] | None  # (leader, multiplier, offset)
+
+
+@contextlib.contextmanager
+def _stderr_to(sink: list[str]) -> Iterator[None]:
+    """Collect what C++ code writes on file descriptor 2 (urdfdom's diagnostics) into ``sink``."""
+    try:
+        fd = sys.stderr.fileno()
+    except (AttributeError, OSError, ValueError):
+        fd = 2
+    try:
+        saved = os.dup(fd)
+    except OSError:  # no usable stderr: nothing to capture
+        yield
+        return
+    with tempfile.TemporaryFile() as tmp:
+        sys.stderr.flush()
+        os.dup2(tmp.fileno(), fd)
+        try:
+            yield
+        finally:
+            os.dup2(saved, fd)
+            os.close(saved)
+            tmp.seek(0)
+            sink.append(tmp.read().decode("utf-8", errors="replace"))
+
+
+def _parse_joints(text: str, where: str) -> list[_UrdfJoint]:
+    """The URDF's joints in file order with their <mimic> tags (Pinocchio keeps neither)."""
+    try:
+        root = ET.fromstring(text)
+    except ET.ParseError as exc:
+        raise HandModelError(f"{where}: hand.urdf: not valid XML ({exc})") from None
+    if root.tag != "robot":
+        raise HandModelError(f"{where}: hand.urdf: expected a <robot> root element, "
+                             f"got <{root.tag}>")
+    joints = []
+    for el in root.findall("joint"):
+        mimic = None
+        mel = el.find("mimic")
+        if mel is not None:
+            try:
+                mimic = (mel.get("joint", ""), float(mel.get("multiplier", 1.0)),
+                         float(mel.get("offset", 0.0)))
+            except ValueError:
+                raise HandModelError(f"{where}: joint '{el.get('name')}': <mimic> multiplier "
+                                     f"and offset must be numbers") from None
+        joints.append(_UrdfJoint(el.get("name", ""), mimic))
+    return joints
+
+
+def _load(spec: HandSpec) -> tuple[str, str, list[_UrdfJoint], pin.Model]:
+    """(where, URDF text, its joints in file order, Pinocchio model without mimic coupling)."""
+    where = spec.urdf if spec.urdf_text is None else f"{spec.urdf} (stored URDF text)"
+    if spec.urdf_text is not None:
+        text = spec.urdf_text
+    elif not os.path.isfile(spec.urdf):
+        raise HandModelError(f"{where}: hand.urdf: file not found")
+    else:
+        try:
+            with open(spec.urdf, encoding="utf-8") as fh:
+                text = fh.read()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise HandModelError(f"{where}: hand.urdf: cannot read the file ({exc})") from None
+    joints = _parse_joints(text, where)
+    said: list[str] = []
+    try:
+        with _stderr_to(said):
+            model = pin.buildModelFromXML(text, mimic=False)
+    except Exception as exc:  # urdfdom/Pinocchio raise RuntimeError or ValueError
+        detail = _first_diagnostic("".join(said)) or str(exc).strip() or type(exc).__name__
+        raise HandModelError(f"{where}: hand.urdf: cannot build a kinematic model: "
+                             f"{detail}") from None
+    if "".join(said).strip():
+        _log.debug("%s: URDF parser said: %s", where, "".join(said).strip())
+    return where, text, joints, model
+
+
+def _first_diagnostic(said: str) -> str:
+    for line in said.splitlines():
+        line = line.strip()
+        if line.lower().startswith("error:"):
+            line = line[len("error:"):].strip()
+        if line and not line.startswith("at line"):
+            return line
+    return ""
+
+
+def _did_you_mean(name: str, choices: list[str]) -> str:
+    close = difflib.get_close_matches(name, choices, n=1)
+    return f"; did you mean '{close[0]}'?" if close else ""
+
+
+def _fmt(v: np.ndarray) -> str:
+    v = np.where(np.abs(v) < 1e-12, 0.0, np.asarray(v, dtype=float))
+    return "(" + ", ".join(f"{x:.6g}" for x in v) + ")"
+
+
+def _short(model: pin.Model, jid: int) -> str:
+    return model.joints[jid].shortname()
+
+
+# ------------------------------------------------------------------------------ hessian helper
+def _levi_civita() -> np.ndarray:
+    eps = np.zeros((3, 3, 3))
+    for x, y, z in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+        eps[x, y, z], eps[x, z, y] = 1.0, -1.0
+    return eps.transpose(0, 2, 1).reshape(9, 3)  # [(x, z), y]
+
+
+_EPS_XZ_Y = _levi_civita()
+
+
+def _cross_pairs(U: np.ndarray, V: np.ndarray) -> np.ndarray:
+    """All column cross products: U, V shape (n, 3, a) -> shape (n, 3, a, a), [.., i, j] = U_i × V_j.
+
+    ``(U_i × V_j)_x = Σ_z (Σ_y ε_xyz U_yi) V_zj``: two matrix products, no Python loop.
+    """
+    n, _, a = U.shape
+    G = (_EPS_XZ_Y @ U).reshape(n, 3, 3, a).transpose(0, 1, 3, 2)  # [n, x, i, z]
+    return G @ V[:, None]
+
+
+# ------------------------------------------------------------------------------ the model
+class HandModel:
+    """Forward kinematics and Jacobians of a hand's contact points, in the palm frame.
+
+    Built from a :class:`~kinegrasp_cli.specs.HandSpec`; every problem with the URDF or the
+    finger description raises :class:`~kinegrasp_cli.errors.HandModelError` (one line per
+    problem).  ``planar=True`` also requires every chain joint to turn about ±z of the palm (a
+    prismatic one to slide in its xy-plane) and every contact point, chain point and pad normal
+    to lie in the palm's xy-plane.
+
+    Attributes (read-only by convention):
+        joint_names: tuple of m names, the independent joints (URDF file order).
+        lower, upper: shape (m,), joint limits [rad or m], mimic followers' limits folded in;
+            ±inf for continuous joints.
+        finger_names, finger_links: tuple of n names (from the spec).
+        n_fingers, m, k: numbers of fingers, independent joints, chain points.
+        finger_joints: per finger, shape (m_c,) int, the independent joints moving its link
+            (fingers may share joints, e.g. a wrist below the palm).
+        chain_links: per finger, the names of the links on the chain after the palm, palm ->
+            tip (links rigidly attached to the palm are left out; the contact link is last).
+        chain_finger: shape (k,) int, finger index of each chain point.
+        contact_points_local: shape (n, 3) [m], ``p_LC``.
+        contact_normals_local: shape (n, 3), unit ``u_L``.
+        mimic: tuple of (follower_name, leader_index, multiplier, offset), every URDF joint
+            other than the m joints themselves that one of them drives.
+        urdf_text: the URDF's text as loaded.
+    """
+
+    def __init__(self, spec: HandSpec, planar: bool = False):
+        self.spec = spec
+        self.planar = bool(planar)
+        where, text, urdf_joints, model = _load(spec)
+        self.urdf_text = text
+        palm, tips, p_local, u_local = _fingers(model, spec, where)
+        chain_frames, chain_joints = _chains(model, spec, palm, tips, where)
+        mimic = _MimicResolver(urdf_joints, model, where)
+
+        # ---- independent joints: the chain joints' leaders, in URDF file order
+        palm_support = set(model.supports[model.frames[palm].parentJoint])
+        leaders: list[str] = []
+        for jid in (j for jids in chain_joints for j in jids):
+            lead = mimic(model.names[jid])[0]
+            if lead not in leaders:
+                leaders.append(lead)
+        leaders.sort(key=mimic.file_order.__getitem__)
+        problems = []
+        for lead in leaders:
+            ljid = model.getJointId(lead)
+            if _short(model, ljid) not in _SUPPORTED:
+                problems.append(f"{where}: joint '{lead}': drives a finger chain through "
+                                f"<mimic> but is a {_short(model, ljid)[10:]} joint; only "
+                                f"revolute, continuous and prismatic joints are supported")
+            elif ljid in palm_support:
+                problems.append(f"{where}: joint '{lead}': drives a finger chain through "
+                                f"<mimic> but also moves the palm link '{spec.palm_link}'")
+        if problems:
+            raise HandModelError(problems)
+        self.joint_names: tuple[str, ...] = tuple(leaders)
+        self.m = m = len(leaders)
+        lead_index = {name: i for i, name in enumerate(leaders)}
+
+        # ---- the affine map θ_pin = A q + b over the Pinocchio joints it moves ("active")
+        act = []  # (joint id, leader index, multiplier, offset), in Pinocchio order
+        for jid in range(1, model.njoints):
+            if _short(model, jid) in _SUPPORTED:
+                lead, k, o = mimic(model.names[jid])
+                if lead in lead_index:
+                    act.append((jid, lead_index[lead], k, o))
+        self._act_j = [a[0] for a in act]
+        self._act_leader = np.array([a[1] for a in act], dtype=int)
+        self._act_mult = np.array([a[2] for a in act], dtype=float)
+        self._act_off = np.array([a[3] for a in act], dtype=float)
+        iq = np.array([model.joints[j].idx_q for j in self._act_j], dtype=int)
+        cont = np.array([_short(model, j) in _CONTINUOUS for j in self._act_j], dtype=bool)
+        self._sel_lin, self._iq_lin = np.flatnonzero(~cont), iq[~cont]
+        self._sel_cont, self._iq_cont = np.flatnonzero(cont), iq[cont]
+        self._iv_act = np.array([model.joints[j].idx_v for j in self._act_j], dtype=int)
+        a = len(act)
+        self._A = np.zeros((a, m))  # d θ_pin[active] / d q
+        self._A[np.arange(a), self._act_leader] = self._act_mult
+        self._A_full = np.zeros((model.nv, m))  # the same over all of Pinocchio's velocity
+        self._A_full[self._iv_act] = self._A
+        # Active joints on one chain are ordered root -> tip (Pinocchio numbers parents first).
+        ia = np.arange(a)
+        self._upper_mask = ia[:, None] <= ia[None, :]
+        self._lower_mask = ia[:, None] >= ia[None, :]
+
+        # ---- limits, followers folded into their leader
+        lower, upper = np.full(m, -np.inf), np.full(m, np.inf)
+        followers = []
+        for (jid, li, k, o), is_cont, iqa in zip(act, cont, iq):
+            name = model.names[jid]
+            if name != leaders[li]:
+                followers.append((name, li, k, o))
+            if is_cont or k == 0.0:
+                continue
+            lo, hi = float(model.lowerPositionLimit[iqa]), float(model.upperPositionLimit[iqa])
+            lo, hi = sorted(((lo - o) / k, (hi - o) / k))  # identity for a leader
+            lower[li], upper[li] = max(lower[li], lo), min(upper[li], hi)
+        problems = [f"{where}: joint '{leaders[i]}': its limits and those of the joints that "
+                    f"mimic it leave no common range [{lower[i]:.6g}, {upper[i]:.6g}]"
+                    for i in range(m) if lower[i] > upper[i]]
+        if problems:
+            raise HandModelError(problems)
+        self.lower, self.upper = lower, upper
+        followers.sort(key=lambda f: mimic.file_order[f[0]])
+        self.mimic: tuple[tuple[str, int, float, float], ...] = tuple(followers)
+
+        # ---- fingers and chains
+        self.finger_names = tuple(f.name for f in spec.fingers)
+        self.finger_links = tuple(f.link for f in spec.fingers)
+        self.n_fingers = n = len(spec.fingers)
+        self.finger_joints = tuple(
+            np.array(sorted({lead_index[mimic(model.names[j])[0]] for j in jids}), dtype=int)
+            for jids in chain_joints)
+        self.chain_links = tuple(tuple(model.frames[x].name for x in fr) for fr in chain_frames)
+        self.chain_finger = np.concatenate(
+            [np.full(len(fr), c, dtype=int) for c, fr in enumerate(chain_frames)])
+        self.k = int(self.chain_finger.size)
+        self.contact_points_local = p_local
+        self.contact_normals_local = u_local
+
+        # ---- Pinocchio frames: one operational frame per contact point, then the chain links
+        contact_ids = []
+        for c, fid in enumerate(tips):
+            fr = model.frames[fid]
+            placement = fr.placement * pin.SE3(np.eye(3), p_local[c])
+            contact_ids.append(model.addFrame(pin.Frame(
+                _CONTACT_FRAME.format(c), fr.parentJoint, fid, placement, pin.OP_FRAME)))
+        self._contact_ids = contact_ids
+        self._chain_ids = [x for fr in chain_frames for x in fr]
+        self._chain_jids = sorted({j for jids in chain_joints for j in jids})
+        self._frame_ids = contact_ids + self._chain_ids
+        self._model = model
+        self._data = model.createData()
+        self._q_full = pin.neutral(model)  # joints on no chain stay here
+
+        # ---- constant root -> palm transform
+        pin.framesForwardKinematics(model, self._data, self._q_full)
+        X_0H = self._data.oMf[palm]
+        self._R_H0 = X_0H.rotation.T.copy()
+        self._p_H0 = -self._R_H0 @ X_0H.translation
+        self._palm_is_root = bool(np.array_equal(self._R_H0, np.eye(3))
+                                  and not np.any(self._p_H0))
+        if self.planar:
+            self._check_planar(where)
+
+    def _check_planar(self, where: str) -> None:
+        """Planar hands: axes ±z; contact points, chain points and pad normals in z = 0.
+
+        Checked at :meth:`neutral`: rotations about z and slides in the xy-plane preserve both
+        properties, so one configuration decides for all.  Axis problems are reported first and
+        alone (misplaced points are then their consequence).
+        """
+        model, data = self._model, self._data
+        q = self.neutral()
+        kin = self.kinematics(q)  # leaves the joint Jacobians of q in data
+        problems = []
+        for jid in self._chain_jids:
+            col = pin.getJointJacobian(model, data, jid, _LWA)[:, model.joints[jid].idx_v]
+            name = model.names[jid]
+            if _short(model, jid) in _PRISMATIC:
+                d = self._R_H0 @ col[:3]
+                if abs(d[2]) > 1e-9 * np.linalg.norm(d):
+                    problems.append(f"{where}: joint '{name}': planar hand, but this prismatic "
+                                    f"joint slides along {_fmt(d)} in the palm frame, not in "
+                                    f"its xy-plane")
+            else:
+                w = self._R_H0 @ col[3:]
+                if np.linalg.norm(w[:2]) > 1e-9 * np.linalg.norm(w):
+                    problems.append(f"{where}: joint '{name}': planar hand, but its axis in "
+                                    f"the palm frame is {_fmt(w)}, not ±z")
+        if problems:
+            raise HandModelError(problems)
+        tol = 1e-9 * max(1.0, float(np.abs(kin.p_HR).max()), float(np.abs(kin.p_HC).max()))
+        for c, name in enumerate(self.finger_names):
+            if abs(kin.p_HC[c, 2]) > tol:
+                problems.append(f"{where}: hand.fingers[{c}].contact_point: planar hand, but "
+                                f"finger '{name}' touches at {_fmt(kin.p_HC[c])} in the palm "
+                                f"frame, not in its z = 0 plane")
+            if abs(kin.u_HC[c, 2]) > 1e-9:
+                problems.append(f"{where}: hand.fingers[{c}].contact_normal: planar hand, but "
+                                f"the pad normal of finger '{name}' is {_fmt(kin.u_HC[c])} in "
+                                f"the palm frame, not in its xy-plane")
+        links = [x for chain in self.chain_links for x in chain]
+        for r, name in enumerate(links):
+            if abs(kin.p_HR[r, 2]) > tol:
+                problems.append(f"{where}: link '{name}': planar hand, but its origin is at "
+                                f"{_fmt(kin.p_HR[r])} in the palm frame, not in its z = 0 "
+                                f"plane")
+        if problems:
+            raise HandModelError(problems)
+
+    # -------------------------------------------------------------------------- evaluation
+    def _full_configuration(self, q: np.ndarray) -> np.ndarray:
+        """Pinocchio configuration, shape (nq,), for independent joints q (m,); a shared buffer."""
+        theta = self._act_mult * q[self._act_leader] + self._act_off
+        qf = self._q_full
+        qf[self._iq_lin] = theta[self._sel_lin]
+        if self._sel_cont.size:
+            tc = theta[self._sel_cont]
+            qf[self._iq_cont] = np.cos(tc)
+            qf[self._iq_cont + 1] = np.sin(tc)
+        return qf
+
+    def kinematics(self, q: np.ndarray) -> HandKinematics:
+        """Contact points, normals, chain points and all their Jacobians at ``q`` (palm frame).
+
+        q: ndarray of shape (m,) [rad or m], in :attr:`joint_names` order.  Not validated (this
+        is the optimizer's hot path).  One ``computeJointJacobians`` (which includes the
+        forward kinematics), then one placement and one Jacobian read per contact and chain
+        frame.  The arrays returned are new on every call.
+        """
+        model, data = self._model, self._data
+        pin.computeJointJacobians(model, data, self._full_configuration(q))
+        ids = self._frame_ids
+        # updateFramePlacement per frame is cheaper than updateFramePlacements + data.oMf[f];
+        # it runs first so that getFrameJacobian sees the current frame placements.
+        X = np.array([_frame_placement(model, data, f).np for f in ids])  # (F, 4, 4)
+        Jf = np.array([_frame_jacobian(model, data, f, _LWA) for f in ids])  # (F, 6, nv)
+        n = self.n_fingers
+        if self._palm_is_root:
+            P = X[:, :3, 3]
+            R_HL = X[:n, :3, :3]
+        else:
+            R0 = self._R_H0
+            P = X[:, :3, 3] @ R0.T + self._p_H0
+            R_HL = R0 @ X[:n, :3, :3]
+            Jf = (R0 @ Jf.reshape(-1, 3, Jf.shape[-1])).reshape(Jf.shape)
+        J = Jf @ self._A_full  # (F, 6, m)
+        Jj = Jf[:n, :, self._iv_act]
+        u_HC = (R_HL @ self.contact_normals_local[:, :, None])[:, :, 0]
+        return HandKinematics(
+            p_HC=P[:n], R_HL=R_HL, u_HC=u_HC, J_HC=J[:n, :3], Jw_HL=J[:n, 3:],
+            p_HR=P[n:], J_HR=J[n:, :3], Jj_HC=Jj[:, :3], Jwj_HL=Jj[:, 3:])
+
+    def contact_hessians(self, kin: HandKinematics) -> np.ndarray:
+        """Second derivatives of the contact points, ``H[c, :, a, b] = d J_HC[c, :, a] / d q_b``.
+
+        kin: the result of :meth:`kinematics` at the configuration of interest.
+        Returns shape (n, 3, m, m) [m/rad²], symmetric in (a, b).  For joints i, j on the
+        chain of a point, i above j or i = j: ``d² p / dθ_i dθ_j = ω_i × J_j`` (ω: angular,
+        J: point Jacobian column; ω = 0 for a prismatic joint).  The mimic map is affine, so
+        ``H = Aᵀ H_pin A``.
+        """
+        H = _cross_pairs(kin.Jwj_HL, kin.Jj_HC)  # [.., i, j] = ω_i × J_j
+        H = np.where(self._upper_mask, H, H.swapaxes(2, 3))
+        return self._A.T @ H @ self._A
+
+    def contact_angular_hessians(self, kin: HandKinematics) -> np.ndarray:
+        """``Hw[c, :, a, b] = d Jw_HL[c, :, a] / d q_b``, shape (n, 3, m, m) [1/rad²].
+
+        For joints i, j on the chain: ``d ω_i / dθ_j = ω_j × ω_i`` if j is above i, else 0.
+        """
+        W = kin.Jwj_HL
+        H = np.where(self._lower_mask, -_cross_pairs(W, W), 0.0)  # [.., i, j] = ω_j × ω_i
+        return self._A.T @ H @ self._A
+
+    def _check_batch(self, qs: np.ndarray) -> np.ndarray:
+        qs = np.asarray(qs, dtype=float)
+        if qs.ndim < 1 or qs.shape[-1] != self.m:
+            raise ValueError(f"expected joint configurations of shape (..., {self.m}), "
+                             f"got shape {qs.shape}")
+        return qs
+
+    def _points(self, qs: np.ndarray, ids: list[int]) -> np.ndarray:
+        qs = self._check_batch(qs)
+        model, data = self._model, self._data
+        flat = qs.reshape(-1, self.m)
+        out = np.empty((flat.shape[0], len(ids), 3))
+        for b, q in enumerate(flat):
+            pin.forwardKinematics(model, data, self._full_configuration(q))
+            for i, fid in enumerate(ids):
+                out[b, i] = _frame_placement(model, data, fid).translation
+        if not self._palm_is_root:
+            out = out @ self._R_H0.T + self._p_H0
+        return out.reshape(qs.shape[:-1] + (len(ids), 3))
+
+    def contact_points(self, qs: np.ndarray) -> np.ndarray:
+        """Contact points ``p_HC`` [m] of a batch of configurations.
+
+        qs: shape (..., m).  Returns shape (..., n, 3), palm frame.
+        """
+        return self._points(qs, self._contact_ids)
+
+    def chain_points(self, qs: np.ndarray) -> np.ndarray:
+        """Chain link origins ``p_HR`` [m] of a batch of configurations.
+
+        qs: shape (..., m).  Returns shape (..., k, 3), palm frame, in ``p_HR``'s order.
+        """
+        return self._points(qs, self._chain_ids)
+
+    def full_configuration(self, q: np.ndarray) -> dict[str, float]:
+        """Every URDF joint that ``q`` (shape (m,)) drives, leaders and followers, by name.
+
+        For other URDF tools (e.g. yourdfpy's ``update_cfg``) [rad or m].
+        """
+        q = self._check_batch(q)
+        if q.ndim != 1:
+            raise ValueError(f"expected one configuration of shape ({self.m},), "
+                             f"got shape {q.shape}")
+        theta = self._act_mult * q[self._act_leader] + self._act_off
+        return dict(zip((self._model.names[j] for j in self._act_j), theta.tolist()))
+
+    def neutral(self) -> np.ndarray:
+        """Mid-range configuration, shape (m,): the middle of each joint's range; 0 clipped
+        to the range when one side is unbounded, 0 when both are."""
+        lo, hi = self.lower, self.upper
+        bounded = np.isfinite(lo) & np.isfinite(hi)
+        mid = 0.5 * (np.where(bounded, lo, 0.0) + np.where(bounded, hi, 0.0))
+        return np.clip(mid, lo, hi)
+
+    def __repr__(self) -> str:
+        return (f"HandModel({os.path.basename(self.spec.urdf)!r}, palm={self.spec.palm_link!r}, "
+                f"fingers={self.finger_names}, m={self.m})")
+
+
+# ------------------------------------------------------------------------------ construction
+def _fingers(model: pin.Model, spec: HandSpec, where: str
+             ) -> tuple[int, list[int], np.ndarray, np.ndarray]:
+    """Palm frame id, finger link frame ids, p_LC (n, 3) and unit u_L (n, 3), all checked."""
+    problems: list[str] = []
+    if not spec.fingers:
+        raise HandModelError(f"{where}: hand.fingers: expected at least one finger")
+    names = [f.name for f in spec.fingers]
+    for i, name in enumerate(names):
+        if names.index(name) != i:
+            problems.append(f"{where}: hand.fingers[{i}].name: duplicate finger '{name}'")
+    links = [f.name for f in model.frames if f.type == pin.BODY]
+
+    def body(name: str, key: str) -> int:
+        if model.existFrame(name, pin.BODY):
+            return model.getFrameId(name, pin.BODY)
+        problems.append(f"{where}: {key}: link '{name}' not found{_did_you_mean(name, links)}"
+                        f" (available links: {', '.join(links)})")
+        return -1
+
+    palm = body(spec.palm_link, "hand.palm_link")
+    tips = [body(f.link, f"hand.fingers[{i}].link") for i, f in enumerate(spec.fingers)]
+    n = len(spec.fingers)
+    p_local, u_local = np.zeros((n, 3)), np.zeros((n, 3))
+    for i, f in enumerate(spec.fingers):
+        key = f"{where}: hand.fingers[{i}]"
+        p = np.asarray(f.contact_point, dtype=float)
+        u = np.asarray(f.contact_normal, dtype=float)
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            problems.append(f"{key}.contact_point: expected 3 finite numbers [m], "
+                            f"got {f.contact_point!r}")
+        elif u.shape != (3,) or not np.all(np.isfinite(u)):
+            problems.append(f"{key}.contact_normal: expected 3 finite numbers, "
+                            f"got {f.contact_normal!r}")
+        elif np.linalg.norm(u) < 1e-12:
+            problems.append(f"{key}.contact_normal: the pad normal of finger '{f.name}' has "
+                            f"zero length, got {f.contact_normal!r}")
+        else:
+            p_local[i], u_local[i] = p, u / np.linalg.norm(u)
+    if problems:
+        raise HandModelError(problems)
+    return palm, tips, p_local, u_local
+
+
+def _chains(model: pin.Model, spec: HandSpec, palm: int, tips: list[int], where: str
+            ) -> tuple[list[list[int]], list[list[int]]]:
+    """Per finger: the link frames below its first movable joint after the palm, and the
+    movable Pinocchio joints from the palm to its link (both ordered palm -> tip)."""
+    palm_joint = model.frames[palm].parentJoint
+    problems: list[str] = []
+    chain_frames, chain_joints = [], []
+    for i, (f, fid) in enumerate(zip(spec.fingers, tips)):
+        key = f"{where}: hand.fingers[{i}].link"
+        path, cur = [], fid
+        while cur not in (palm, 0):  # frame 0 (universe) is the root of the frame tree
+            path.append(cur)
+            cur = model.frames[cur].parentFrame
+        if cur != palm:
+            problems.append(f"{key}: link '{f.link}' is not below the palm link "
+                            f"'{spec.palm_link}' in the URDF tree")
+            continue
+        path.reverse()
+        jids = [model.frames[x].parentJoint for x in path if model.frames[x].type == pin.JOINT]
+        if not jids:
+            problems.append(f"{key}: link '{f.link}' is rigidly attached to the palm link "
+                            f"'{spec.palm_link}' (no movable joint between them)")
+            continue
+        for jid in jids:
+            if _short(model, jid) not in _SUPPORTED:
+                problems.append(f"{key}: joint '{model.names[jid]}' on the chain to '{f.link}' "
+                                f"is a {_short(model, jid)[10:]} joint; only revolute, "
+                                f"continuous and prismatic joints are supported")
+        chain_joints.append(jids)
+        chain_frames.append([x for x in path if model.frames[x].type == pin.BODY
+                             and model.frames[x].parentJoint != palm_joint])
+    if problems:
+        raise HandModelError(problems)
+    return chain_frames, chain_joints
+
+
+class _MimicResolver:
+    """``resolve(name) -> (leader, multiplier, offset)`` with ``q_name = mult · q_leader + off``,
+    following chains of <mimic> tags; a joint that mimics nothing is its own leader."""
+
+    def __init__(self, joints: list[_UrdfJoint], model: pin.Model, where: str):
+        self.file_order = {j.name: i for i, j in enumerate(joints)}
+        self._of = {j.name: j.mimic for j in joints if j.mimic is not None}
+        self._joint_names = [n for n in model.names[1:]]
+        self._where = where
+
+    def __call__(self, name: str) -> tuple[str, float, float]:
+        mult, off, cur, seen = 1.0, 0.0, name, {name}
+        while cur in self._of:
+            lead, k, o = self._of[cur]
+            if lead in seen:
+                raise HandModelError(f"{self._where}: joint '{name}': <mimic> tags form a "
+                                     f"cycle through '{lead}'")
+            if lead not in self._joint_names:
+                raise HandModelError(f"{self._where}: joint '{cur}': <mimic> follows unknown "
+                                     f"joint '{lead}'{_did_you_mean(lead, self._joint_names)}")
+            # q_name = mult (k q_lead + o) + off
+            mult, off, cur = mult * k, mult * o + off, lead
+            seen.add(cur)
+        return cur, mult, off

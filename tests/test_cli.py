@@ -1,0 +1,407 @@
+"""cli.py: one test per validation error message, through ``kinegrasp validate``."""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import yaml
+from typer.testing import CliRunner
+
+from kinegrasp_cli import __version__
+from kinegrasp_cli.cli import app
+from kinegrasp_cli.store import write_results
+
+REPO = Path(__file__).resolve().parents[1]
+CONFIGS = REPO / "configs"
+PLANAR_URDF = REPO / "hands" / "planar_2f.urdf"
+
+runner = CliRunner()
+
+
+def problem() -> dict:
+    """A valid planar problem (Example 1's shape, feasible torque bounds)."""
+    return {
+        "schema": 1,
+        "name": "tiny",
+        "planar": True,
+        "hand": {
+            "urdf": str(PLANAR_URDF),
+            "palm_link": "palm",
+            "stiffness": 0.01,
+            "torque_limits": {"lower": 0.001, "upper": 0.1},
+            "fingers": [
+                {"name": "right", "link": "right_distal", "contact_point": [0, 0.01, 0],
+                 "contact_normal": [0, 1, 0]},
+                {"name": "left", "link": "left_distal", "contact_point": [0, 0.01, 0],
+                 "contact_normal": [0, 1, 0]},
+            ],
+        },
+        "object": {"type": "ellipse", "semi_axes": [0.008, 0.007]},
+        "contacts": {"model": "PCWF", "friction": 0.5, "stiffness": [100, 100]},
+        "solver": {"method": "slsqp", "restarts": 4},
+    }
+
+
+def write_problem(tmp_path: Path, data: dict | str, name: str = "p.yaml") -> Path:
+    path = tmp_path / name
+    path.write_text(data if isinstance(data, str) else yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def invoke(*args: str):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+def assert_bad_input(result, *fragments: str) -> list[str]:
+    """Exit 2, every fragment in one ``error:`` line, no traceback; returns the error lines."""
+    output = result.output
+    assert result.exit_code == 2, output
+    assert "Traceback" not in output
+    lines = [line for line in output.splitlines() if line.startswith("error: ")]
+    assert lines, output
+    for fragment in fragments:
+        assert any(fragment in line for line in lines), (fragment, output)
+    return lines
+
+
+def edited(edit: Callable[[dict], None]) -> dict:
+    data = problem()
+    edit(data)
+    return data
+
+
+# -- the valid case --------------------------------------------------------------------------
+
+
+def test_valid_problem_validates(tmp_path):
+    result = invoke("validate", write_problem(tmp_path, problem()))
+    assert result.exit_code == 0, result.output
+    assert "n_s = 6" in result.output
+
+
+def test_version():
+    result = invoke("--version")
+    assert result.exit_code == 0
+    assert result.output.strip() == f"kinegrasp {__version__}"
+
+
+def test_validate_example1():
+    result = invoke("validate", CONFIGS / "example1.yaml")
+    assert result.exit_code == 0, result.output
+    assert "joints (4 independent)" in result.output
+    assert "fingers (2)" in result.output
+    assert "n_s = 6" in result.output
+
+
+def test_validate_example2():
+    result = invoke("validate", CONFIGS / "example2.yaml")
+    assert result.exit_code == 0, result.output
+    assert "joints (10 independent)" in result.output
+    assert "fingers (3)" in result.output
+    for name in ("thumb", "index", "middle"):
+        assert name in result.output
+    assert "n_v = 42" in result.output and "n_e = 31" in result.output
+    assert "n_s = 11" in result.output
+
+
+# -- one test per message --------------------------------------------------------------------
+
+
+def test_bad_type(tmp_path):
+    path = write_problem(tmp_path, edited(lambda d: d["hand"].update(palm_link=[1, 2])))
+    assert_bad_input(invoke("validate", path),
+                     "p.yaml: hand.palm_link: expected a link name, got a list of 2 items")
+
+
+def test_negative_value(tmp_path):
+    path = write_problem(tmp_path, edited(lambda d: d["contacts"].update(friction=-0.5)))
+    assert_bad_input(invoke("validate", path),
+                     "contacts.friction: expected a positive number, got -0.5")
+
+
+def test_nan_value(tmp_path):
+    path = write_problem(tmp_path, edited(lambda d: d["hand"].update(stiffness=math.nan)))
+    assert_bad_input(invoke("validate", path),
+                     "hand.stiffness: expected a positive number (finite), got nan")
+
+
+def test_wrong_length(tmp_path):
+    path = write_problem(tmp_path, edited(lambda d: d["object"].update(semi_axes=[0.008])))
+    assert_bad_input(invoke("validate", path),
+                     "object.semi_axes: expected a list of 2 numbers, got a list of 1 item")
+
+
+def test_wrong_per_joint_length(tmp_path):
+    path = write_problem(tmp_path, edited(lambda d: d["hand"].update(stiffness=[0.01] * 3)))
+    assert_bad_input(invoke("validate", path),
+                     "hand.stiffness: expected 4 values, one per independent joint")
+
+
+def test_unknown_key_with_did_you_mean(tmp_path):
+    data = problem()
+    data["contacts"]["frction"] = data["contacts"].pop("friction")
+    lines = assert_bad_input(invoke("validate", write_problem(tmp_path, data)),
+                             "contacts.frction: unknown key (did you mean 'friction'?); valid "
+                             "keys: model, friction, torsional_friction, stiffness")
+    assert any("contacts.friction: expected the friction coefficient" in x for x in lines)
+
+
+def test_unknown_link(tmp_path):
+    data = problem()
+    data["hand"]["fingers"][1]["link"] = "left_distl"
+    assert_bad_input(invoke("validate", write_problem(tmp_path, data)),
+                     "hand.fingers[1].link", "'left_distl'", "left_distal")
+
+
+def test_unknown_palm_link(tmp_path):
+    path = write_problem(tmp_path, edited(lambda d: d["hand"].update(palm_link="plam")))
+    assert_bad_input(invoke("validate", path), "hand.palm_link", "'plam'")
+
+
+def test_inverted_torque_limits(tmp_path):
+    path = write_problem(tmp_path, edited(
+        lambda d: d["hand"].update(torque_limits={"lower": 0.1, "upper": 0.01})))
+    assert_bad_input(invoke("validate", path),
+                     "hand.torque_limits: expected upper > lower, got lower 0.1 >= upper 0.01")
+
+
+def test_inverted_torque_limits_per_joint(tmp_path):
+    upper = {"right_proximal_joint": 0.1, "right_distal_joint": 0.1,
+             "left_proximal_joint": 0.0005, "left_distal_joint": 0.1}
+    path = write_problem(tmp_path, edited(
+        lambda d: d["hand"].update(torque_limits={"lower": 0.001, "upper": upper})))
+    assert_bad_input(invoke("validate", path),
+                     "hand.torque_limits: expected upper > lower for joint 'left_proximal_joint'")
+
+
+def test_missing_file(tmp_path):
+    assert_bad_input(invoke("validate", tmp_path / "nope.yaml"),
+                     "nope.yaml: expected an existing problem file, got no such file")
+
+
+def test_missing_urdf(tmp_path):
+    path = write_problem(tmp_path, edited(lambda d: d["hand"].update(urdf="../nope.urdf")))
+    assert_bad_input(invoke("validate", path),
+                     "hand.urdf: expected an existing URDF file, got '../nope.urdf'")
+
+
+def test_unparsable_urdf(tmp_path):
+    urdf = tmp_path / "broken.urdf"
+    urdf.write_text("<robot name='x'><link name='palm'></robot")
+    path = write_problem(tmp_path, edited(lambda d: d["hand"].update(urdf="broken.urdf")))
+    assert_bad_input(invoke("validate", path), "broken.urdf", "hand.urdf")
+
+
+def test_empty_file(tmp_path):
+    path = write_problem(tmp_path, "# nothing here\n")
+    assert_bad_input(invoke("validate", path),
+                     "p.yaml: expected a problem file (a YAML mapping), got an empty file")
+
+
+def test_not_a_mapping(tmp_path):
+    path = write_problem(tmp_path, "just a string\n")
+    assert_bad_input(invoke("validate", path), "expected a problem file (a YAML mapping), got "
+                                               "'just a string' (a string)")
+
+
+def test_unparsable_yaml(tmp_path):
+    path = write_problem(tmp_path, "schema: 1\nhand: {urdf: x\nobject: 3\n")
+    assert_bad_input(invoke("validate", path), "p.yaml: line ", ", column ",
+                     "expected valid YAML")
+
+
+def test_duplicate_key(tmp_path):
+    text = yaml.safe_dump(problem(), sort_keys=False)
+    text = text.replace("  model: PCWF\n", "  model: PCWF\n  model: PC\n")
+    lines = assert_bad_input(invoke("validate", write_problem(tmp_path, text)),
+                             "contacts.model: expected each key once, got a duplicate on line")
+    assert len(lines) == 1
+
+
+def test_unknown_contact_model(tmp_path):
+    path = write_problem(tmp_path, edited(lambda d: d["contacts"].update(model="PWCF")))
+    assert_bad_input(invoke("validate", path),
+                     "contacts.model: expected one of PC, PCWF, SF, got 'PWCF' (a string) "
+                     "(did you mean 'PCWF'?)")
+
+
+def test_unknown_object_type(tmp_path):
+    path = write_problem(tmp_path, edited(lambda d: d["object"].update(type="elipse")))
+    assert_bad_input(invoke("validate", path),
+                     "object.type: expected one of ellipse, ellipsoid, sphere, superquadric, "
+                     "cylinder, got 'elipse' (a string) (did you mean 'ellipse'?)")
+
+
+def test_unknown_method(tmp_path):
+    path = write_problem(tmp_path, edited(lambda d: d["solver"].update(method="ipopt")))
+    assert_bad_input(invoke("validate", path),
+                     "solver.method: expected one of slsqp, trust-constr, got 'ipopt'")
+
+
+def test_unknown_objective(tmp_path):
+    path = write_problem(tmp_path, edited(lambda d: d.update(objective="min_effort")))
+    assert_bad_input(invoke("validate", path),
+                     "objective: expected one of joint_energy, stiffness_match, got "
+                     "'min_effort'")
+
+
+def test_restarts_below_one(tmp_path):
+    path = write_problem(tmp_path, edited(lambda d: d["solver"].update(restarts=0)))
+    assert_bad_input(invoke("validate", path),
+                     "solver.restarts: expected an integer >= 1, got 0")
+
+
+def test_wrong_schema_version(tmp_path):
+    path = write_problem(tmp_path, edited(lambda d: d.update(schema=2)))
+    lines = assert_bad_input(invoke("validate", path), "schema: expected 1 (the only problem "
+                                                        "schema this version of kinegrasp "
+                                                        "reads), got 2")
+    assert len(lines) == 1
+
+
+def test_missing_schema(tmp_path):
+    path = write_problem(tmp_path, edited(lambda d: d.pop("schema")))
+    assert_bad_input(invoke("validate", path), "schema: expected a value (required key)")
+
+
+def test_bool_where_number_expected(tmp_path):
+    path = write_problem(tmp_path, edited(lambda d: d["contacts"].update(friction=True)))
+    assert_bad_input(invoke("validate", path),
+                     "contacts.friction: expected a positive number, got true (a boolean)")
+
+
+def test_zero_contact_normal(tmp_path):
+    path = write_problem(tmp_path, edited(
+        lambda d: d["hand"]["fingers"][0].update(contact_normal=[0, 0, 0])))
+    assert_bad_input(invoke("validate", path),
+                     "hand.fingers[0].contact_normal: expected a non-zero vector")
+
+
+def test_planar_mismatch(tmp_path):
+    path = write_problem(tmp_path, edited(lambda d: d.update(planar=False)))
+    assert_bad_input(invoke("validate", path), "planar: expected true for an ellipse")
+
+
+def test_multiple_errors_reported_together(tmp_path):
+    def edit(d):
+        d["contacts"]["friction"] = -1
+        d["contacts"]["model"] = "XX"
+        d["solver"]["restarts"] = 0
+        d["hand"]["stiffness"] = "stiff"
+        d["bogus"] = 1
+
+    lines = assert_bad_input(invoke("validate", write_problem(tmp_path, edited(edit))),
+                             "contacts.friction", "contacts.model", "solver.restarts",
+                             "hand.stiffness", "bogus: unknown key")
+    assert len(lines) == 5
+
+
+def test_debug_shows_the_traceback(tmp_path):
+    path = write_problem(tmp_path, edited(lambda d: d["solver"].update(restarts=0)))
+    result = invoke("--debug", "validate", path)
+    assert result.exit_code == 2
+    assert "error: " in result.output and "solver.restarts" in result.output
+    assert "Traceback" in result.output
+    assert "ConfigError" in result.output
+
+
+# -- the other commands reject bad input with exit 2 -----------------------------------------
+
+
+def test_solve_bad_problem(tmp_path):
+    path = write_problem(tmp_path, edited(lambda d: d["contacts"].update(friction=-1)))
+    assert_bad_input(invoke("solve", path), "contacts.friction")
+
+
+def test_solve_bad_option(tmp_path):
+    result = invoke("solve", write_problem(tmp_path, problem()), "--restarts", "0")
+    assert result.exit_code == 2
+    assert "Traceback" not in result.output
+    assert "--restarts" in result.output
+
+
+def test_check_not_a_results_file(tmp_path):
+    path = tmp_path / "r.h5"
+    path.write_text("not hdf5")
+    assert_bad_input(invoke("check", path), "r.h5: expected a kinegrasp-results file (HDF5), "
+                                            "got a file that is not HDF5")
+
+
+def test_show_rank_out_of_range(tmp_path):
+    spec_yaml = yaml.safe_dump(problem(), sort_keys=False)
+    path = tmp_path / "r.h5"
+    write_results(
+        path, problem_yaml=spec_yaml, urdf_text=PLANAR_URDF.read_text(),
+        joint_names=["a", "b", "c", "d"], finger_links=["right_distal", "left_distal"],
+        contact_points_local=np.zeros((2, 3)), contact_normals_local=np.zeros((2, 3)),
+        solutions={"objective": np.zeros(1), "q_touch": np.zeros((1, 4))},
+        restarts={"status": np.zeros(1, int), "message": np.array(["ok"])},
+        status_names=["converged"], seed_entropy=1, command="test")
+    assert_bad_input(invoke("show", path, "--rank", "3", "-o", tmp_path / "f.png"),
+                     "--rank: expected a rank in 0..0 (1 stored solutions), got 3")
+    assert_bad_input(invoke("show", path, "-o", tmp_path / "f.txt"),
+                     "-o: expected a figure file")
+
+
+def test_sweep_bad_file(tmp_path):
+    write_problem(tmp_path, problem(), "base.yaml")
+    sweep = tmp_path / "s.yaml"
+    sweep.write_text(yaml.safe_dump({"base": "base.yaml", "grid": {"solver.restart": [1, 2]}}))
+    assert_bad_input(invoke("sweep", sweep),
+                     "grid.solver.restart: unknown sweep key (did you mean 'solver.restarts'?)")
+
+
+# -- the real entry point --------------------------------------------------------------------
+
+
+def run_module(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    return subprocess.run([sys.executable, "-m", "kinegrasp_cli", *map(str, args)],
+                          capture_output=True, text=True, env=env, cwd=cwd, timeout=120,
+                          check=False)
+
+
+def test_module_version():
+    proc = run_module("--version")
+    assert proc.returncode == 0
+    assert proc.stdout.strip() == f"kinegrasp {__version__}"
+
+
+def test_module_bad_input_exit_code(tmp_path):
+    path = write_problem(tmp_path, edited(lambda d: d["contacts"].update(model="PWCF")))
+    proc = run_module("validate", path)
+    assert proc.returncode == 2
+    assert proc.stderr.startswith("error: ") and "contacts.model" in proc.stderr
+    assert "Traceback" not in proc.stderr + proc.stdout
+
+
+def test_module_debug_traceback(tmp_path):
+    proc = run_module("--debug", "validate", tmp_path / "nope.yaml")
+    assert proc.returncode == 2
+    assert "Traceback" in proc.stderr
+
+
+def test_module_usage_error():
+    proc = run_module("validate")
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr
+    proc = run_module("frobnicate")
+    assert proc.returncode == 2
+
+
+def test_ctrl_c_exits_130(tmp_path, monkeypatch):
+    from kinegrasp_cli import cli
+
+    def interrupted(path):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli, "load_problem", interrupted)
+    result = invoke("validate", write_problem(tmp_path, problem()))
+    assert result.exit_code == 130
+    assert "Traceback" not in result.output
