@@ -107,15 +107,20 @@ def run_restarts(spec: ProblemSpec, restarts: Iterable[int], seeds: list[np.rand
     done: list[RestartResult] = []
     interrupted = False
     if workers <= 1:
+        # In-process, with the same single-threaded BLAS as the workers so that results are
+        # bitwise identical to a pool run.
+        from threadpoolctl import threadpool_limits
+
         model = model if model is not None else build_kinestatic(spec)
-        try:
-            for i in todo:
-                r = _safe_restart(model, i, seeds[i])
-                done.append(r)
-                if progress:
-                    progress(r)
-        except KeyboardInterrupt:
-            interrupted = True
+        with threadpool_limits(1):
+            try:
+                for i in todo:
+                    r = _safe_restart(model, i, seeds[i])
+                    done.append(r)
+                    if progress:
+                        progress(r)
+            except KeyboardInterrupt:
+                interrupted = True
         return done, interrupted
 
     ctx = mp.get_context("spawn")

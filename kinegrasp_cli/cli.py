@@ -255,11 +255,92 @@ def _load(problem: Path, restarts: int | None = None, workers: int | None = None
 
 
 def run_solve(prepared: Prepared, *, command: str, quiet: bool) -> None:
-    raise NotImplementedError("solve: not implemented yet")
+    from .jobs import solve_problem
+
+    spec = prepared.spec
+    total = spec.solver.restarts
+    feasible = 0
+    show_bar = not quiet and sys.stderr.isatty()
+    with contextlib.ExitStack() as stack:
+        bar = None
+        if show_bar:
+            bar = stack.enter_context(click.progressbar(
+                length=total, label=f"{spec.name}: {total} restarts", file=sys.stderr,
+                show_pos=True, show_eta=True, item_show_func=lambda _: f"{feasible} feasible"))
+
+        def progress(r) -> None:
+            nonlocal feasible
+            feasible += int(r.feasible)
+            if bar is not None:
+                bar.update(1, r)
+
+        outcome = solve_problem(spec, command=command, progress=progress)
+    typer.echo(format_solve_summary(outcome))
+    if outcome.batch.interrupted:
+        raise KeyboardInterrupt
+
+
+def format_solve_summary(outcome, top: int = 10) -> str:
+    """The ranked table and the run's figures (or the infeasibility diagnosis)."""
+    batch, model = outcome.batch, outcome.model
+    rs = batch.results
+    by_index = {r.restart: r for r in rs}
+    n_ok = len(batch.ranked)
+    times = np.array([r.wall_time for r in rs]) if rs else np.zeros(1)
+    statuses = ", ".join(f"{name} {sum(1 for r in rs if r.status.name.lower() == name)}"
+                         for name in sorted({r.status.name.lower() for r in rs}))
+    lines = [
+        f"{model.spec.name}: {len(rs)} restarts ({batch.workers} workers, {batch.wall_time:.1f} s), "
+        f"{n_ok} verified feasible ({100.0 * n_ok / max(len(rs), 1):.0f}%), median "
+        f"{1e3 * float(np.median(times)):.0f} ms per restart",
+        f"solver statuses: {statuses}",
+    ]
+    if batch.interrupted:
+        lines.append("interrupted: the results cover the restarts that finished")
+    if n_ok:
+        unit = "J" if model.spec.objective == "joint_energy" else "N·m/rad"
+        header = (f"{'rank':>4} {'restart':>7} {'objective [' + unit + ']':>16} {'max viol':>9} "
+                  f"{'min|τ| [N·m]':>12} {'max|τ| [N·m]':>12}  contact normal forces [N]")
+        lines += ["", header]
+        for k, i in enumerate(batch.ranked[:top]):
+            r = by_index[i]
+            tau = np.abs(r.verification.joint_torques[model.loaded])
+            fn = " ".join(f"{f:.3g}" for f in r.verification.contact_forces_local[:, 0])
+            lines.append(f"{k:>4} {i:>7} {r.objective:>16.6g} {r.max_violation:>9.1e} "
+                         f"{tau.min():>12.4g} {tau.max():>12.4g}  {fn}")
+        if n_ok > top:
+            lines.append(f"... {n_ok - top} more")
+    elif outcome.diagnosis is not None:
+        d = outcome.diagnosis
+        lines += ["", f"no feasible grasp found in {d.restarts} restarts.",
+                  f"best max_violation {d.best_violation:.3g} (restart {d.best_restart}).",
+                  "constraint groups still violated (restarts in which each was the worst): "
+                  + ", ".join(f"{k} {v}" for k, v in d.worst_groups.items()),
+                  "smallest violation reached per group: "
+                  + ", ".join(f"{k} {v:.2g}" for k, v in sorted(d.group_best.items(),
+                                                                   key=lambda kv: -kv[1]))]
+    if outcome.path:
+        lines.append(f"results: {outcome.path}")
+    return "\n".join(lines)
 
 
 def run_check(results: Results, spec: ProblemSpec) -> None:
-    raise NotImplementedError("check: not implemented yet")
+    from .jobs import check_results
+
+    rows = check_results(results, spec)
+    tol = spec.solver.tolerance
+    if not rows:
+        typer.echo(f"{results.path}: no stored solutions to check")
+        return
+    typer.echo(f"{'rank':>4} {'restart':>7} {'stored viol':>11} {'recomputed':>10}  worst group")
+    for r in rows:
+        flag = "ok" if r.ok else "FAILS"
+        typer.echo(f"{r.rank:>4} {r.restart:>7} {r.stored_violation:>11.2e} {r.violation:>10.2e}  "
+                   f"{r.worst_group} {flag}")
+    bad = [r for r in rows if not r.ok]
+    typer.echo(f"{len(rows) - len(bad)}/{len(rows)} stored solutions verified (tolerance {tol:g})")
+    if bad:
+        raise typer.Exit(1)
 
 
 def run_show(results: Results, spec: ProblemSpec, *, rank: int, count: int | None,

@@ -174,7 +174,7 @@ def _load(spec: HandSpec) -> tuple[str, str, list[_UrdfJoint], pin.Model]:
     try:
         with _stderr_to(said):
             model = pin.buildModelFromXML(text, mimic=False)
-    except Exception as exc:  # urdfdom/Pinocchio raise RuntimeError or ValueError
+    except (RuntimeError, ValueError) as exc:  # Boost.Python's mapping of C++ exceptions
         detail = _first_diagnostic("".join(said)) or str(exc).strip() or type(exc).__name__
         raise HandModelError(f"{where}: hand.urdf: cannot build a kinematic model: "
                              f"{detail}") from None
@@ -339,7 +339,7 @@ class HandModel:
         # ---- fingers and chains
         self.finger_names = tuple(f.name for f in spec.fingers)
         self.finger_links = tuple(f.link for f in spec.fingers)
-        self.n_fingers = n = len(spec.fingers)
+        self.n_fingers = len(spec.fingers)
         self.finger_joints = tuple(
             np.array(sorted({lead_index[mimic(model.names[j])[0]] for j in jids}), dtype=int)
             for jids in chain_joints)

@@ -55,6 +55,7 @@ class Kinestatic:
     L: float
     tau0: float
     table: "SurfaceTable"
+    opposition: np.ndarray
 
     @property
     def planar(self) -> bool:
@@ -81,9 +82,10 @@ def build_kinestatic(spec: ProblemSpec, hand: HandModel | None = None) -> Kinest
     """Resolve a problem spec into numbers (loads the URDF unless ``hand`` is given)."""
     hand = hand if hand is not None else HandModel(spec.hand, planar=spec.planar)
     surface = make_surface(spec.object)
-    if surface.pole_axes:
+    if surface.pole_axes and not any(spec.contacts.regions or ()):
         # Put the parametrisation's poles on the longest axis: its tips are the least likely
         # contact locations, while the flat faces (poles of the natural chart) are the likeliest.
+        # (Regions are stated in the natural chart, so then it stays.)
         longest = int(np.argmax(spec.object.semi_axes))
         if longest in surface.pole_axes and longest != surface.pole_axis:
             surface = make_surface(spec.object, pole_axis=longest)
@@ -141,7 +143,24 @@ def build_kinestatic(spec: ProblemSpec, hand: HandModel | None = None) -> Kinest
         L=float(spec.object.size),
         tau0=tau0,
         table=SurfaceTable.build(surface),
+        opposition=opposition_weights(hand),
     )
+
+
+def opposition_weights(hand: HandModel) -> np.ndarray:
+    """Per finger, how likely it is to oppose the others, shape (n,), summing to 1.
+
+    Proportional to the distance of its fingertip from the other fingertips' centroid at the
+    neutral configuration (a thumb is far from the others).  Each restart draws its opposing
+    finger from these weights, so every split of the fingers is explored.
+    """
+    tips = hand.contact_points(hand.neutral())
+    n = len(tips)
+    if n == 1:
+        return np.ones(1)
+    far = np.array([np.linalg.norm(tips[c] - np.delete(tips, c, axis=0).mean(axis=0)) for c in range(n)])
+    far = np.maximum(far, 1e-3 * max(float(far.max()), 1e-12))
+    return far / far.sum()
 
 
 @dataclass(frozen=True)
@@ -160,10 +179,31 @@ class SurfaceTable:
         g = surface.sample_gammas(np.random.default_rng(12345), count if surface.dim > 1 else 360)
         return SurfaceTable(g, surface.points(g), surface.normals(g))
 
-    def nearest(self, p: np.ndarray, u: np.ndarray | None, L: float, weight: float = 4.0) -> int:
+    def nearest(self, p: np.ndarray, u: np.ndarray | None, L: float,
+                among: np.ndarray | None = None, weight: float = 4.0) -> int:
         """Index of the sample closest to point p (shape (3,)), and, when ``u`` is given, whose
-        inward normal best matches the unit vector u (normal alignment)."""
-        cost = np.sum((self.points - p) ** 2, axis=1) / (L * L)
+        inward normal best matches the unit vector u (normal alignment); ``among``: candidate
+        indices (all when None)."""
+        idx = np.arange(len(self.points)) if among is None else np.asarray(among)
+        cost = np.sum((self.points[idx] - p) ** 2, axis=1) / (L * L)
         if u is not None:
-            cost = cost + weight * (1.0 - self.normals @ u)
-        return int(np.argmin(cost))
+            cost = cost + weight * (1.0 - self.normals[idx] @ u)
+        return int(idx[int(np.argmin(cost))])
+
+    def candidates(self, bounds: np.ndarray, fixed: np.ndarray | None, surface: Surface) -> np.ndarray:
+        """Indices of the samples inside a contact region (shape (a, 2) bounds on γ); all when
+        the region is the whole surface, the nearest one to a fixed point."""
+        if fixed is not None:
+            p = surface.points(np.asarray(fixed, dtype=float))
+            return np.array([int(np.argmin(np.sum((self.points - p) ** 2, axis=1)))])
+        ok = np.ones(len(self.gammas), dtype=bool)
+        for i in range(self.gammas.shape[1]):
+            lo, hi = bounds[i]
+            g = self.gammas[:, i]
+            if surface.periodic[i] and np.isfinite(lo):
+                g = lo + np.mod(g - lo, 2.0 * np.pi)
+            ok &= (g >= lo) & (g <= hi)
+        idx = np.flatnonzero(ok)
+        if idx.size == 0:  # a region narrower than the table's spacing: its centre
+            return np.array([int(np.argmin(np.sum((self.gammas - bounds.mean(axis=1)) ** 2, axis=1)))])
+        return idx

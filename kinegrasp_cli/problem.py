@@ -114,11 +114,13 @@ class Stage:
         torque bounds [15, 16] on τ = Σ J_c(q^t)ᵀ W_c.  The objective is the joint energy those
         torques would store, ½ τᵀ K_q⁻¹ τ.  Its solution seeds the compliant problem.
     tau_lower_scale: multiplies τ^l (homotopy on the lower torque bound).
+    alignment: False drops normal alignment [2] (a homotopy step: the rest first).
     """
 
     touch: bool = False
     rigid: bool = False
     tau_lower_scale: float = 1.0
+    alignment: bool | None = None  # override the problem's normal alignment (None: as stated)
 
 
 class _Wrenches:
@@ -166,6 +168,7 @@ class GraspNLP:
         self.tau_lower = model.tau_lower * stage.tau_lower_scale
         self.lower_idx = self.loaded_idx[self.tau_lower[self.loaded_idx] > 0]
         self.chain_finger = np.asarray(self.hand.chain_finger, dtype=int)
+        self.alignment = model.alignment if stage.alignment is None else (stage.alignment and model.alignment)
         self._energy_unit = model.tau0**2 / float(np.min(model.stiffness))
         self._build_groups()
         self._cache_key: bytes | None = None
@@ -177,10 +180,10 @@ class GraspNLP:
         n, m = self.model.n, self.model.m
         touch = self.stage.touch
         eq: list[tuple[str, int]] = [("reach", n * self.dpos)]
-        if self.model.alignment:
+        if self.alignment:
             eq.append(("align", n * (1 if self.planar else 2)))
         ineq: list[tuple[str, int]] = []
-        if self.model.alignment:
+        if self.alignment:
             ineq.append(("align_cos", n))
         ineq.append(("nonpenetration", len(self.chain_finger)))
         if not touch:
@@ -306,7 +309,7 @@ class GraspNLP:
                 J[:, gs] = -sps[c].ds[:dpos] / L
 
         # ---- normal alignment [2]
-        if model.alignment:
+        if self.alignment:
             ra = self._rows["align"].start
             rc = self._rows["align_cos"].start
             for c in range(n):

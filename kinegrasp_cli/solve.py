@@ -27,11 +27,11 @@ import time
 from typing import NamedTuple
 
 import numpy as np
-from scipy.optimize import Bounds, NonlinearConstraint, minimize
+from scipy.optimize import Bounds, NonlinearConstraint, least_squares, minimize
 
 from .geometry import least_aligned_axis, rotation_aligning, rotation_z, skew, so3_exp
 from .model import Kinestatic
-from .problem import GraspNLP, Stage
+from .problem import GraspNLP, Layout, Stage
 from .verify import Grasp, Verification, verify_grasp
 
 
@@ -69,6 +69,12 @@ class RestartResult(NamedTuple):
     grasp: Grasp | None
     verification: Verification | None
     stage_violations: dict
+
+
+# Fresh-Hessian restarts of SLSQP after a failed line search (exit mode 8).
+SLSQP_RESTARTS = 3
+# Function evaluations of the feasibility polish after each optimizer run.
+POLISH_NFEV = 30
 
 
 class _Timeout(Exception):
@@ -134,6 +140,17 @@ def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_
                 cons.append({"type": "ineq", "fun": cin, "jac": jin})
             res = minimize(fun, x0, jac=jac, method="SLSQP", bounds=bounds, constraints=cons,
                            callback=remember, options={"maxiter": max_iter, "ftol": tol * 1e-3})
+            nit = int(res.nit)
+            # A failed line search usually means a stale quasi-Newton Hessian: restart from the
+            # last iterate with a fresh one (a few times at most).
+            for _ in range(SLSQP_RESTARTS):
+                if int(res.status) != 8 or nit >= max_iter or not np.all(np.isfinite(res.x)):
+                    break
+                res = minimize(fun, np.clip(res.x, lo, hi), jac=jac, method="SLSQP", bounds=bounds,
+                               constraints=cons, callback=remember,
+                               options={"maxiter": max_iter - nit, "ftol": tol * 1e-3})
+                nit += int(res.nit)
+            res.nit = nit
             status = _slsqp_status(res)
         else:
             cons = []
@@ -156,6 +173,50 @@ def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_
     z = z_full.copy()
     z[free] = x
     return _Run(z, status, message, iterations)
+
+
+def _phase1(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, deadline: float,
+            max_nfev: int = 200) -> tuple[np.ndarray, int]:
+    """Phase-1 feasibility: least squares on the constraint violations over ``free``.
+
+    Residuals are the equality residuals and the hinge ``min(c, 0)`` of the inequalities
+    (bounds are kept as bounds), solved by scipy's trust-region reflective method, which makes
+    steady progress from far away where SLSQP's line search tends to give up.  Returns the
+    point and the number of function evaluations.
+    """
+    z_full = z0.copy()
+    lo, hi = nlp.bounds()
+    lo, hi = lo[free], hi[free]
+    x0 = np.clip(z0[free], lo, hi)
+    # least_squares needs a strictly interior start
+    span = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
+    x0 = np.clip(x0, lo + 1e-9 * span, hi - 1e-9 * span)
+
+    def ev(x):
+        if time.monotonic() > deadline:
+            raise _Timeout
+        z = z_full.copy()
+        z[free] = x
+        return nlp.evaluate(z)
+
+    def res(x):
+        e = ev(x)
+        return np.concatenate([e.ceq, np.minimum(e.cin, 0.0)])
+
+    def jac(x):
+        e = ev(x)
+        active = (e.cin < 0.0)[:, None]
+        return np.vstack([e.Jeq[:, free], np.where(active, e.Jin[:, free], 0.0)])
+
+    try:
+        out = least_squares(res, x0, jac=jac, bounds=(lo, hi), method="trf", max_nfev=max_nfev,
+                            xtol=1e-12, ftol=1e-12, gtol=1e-12)
+        x, nfev = out.x, int(out.nfev)
+    except _Timeout:
+        x, nfev = x0, max_nfev
+    z = z_full.copy()
+    z[free] = x
+    return z, nfev
 
 
 def _slsqp_status(res) -> Status:
@@ -187,61 +248,93 @@ class Placement(NamedTuple):
 
 
 def initial_placement(model: Kinestatic, rng: np.random.Generator) -> Placement:
-    """Stage 1: palm facing the object from a random direction, fingertips around its centre."""
-    hand, surface, planar = model.hand, model.surface, model.planar
-    q_mid = hand.neutral()
+    """Stage 1: contact sites that oppose each other, and a palm pose that reaches for them.
+
+    Each restart draws an opposing finger (a "thumb"; weights favour fingertips far from the
+    others at the neutral configuration, :func:`~kinegrasp_cli.model.opposition_weights`) to
+    oppose the rest.  It samples the thumb's site ``p_A`` on the
+    surface (within its region), casts a ray along the inward normal to the far side for the
+    site ``p_B`` of the other fingers, turns the palm (random roll about the axis) so that the
+    hand's opposition axis (thumb tip → centroid of the other tips) runs from ``p_A`` to ``p_B``
+    and places it so that the fingertips' midpoint sits between the two sites.  The other fingers'
+    sites are spread around ``p_B`` like their fingertips.  Joints start at a random perturbation
+    of the neutral configuration.
+    """
+    hand, surface, planar, table = model.hand, model.surface, model.planar, model.table
     lo, hi = hand.lower, hand.upper
     half = np.where(np.isfinite(hi - lo), 0.5 * (hi - lo), 0.5)
-    qt = np.clip(q_mid + 0.5 * half * rng.uniform(-1.0, 1.0, size=model.m), lo, hi)
-    centroid = hand.contact_points(qt).mean(axis=0)  # palm frame
-    norm = float(np.linalg.norm(centroid))
-    a_H = centroid / norm if norm > 1e-12 else np.array([0.0, 1.0, 0.0] if planar else [0.0, 0.0, 1.0])
+    qt = np.clip(hand.neutral() + 0.5 * half * rng.uniform(-1.0, 1.0, size=model.m), lo, hi)
+    kin = hand.kinematics(qt)
+    A = int(rng.choice(model.n, p=model.opposition))
+    B = tuple(c for c in range(model.n) if c != A) or (A,)
+    tip_A = kin.p_HC[A]
+    tips_B = kin.p_HC[list(B)]
+    mid_B = tips_B.mean(axis=0)
+    opp_H = mid_B - tip_A
+    opp_H /= max(float(np.linalg.norm(opp_H)), 1e-12)
+
+    # Sites: the thumb's anywhere in its region, the others' across the object.
+    cand = table.candidates(model.gamma_bounds[A], model.gamma_fixed[A], surface)
+    kA = int(rng.choice(cand))
+    g_A = table.gammas[kA] if model.gamma_fixed[A] is None else model.gamma_fixed[A]
+    p_A, m_A = surface.points(g_A), surface.normals(g_A)
+    p_B = far_side(surface, p_A, m_A, model.L)
+    axis = p_B - p_A
+    axis /= max(float(np.linalg.norm(axis)), 1e-12)
     if planar:
-        phi = rng.uniform(-math.pi, math.pi)
-        d = np.array([math.cos(phi), math.sin(phi), 0.0])
-        theta = math.atan2(-d[1], -d[0]) - math.atan2(a_H[1], a_H[0])
-        R0 = rotation_z(theta)
+        theta = math.atan2(axis[1], axis[0]) - math.atan2(opp_H[1], opp_H[0])
+        R = rotation_z(theta)
     else:
-        d = rng.normal(size=3)
-        d /= np.linalg.norm(d)
         roll = rng.uniform(-math.pi, math.pi)
-        R0 = so3_exp(roll * d) @ rotation_aligning(a_H, -d)
-    t = -R0 @ centroid
-    lay = GraspNLP(model, R0, np.tile(np.eye(3)[0], (model.n, 1)), Stage(touch=True)).layout
+        R = so3_exp(roll * axis) @ rotation_aligning(opp_H, axis)
+    t = 0.5 * (p_A + p_B) - R @ (0.5 * (tip_A + mid_B))
+
+    gam: list[np.ndarray] = [np.zeros(0)] * model.n
+    gam[A] = np.asarray(g_A, dtype=float)
+    m_B = surface.normals(surface.gamma_from_point(p_B))
+    for c, tip in zip(B, tips_B):
+        if model.gamma_fixed[c] is not None:
+            gam[c] = model.gamma_fixed[c]
+            continue
+        offset = R @ (tip - mid_B)
+        offset -= (offset @ m_B) * m_B
+        want_u = (R @ kin.u_HC[c]) if model.alignment else None
+        k = table.nearest(p_B + offset, want_u, model.L,
+                          table.candidates(model.gamma_bounds[c], None, surface))
+        gam[c] = table.gammas[k]
+
+    lay = Layout(planar, model.m, tuple(0 if g is not None else surface.dim for g in model.gamma_fixed),
+                 model.torsion)
     y = np.zeros(lay.size)
+    y[lay.trans] = t[: 2 if planar else 3]
     if planar:
-        y[lay.trans] = t[:2]
         y[lay.rot] = theta
-        R0 = np.eye(3)  # planar problems carry θ explicitly
-    else:
-        y[lay.trans] = t
     y[lay.qt] = qt
     y[lay.qg] = qt
     y[lay.qr] = qt
-    Rw = rotation_z(theta) if planar else R0
-    kin = hand.kinematics(qt)
-    xt = kin.p_HC @ Rw.T + t
-    uW = kin.u_HC @ Rw.T
-    targets = np.zeros((model.n, 3))
-    gam = []
-    for c in range(model.n):
-        if model.gamma_fixed[c] is not None:
-            g = model.gamma_fixed[c]
-        else:
-            k = model.table.nearest(xt[c], uW[c] if model.alignment else None, model.L)
-            g = np.clip(model.table.gammas[k], model.gamma_bounds[c][:, 0], model.gamma_bounds[c][:, 1])
-        gam.append(np.asarray(g, dtype=float))
-        targets[c] = surface.points(gam[c])
-    # Shift the palm so that the fingertips' centroid sits on the targets' centroid.
-    t = t + (targets - xt).mean(axis=0)
-    y[lay.trans] = t[: 2 if planar else 3]
     axes = np.zeros((model.n, 3))
     for c in range(model.n):
         sl = lay.gamma[c]
         if sl.stop > sl.start:
             y[sl] = gam[c]
-        axes[c] = least_aligned_axis(surface.normals(gam[c]))
-    return Placement(R0, y, axes)
+        axes[c] = least_aligned_axis(surface.normals(np.asarray(gam[c], dtype=float)))
+    return Placement(np.eye(3) if planar else R, y, axes)
+
+
+def far_side(surface, p: np.ndarray, m: np.ndarray, L: float) -> np.ndarray:
+    """Where the ray from surface point p along the inward normal m leaves the object [m].
+
+    Bisection on the implicit function (the object is star-shaped about its centre and convex
+    for the supported shapes), shape (3,) -> (3,).
+    """
+    lo, hi = 1e-6 * L, 4.0 * L
+    for _ in range(50):
+        mid = 0.5 * (lo + hi)
+        if float(surface.implicit(p + mid * m)) < 0.0:
+            lo = mid
+        else:
+            hi = mid
+    return surface.radial_projection(p + lo * m)
 
 
 def initial_forces(model: Kinestatic, nlp: GraspNLP, y: np.ndarray) -> np.ndarray:
@@ -388,6 +481,23 @@ def grasp_from_y(nlp: GraspNLP, y: np.ndarray) -> Grasp:
     )
 
 
+def _stage(nlp: GraspNLP, z: np.ndarray, free: np.ndarray, method: str, max_iter: int, tol: float,
+           deadline: float, optimise: bool = True, proximal: float = 0.0) -> _Run:
+    """Phase-1 feasibility, then (optionally) the optimizer, then a feasibility polish.
+
+    SLSQP often stops a hair short of feasibility (a failed line search near the solution); a
+    few Gauss-Newton steps of the phase-1 least squares from its final point restore it.
+    """
+    z, nfev = _phase1(nlp, z, free, deadline)
+    if not optimise:
+        return _Run(z, Status.CONVERGED, "phase-1 feasibility", nfev)
+    run = _minimize(nlp, z, free, method, max_iter, tol, deadline, proximal)
+    if run.status == Status.TIMEOUT:
+        return run
+    z, nfev2 = _phase1(nlp, run.z, free, deadline, max_nfev=POLISH_NFEV)
+    return _Run(z, run.status, run.message, max(run.iterations, 0))
+
+
 def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence) -> RestartResult:
     """Run one restart end to end; never raises for a numerical failure (it is a status)."""
     t_start = time.monotonic()
@@ -395,63 +505,50 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
     deadline = t_start + spec.time_limit
     rng = np.random.default_rng(seed)
     seed_int = int(seed.generate_state(1, dtype=np.uint32)[0])
-    tol = spec.tolerance
+    tol, method, max_iter = spec.tolerance, spec.method, spec.max_iter
     iterations = 0
     place = initial_placement(model, rng)
-    touch = GraspNLP(model, place.R0, place.align_axes, Stage(touch=True))
-    lay = touch.layout
-    free_touch = np.r_[np.arange(lay.size)[lay.pose], np.arange(lay.size)[lay.qt],
-                       *[np.arange(lay.size)[g] for g in lay.gamma]].astype(int)
-    run = _minimize(touch, touch.z_from_y(place.y0), free_touch, "slsqp", spec.max_iter, tol,
-                    deadline, proximal=1e-3)
-    iterations += max(run.iterations, 0)
-    y = touch.y_from_z(run.z)
-    if run.status != Status.TIMEOUT:
+    y = place.y0
+    final = None
+    try:
+        touch = GraspNLP(model, place.R0, place.align_axes, Stage(touch=True))
+        lay = touch.layout
+        idx = np.arange(lay.size)
+        free_touch = np.r_[idx[lay.pose], idx[lay.qt], *[idx[g] for g in lay.gamma]].astype(int)
+        run = _stage(touch, touch.z_from_y(place.y0), free_touch, method, max_iter, tol, deadline,
+                     optimise=False)
+        y = touch.y_from_z(run.z)
         rigid = GraspNLP(model, place.R0, place.align_axes, Stage(rigid=True))
         y = set_forces(rigid, y, initial_forces(model, rigid, y))
-        free_rigid = np.r_[free_touch, *[np.arange(lay.size)[f] for f in lay.force]].astype(int)
-        run = _minimize(rigid, rigid.z_from_y(y), free_rigid, "slsqp", spec.max_iter, tol,
-                        deadline, proximal=1e-4)
-        iterations += max(run.iterations, 0)
+        free_rigid = np.r_[free_touch, *[idx[f] for f in lay.force]].astype(int)
+        run = _stage(rigid, rigid.z_from_y(y), free_rigid, "slsqp", max_iter, tol, deadline,
+                     proximal=1e-4)
+        iterations += run.iterations
         y = rigid.y_from_z(run.z)
-        y = compliant_seed(model, rigid, y, forces_of(rigid, y))
+        if run.status != Status.TIMEOUT:
+            y = compliant_seed(model, rigid, y, forces_of(rigid, y))
+            full = GraspNLP(model, place.R0, place.align_axes, Stage())
+            run = _stage(full, full.z_from_y(y), idx[: lay.n_core], method, max_iter, tol, deadline)
+            iterations += run.iterations
+            y = full.y_from_z(run.z)
+        final = run
+    except _Timeout:
+        final = _Run(np.zeros(0), Status.TIMEOUT, "time limit reached", iterations)
     full = GraspNLP(model, place.R0, place.align_axes, Stage())
-    all_vars = np.arange(full.layout.n_core)
-    final = run
-    if run.status != Status.TIMEOUT:
-        final = _minimize(full, full.z_from_y(y), all_vars, spec.method, spec.max_iter, tol, deadline)
-        iterations += max(final.iterations, 0)
-    y = full.y_from_z(final.z)
     grasp = grasp_from_y(full, y)
     ver = verify_grasp(model, grasp)
-    if ver.max_violation > tol and final.status != Status.TIMEOUT and np.any(model.tau_lower > 0):
-        # Homotopy on the lower torque bound: solve without it, then restore it.
-        y_h = y
-        for scale in (0.0, 1.0):
-            nlp_h = GraspNLP(model, place.R0, place.align_axes, Stage(tau_lower_scale=scale))
-            run_h = _minimize(nlp_h, nlp_h.z_from_y(y_h), all_vars, spec.method, spec.max_iter,
-                              tol, deadline)
-            iterations += max(run_h.iterations, 0)
-            y_h = nlp_h.y_from_z(run_h.z)
-            if run_h.status == Status.TIMEOUT:
-                break
-        grasp_h = grasp_from_y(full, y_h)
-        ver_h = verify_grasp(model, grasp_h)
-        if ver_h.max_violation < ver.max_violation:
-            y, grasp, ver, final = y_h, grasp_h, ver_h, run_h
     ev = full.evaluate(full.z_from_y(y))
     feasible = bool(ver.max_violation <= tol)
     status = final.status
     if not feasible and status == Status.CONVERGED:
         status = Status.INFEASIBLE
-    objective = physical_objective(model, grasp, ev.f)
     return RestartResult(
         restart=restart,
         seed=seed_int,
         status=status,
         message=final.message,
         feasible=feasible,
-        objective=objective,
+        objective=physical_objective(model, grasp, ev.f),
         max_violation=ver.max_violation,
         iterations=iterations,
         wall_time=time.monotonic() - t_start,

@@ -43,3 +43,25 @@ def example2(tau_lower: float = 0.01, model: str = "PCWF", objective: str = "joi
         objective=objective,
         solver=SolverSpec(restarts=restarts, max_iter=500, **solver),
     )
+
+
+ALLEGRO = SHARED_HANDS / "allegro_hand" / "allegro_hand_right_kin.urdf"
+
+
+def allegro_sphere(restarts: int = 8, tau_lower: float = 0.005, **solver) -> ProblemSpec:
+    """Allegro right hand (third-party URDF), four fingertips on a 40 mm sphere.
+
+    The contact point is the origin of each ``*_tip`` link (the centre of the fingertip's
+    distal end); the palm is ``base_link``, the link the fingers are mounted on.
+    """
+    tips = [("index", "link_3.0_tip"), ("middle", "link_7.0_tip"), ("ring", "link_11.0_tip"),
+            ("thumb", "link_15.0_tip")]
+    return ProblemSpec(
+        name="allegro-sphere", planar=False,
+        hand=HandSpec(urdf=str(ALLEGRO), palm_link="base_link",
+                      fingers=tuple(FingerSpec(n, l, (0.0, 0.0, 0.0), (0.0, 0.0, 1.0)) for n, l in tips),
+                      stiffness=0.3, torque_lower=tau_lower, torque_upper=0.7),
+        object=ObjectSpec("sphere", (0.04, 0.04, 0.04)),
+        contacts=ContactSpec("PCWF", 0.5, (2000.0, 2000.0, 2000.0)),
+        solver=SolverSpec(restarts=restarts, max_iter=500, **solver),
+    )

@@ -25,7 +25,7 @@ STEP = 1e-6
 def planar_spec(**kw) -> HandSpec:
     fingers = (FingerSpec("right", "right_distal", (0.0, 0.01, 0.0), (0.0, 1.0, 0.0)),
                FingerSpec("left", "left_distal", (0.0, 0.01, 0.0), (0.0, 1.0, 0.0)))
-    args = dict(urdf=str(PLANAR_URDF), palm_link="palm", fingers=fingers, stiffness=0.01)
+    args = {"urdf": str(PLANAR_URDF), "palm_link": "palm", "fingers": fingers, "stiffness": 0.01}
     args.update(kw)
     return HandSpec(**args)
 
@@ -33,7 +33,7 @@ def planar_spec(**kw) -> HandSpec:
 def sah_spec(**kw) -> HandSpec:
     fingers = tuple(FingerSpec(f, f"{f}_distal", (0.0295, 0.0, 0.0), (1.0, 0.0, 0.0))
                     for f in ("thumb", "index", "middle"))
-    args = dict(urdf=str(SAH_URDF), palm_link="palm", fingers=fingers, stiffness=0.1)
+    args = {"urdf": str(SAH_URDF), "palm_link": "palm", "fingers": fingers, "stiffness": 0.1}
     args.update(kw)
     return HandSpec(**args)
 
@@ -402,7 +402,7 @@ def test_sah_fingers_flex_toward_the_palm_side(finger):
 
 def test_sah_thumb_base_rotation_brings_the_thumb_into_opposition():
     h = hand("sah_3f")
-    flex = dict(prox=30 * DEG, mid=30 * DEG, finger_prox=30 * DEG, finger_mid=30 * DEG)
+    flex = {"prox": 30 * DEG, "mid": 30 * DEG, "finger_prox": 30 * DEG, "finger_mid": 30 * DEG}
     tips0 = h.kinematics(_sah_q(base=0.0, **flex))
     tips90 = h.kinematics(_sah_q(base=90 * DEG, **flex))
     # the thumb tip swings from the back of the hand plane (x < 0) to the palm side (x > 0)
@@ -477,11 +477,16 @@ def test_error_finger_not_below_palm():
 
 
 def test_error_finger_rigidly_attached_to_palm():
-    spec = third_party_spec("allegro_right")
-    spec = HandSpec(urdf=spec.urdf, palm_link="base_link", stiffness=0.1,
-                    fingers=(FingerSpec("p", "palm", (0, 0, 0)),))
-    msg = _error(spec)
-    assert "'palm' is rigidly attached to the palm link 'base_link'" in msg
+    text = PLANAR_URDF.read_text().replace("</robot>", """
+  <link name="camera"/>
+  <joint name="camera_mount" type="fixed">
+    <parent link="palm"/><child link="camera"/><origin xyz="0 0 0.01"/>
+  </joint>
+</robot>""")
+    fingers = (planar_spec().fingers[0], FingerSpec("cam", "camera", (0, 0, 0)))
+    msg = _error(planar_spec(urdf="camera.urdf", urdf_text=text, fingers=fingers))
+    assert "hand.fingers[1].link" in msg
+    assert "'camera' is rigidly attached to the palm link 'palm'" in msg
 
 
 def test_error_missing_urdf_file(tmp_path):

@@ -1,0 +1,118 @@
+"""End-to-end solves: verified grasps, determinism, unit-scaling invariance, diagnosis."""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+
+from kinegrasp_cli.batch import restart_seeds, run_batch
+from kinegrasp_cli.model import build_kinestatic
+from kinegrasp_cli.solve import solve_restart
+from kinegrasp_cli.specs import ContactSpec, FingerSpec, HandSpec, ObjectSpec, ProblemSpec
+from kinegrasp_cli.verify import verify_grasp
+
+from helpers import ALLEGRO, HANDS, allegro_sphere, example1, example2
+
+pytestmark = pytest.mark.slow
+
+
+def _reverified(model, r):
+    return verify_grasp(model, r.grasp).max_violation
+
+
+def test_example1_finds_distinct_verified_grasps():
+    spec = example1(tau_lower=0.005, restarts=12)
+    model = build_kinestatic(spec)
+    batch = run_batch(spec, workers=1, model=model)
+    by = {r.restart: r for r in batch.results}
+    assert len(batch.ranked) >= 2
+    for i in batch.ranked:
+        r = by[i]
+        assert r.feasible and r.max_violation <= 1e-6
+        assert _reverified(model, r) <= 1e-6
+        tau = np.abs(r.verification.joint_torques)
+        assert np.all(tau >= 0.005 - 1e-9) and np.all(tau <= 0.1 + 1e-9)
+    # at least two different touching configurations, as in the paper's Fig. 4
+    qts = np.array([by[i].grasp.q_touch for i in batch.ranked])
+    assert np.max(np.abs(qts - qts[0])) > 1e-2
+    # ranked by objective
+    objs = [by[i].objective for i in batch.ranked]
+    assert objs == sorted(objs)
+
+
+def test_same_seed_same_ranking_for_any_worker_count():
+    spec = example1(tau_lower=0.005, restarts=6)
+    one = run_batch(spec, workers=1)
+    two = run_batch(spec, workers=2)
+    assert one.ranked == two.ranked
+    for a, b in zip(one.results, two.results):
+        assert a.restart == b.restart and a.status == b.status
+        np.testing.assert_array_equal(a.grasp.q_ref, b.grasp.q_ref)
+        np.testing.assert_array_equal(a.grasp.palm_pose, b.grasp.palm_pose)
+
+
+def _scaled_urdf(src, dst, factor):
+    tree = ET.parse(src)
+    for origin in tree.iter("origin"):
+        xyz = origin.get("xyz")
+        if xyz:
+            origin.set("xyz", " ".join(repr(float(v) * factor) for v in xyz.split()))
+    tree.write(dst)
+
+
+def test_problem_in_millimetres_solves_like_metres(tmp_path):
+    """SPEC §2: the solver must not depend on the unit system."""
+    spec_m = example1(tau_lower=0.005, restarts=1)
+    k = 1000.0  # m -> mm: lengths ×1000; N stays; N·m -> N·mm; N/m -> N/mm
+    urdf = tmp_path / "planar_2f_mm.urdf"
+    _scaled_urdf(HANDS / "planar_2f.urdf", urdf, k)
+    h = spec_m.hand
+    spec_mm = dataclasses.replace(
+        spec_m,
+        hand=dataclasses.replace(
+            h, urdf=str(urdf), stiffness=0.01 * k, torque_lower=0.005 * k, torque_upper=0.1 * k,
+            fingers=tuple(dataclasses.replace(f, contact_point=tuple(k * x for x in f.contact_point))
+                          for f in h.fingers)),
+        object=ObjectSpec("ellipse", (8.0, 7.0)),
+        contacts=dataclasses.replace(spec_m.contacts, stiffness=(100.0 / k, 100.0 / k)),
+    )
+    seeds = restart_seeds(3, 4)
+    mm, m = build_kinestatic(spec_mm), build_kinestatic(spec_m)
+    found = 0
+    for i in range(4):
+        a, b = solve_restart(m, i, seeds[i]), solve_restart(mm, i, seeds[i])
+        assert a.feasible == b.feasible
+        np.testing.assert_allclose(b.grasp.q_touch, a.grasp.q_touch, atol=1e-6)
+        np.testing.assert_allclose(b.grasp.q_ref, a.grasp.q_ref, atol=1e-6)
+        np.testing.assert_allclose(b.grasp.palm_pose[:3, 3], k * a.grasp.palm_pose[:3, 3], atol=1e-3)
+        np.testing.assert_allclose(b.objective, k * a.objective, rtol=1e-5)  # energy in N·mm
+        found += a.feasible
+    assert found >= 1
+
+
+def test_infeasible_problem_is_diagnosed():
+    from kinegrasp_cli.jobs import diagnose
+
+    spec = example1(tau_lower=0.03, restarts=3)  # three times the paper's bound: out of reach
+    batch = run_batch(spec, workers=1)
+    assert batch.ranked == []
+    d = diagnose(batch)
+    assert d.restarts == 3 and d.best_violation > 1e-6
+    assert sum(d.worst_groups.values()) == 3
+    assert set(d.worst_groups) <= set(d.group_best) | {"crashed"}
+
+
+@pytest.mark.skipif(not ALLEGRO.exists(), reason="../shared/hands not available")
+def test_allegro_four_fingers_on_a_sphere():
+    spec = allegro_sphere(restarts=3)
+    model = build_kinestatic(spec)
+    batch = run_batch(spec, workers=1, model=model)
+    assert batch.ranked, [r.message for r in batch.results]
+    r = {r.restart: r for r in batch.results}[batch.ranked[0]]
+    assert _reverified(model, r) <= 1e-6
+    # every fingertip pushes on the sphere
+    assert np.all(r.verification.contact_forces_local[:, 0] > 0)
