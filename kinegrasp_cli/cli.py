@@ -349,8 +349,39 @@ def run_show(results: Results, spec: ProblemSpec, *, rank: int, count: int | Non
 
 
 def run_sweep(sweep: Any, points: list, *, workers: int | None, scheduler: str | None,
-              resume: bool) -> None:
-    raise NotImplementedError("sweep: not implemented yet")
+              resume: bool, quiet: bool = False) -> None:
+    from .sweep import format_sweep_summary, run_sweep as sweep_points
+
+    show_bar = not quiet and sys.stderr.isatty()
+    done_points = 0
+    with contextlib.ExitStack() as stack:
+        bar = None
+
+        def on_start(n_points: int, skipped: int, n_restarts: int) -> None:
+            nonlocal bar
+            if skipped:
+                typer.echo(f"resuming: {skipped}/{n_points} points already done, "
+                           f"{n_points - skipped} to run", err=True)
+            if show_bar and n_restarts:
+                bar = stack.enter_context(click.progressbar(
+                    length=n_restarts, file=sys.stderr, show_pos=True, show_eta=True,
+                    label=f"{sweep.name}: {n_points - skipped} points",
+                    item_show_func=lambda _: f"{done_points} points done"))
+
+        def progress(point: int, result) -> None:
+            if bar is not None:
+                bar.update(1, result)
+
+        def on_point(point: int, row) -> None:
+            nonlocal done_points
+            done_points += 1
+
+        outcome = sweep_points(sweep, points, workers=workers, scheduler=scheduler,
+                               resume=resume, command=_command_line(), progress=progress,
+                               on_start=on_start, on_point=on_point)
+    typer.echo(format_sweep_summary(outcome, sweep))
+    if outcome.interrupted:
+        raise KeyboardInterrupt
 
 
 def stored_problem(results: Results) -> ProblemSpec:
@@ -459,14 +490,16 @@ def sweep(
         "--scheduler", help="Dask scheduler address (default: local processes).")] = None,
     resume: Annotated[bool, typer.Option("--resume",
                                          help="Skip points already written.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
 ) -> None:
-    """Solve every point of a parameter grid."""
+    """Solve every point of a parameter grid (one results file per point + index.h5)."""
     with _reporting(ctx):
         spec = load_sweep(sweep_file)
         if output is not None:
             spec = dataclasses.replace(spec, output=str(output.resolve()))
         points = expand_sweep(spec)
-        run_sweep(spec, points, workers=workers, scheduler=scheduler, resume=resume)
+        run_sweep(spec, points, workers=workers, scheduler=scheduler, resume=resume,
+                  quiet=quiet)
 
 
 # --------------------------------------------------------------------------------------------

@@ -66,31 +66,41 @@ def solve_problem(spec: ProblemSpec, command: str = "kinegrasp solve",
     """
     model = build_kinestatic(spec)
     batch = run_batch(spec, progress=progress, model=model)
-    path = None
-    if spec.output is not None:
-        keep = spec.output.keep
-        sols = solution_arrays(model, batch, keep)
-        _natural_gamma(model, make_surface(spec.object), sols)
-        hand = model.hand
-        write_results(
-            spec.output.path,
-            problem_yaml=dump_problem(spec),
-            urdf_text=hand.urdf_text,
-            joint_names=list(hand.joint_names),
-            finger_links=[f.link for f in spec.hand.fingers],
-            contact_points_local=np.asarray(hand.contact_points_local, dtype=float),
-            contact_normals_local=np.asarray(hand.contact_normals_local, dtype=float),
-            solutions=sols,
-            restarts=restart_arrays(batch),
-            status_names=list(STATUS_NAMES),
-            seed_entropy=int(spec.solver.seed),
-            command=command,
-            attrs={"interrupted": bool(batch.interrupted), "workers": int(batch.workers),
-                   "wall_time": float(batch.wall_time), "restarts_requested": int(spec.solver.restarts)},
-        )
-        path = spec.output.path
+    path = write_batch(spec, model, batch, command) if spec.output is not None else None
     diagnosis = diagnose(batch) if not batch.ranked else None
     return SolveOutcome(batch, model, path, diagnosis)
+
+
+def write_batch(spec: ProblemSpec, model: Kinestatic, batch: BatchResult,
+                command: str = "kinegrasp solve") -> str:
+    """Assemble the results arrays of ``batch`` and write them to ``spec.output.path`` (atomic).
+
+    ``model`` is ``build_kinestatic(spec)``; ``batch`` may come from :func:`run_batch` or be
+    assembled from restarts run elsewhere (a sweep).  Returns the path written.
+    """
+    if spec.output is None:
+        raise ValueError("write_batch needs a problem with an output path")
+    keep = spec.output.keep
+    sols = solution_arrays(model, batch, keep)
+    _natural_gamma(model, make_surface(spec.object), sols)
+    hand = model.hand
+    write_results(
+        spec.output.path,
+        problem_yaml=dump_problem(spec),
+        urdf_text=hand.urdf_text,
+        joint_names=list(hand.joint_names),
+        finger_links=[f.link for f in spec.hand.fingers],
+        contact_points_local=np.asarray(hand.contact_points_local, dtype=float),
+        contact_normals_local=np.asarray(hand.contact_normals_local, dtype=float),
+        solutions=sols,
+        restarts=restart_arrays(batch),
+        status_names=list(STATUS_NAMES),
+        seed_entropy=int(spec.solver.seed),
+        command=command,
+        attrs={"interrupted": bool(batch.interrupted), "workers": int(batch.workers),
+               "wall_time": float(batch.wall_time), "restarts_requested": int(spec.solver.restarts)},
+    )
+    return spec.output.path
 
 
 def diagnose(batch: BatchResult) -> Diagnosis:

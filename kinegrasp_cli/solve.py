@@ -73,6 +73,9 @@ class RestartResult(NamedTuple):
 
 # Fresh-Hessian restarts of SLSQP after a failed line search (exit mode 8).
 SLSQP_RESTARTS = 3
+RIGID_PHASE1 = True
+BACKOFF = 1.0
+TOUCH_FIXED_SITES = True
 # Function evaluations of the feasibility polish after each optimizer run.
 POLISH_NFEV = 30
 
@@ -176,14 +179,22 @@ def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_
 
 
 def _phase1(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, deadline: float,
-            max_nfev: int = 200) -> tuple[np.ndarray, int]:
+            max_nfev: int = 200, groups: tuple[str, ...] | None = None) -> tuple[np.ndarray, int]:
     """Phase-1 feasibility: least squares on the constraint violations over ``free``.
 
     Residuals are the equality residuals and the hinge ``min(c, 0)`` of the inequalities
     (bounds are kept as bounds), solved by scipy's trust-region reflective method, which makes
     steady progress from far away where SLSQP's line search tends to give up.  Returns the
-    point and the number of function evaluations.
+    point and the number of function evaluations.  ``groups``: only these constraint groups
+    (all when None).
     """
+    rows_eq = np.arange(nlp.n_eq)
+    rows_in = np.arange(nlp.n_in)
+    if groups is not None:
+        rows_eq = np.concatenate([np.arange(nlp.n_eq)[g.rows] for g in nlp.groups
+                                  if g.kind == "eq" and g.name in groups] or [np.zeros(0, int)])
+        rows_in = np.concatenate([np.arange(nlp.n_in)[g.rows] for g in nlp.groups
+                                  if g.kind == "ineq" and g.name in groups] or [np.zeros(0, int)])
     z_full = z0.copy()
     lo, hi = nlp.bounds()
     lo, hi = lo[free], hi[free]
@@ -201,12 +212,13 @@ def _phase1(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, deadline: float,
 
     def res(x):
         e = ev(x)
-        return np.concatenate([e.ceq, np.minimum(e.cin, 0.0)])
+        return np.concatenate([e.ceq[rows_eq], np.minimum(e.cin[rows_in], 0.0)])
 
     def jac(x):
         e = ev(x)
-        active = (e.cin < 0.0)[:, None]
-        return np.vstack([e.Jeq[:, free], np.where(active, e.Jin[:, free], 0.0)])
+        cin = e.cin[rows_in]
+        active = (cin < 0.0)[:, None]
+        return np.vstack([e.Jeq[np.ix_(rows_eq, free)], np.where(active, e.Jin[np.ix_(rows_in, free)], 0.0)])
 
     try:
         out = least_squares(res, x0, jac=jac, bounds=(lo, hi), method="trf", max_nfev=max_nfev,
@@ -287,7 +299,14 @@ def initial_placement(model: Kinestatic, rng: np.random.Generator) -> Placement:
     else:
         roll = rng.uniform(-math.pi, math.pi)
         R = so3_exp(roll * axis) @ rotation_aligning(opp_H, axis)
-    t = 0.5 * (p_A + p_B) - R @ (0.5 * (tip_A + mid_B))
+    # Back the palm off along its approach direction (palm → fingertips, orthogonal to the
+    # opposition axis) until the fingertips sit in front of the object, not inside it: least
+    # squares then closes the fingers around the object rather than through it.
+    mid_tips = 0.5 * (tip_A + mid_B)
+    a_H = mid_tips - (mid_tips @ opp_H) * opp_H
+    a_W = R @ (a_H / max(float(np.linalg.norm(a_H)), 1e-12))
+    extent = float(np.max(table.points @ a_W)) - float((0.5 * (p_A + p_B)) @ a_W)
+    t = 0.5 * (p_A + p_B) - R @ mid_tips - BACKOFF * max(extent, 0.0) * a_W
 
     gam: list[np.ndarray] = [np.zeros(0)] * model.n
     gam[A] = np.asarray(g_A, dtype=float)
@@ -482,13 +501,16 @@ def grasp_from_y(nlp: GraspNLP, y: np.ndarray) -> Grasp:
 
 
 def _stage(nlp: GraspNLP, z: np.ndarray, free: np.ndarray, method: str, max_iter: int, tol: float,
-           deadline: float, optimise: bool = True, proximal: float = 0.0) -> _Run:
+           deadline: float, optimise: bool = True, proximal: float = 0.0,
+           phase1: bool = True) -> _Run:
     """Phase-1 feasibility, then (optionally) the optimizer, then a feasibility polish.
 
     SLSQP often stops a hair short of feasibility (a failed line search near the solution); a
     few Gauss-Newton steps of the phase-1 least squares from its final point restore it.
     """
-    z, nfev = _phase1(nlp, z, free, deadline)
+    nfev = 0
+    if phase1:
+        z, nfev = _phase1(nlp, z, free, deadline)
     if not optimise:
         return _Run(z, Status.CONVERGED, "phase-1 feasibility", nfev)
     run = _minimize(nlp, z, free, method, max_iter, tol, deadline, proximal)
@@ -515,14 +537,19 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
         lay = touch.layout
         idx = np.arange(lay.size)
         free_touch = np.r_[idx[lay.pose], idx[lay.qt], *[idx[g] for g in lay.gamma]].astype(int)
-        run = _stage(touch, touch.z_from_y(place.y0), free_touch, method, max_iter, tol, deadline,
-                     optimise=False)
+        # Reach the chosen (opposing) sites first, the sites held fixed; the rigid stage then
+        # lets them slide.  Freeing γ here lets least squares slide the sites together instead.
+        free_reach = np.r_[idx[lay.pose], idx[lay.qt]].astype(int) if TOUCH_FIXED_SITES else free_touch
+        # Fingers first (palm held): closing the fingers from outside the object onto the sites;
+        # moving the palm at once would let least squares push the hand through the object.
+        z, _ = _phase1(touch, touch.z_from_y(place.y0), idx[lay.qt], deadline, groups=("reach",))
+        run = _stage(touch, z, free_reach, method, max_iter, tol, deadline, optimise=False)
         y = touch.y_from_z(run.z)
         rigid = GraspNLP(model, place.R0, place.align_axes, Stage(rigid=True))
         y = set_forces(rigid, y, initial_forces(model, rigid, y))
         free_rigid = np.r_[free_touch, *[idx[f] for f in lay.force]].astype(int)
         run = _stage(rigid, rigid.z_from_y(y), free_rigid, "slsqp", max_iter, tol, deadline,
-                     proximal=1e-4)
+                     proximal=1e-4, phase1=RIGID_PHASE1)
         iterations += run.iterations
         y = rigid.y_from_z(run.z)
         if run.status != Status.TIMEOUT:
