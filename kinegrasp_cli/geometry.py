@@ -17,6 +17,13 @@ def skew(v: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
+def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a × b for shape (..., 3) arrays (broadcasting); much cheaper than np.cross on tiny inputs."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
 def so3_exp(phi: np.ndarray) -> np.ndarray:
     """Rodrigues' formula: the rotation matrix of rotation vector ``phi``, shape (3,) -> (3, 3)."""
     theta2 = float(phi @ phi)

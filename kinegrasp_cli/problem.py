@@ -44,7 +44,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .geometry import rotation_z, skew, so3_exp, so3_left_jacobian_inverse, so3_log, so3_right_jacobian
+from .geometry import cross3, rotation_z, skew, so3_exp, so3_left_jacobian_inverse, so3_log, so3_right_jacobian
 from .model import Kinestatic
 
 _Z = np.array([0.0, 0.0, 1.0])
@@ -168,6 +168,7 @@ class GraspNLP:
         self.tau_lower = model.tau_lower * stage.tau_lower_scale
         self.lower_idx = self.loaded_idx[self.tau_lower[self.loaded_idx] > 0]
         self.chain_finger = np.asarray(self.hand.chain_finger, dtype=int)
+        self._chain_rows = [np.flatnonzero(self.chain_finger == c) for c in range(model.n)]
         self.alignment = model.alignment if stage.alignment is None else (stage.alignment and model.alignment)
         self._energy_unit = model.tau0**2 / float(np.min(model.stiffness))
         self._build_groups()
@@ -264,6 +265,17 @@ class GraspNLP:
             return np.array([[-w[1]], [w[0]], [0.0]])
         return -R @ skew(v_H) @ Jr
 
+    def _rot_derivatives(self, R: np.ndarray, Jr: np.ndarray | None, P_H: np.ndarray) -> np.ndarray:
+        """d(R p)/d(rotation params) for many palm-frame points, (k, 3) -> (k, 3, n_rot)."""
+        if self.planar:
+            W = P_H @ R.T
+            out = np.zeros((len(P_H), 3, 1))
+            out[:, 0, 0], out[:, 1, 0] = -W[:, 1], W[:, 0]
+            return out
+        # −R [p]× Jr = −R (p × Jr[:, j]) column-wise
+        C = cross3(P_H[:, None, :], Jr.T[None, :, :])  # (k, j, 3): p × Jr[:, j]
+        return -np.einsum("ab,kjb->kaj", R, C)
+
     def _rotT_derivative(self, R: np.ndarray, Jr: np.ndarray | None, w_W: np.ndarray) -> np.ndarray:
         """d(R^T w_W)/d(rotation params), shape (3, n_rot) for w_W fixed in the world."""
         v = R.T @ w_W
@@ -294,19 +306,18 @@ class GraspNLP:
 
         # ---- reachability [1]
         r0 = self._rows["reach"].start
-        xt = np.empty((n, 3))
+        S = np.array([sp.s for sp in sps])
+        xt = kt.p_HC @ R.T + t
+        rows = slice(r0, r0 + n * dpos)
+        ceq[rows] = ((xt - S)[:, :dpos] / L).reshape(-1)
+        J = Jeq[rows]
+        J[:, lay.trans] = np.tile(np.eye(dpos), (n, 1)) / L
+        J[:, lay.rot] = (self._rot_derivatives(R, Jr, kt.p_HC)[:, :dpos] / L).reshape(n * dpos, -1)
+        J[:, lay.qt] = (np.matmul(R, kt.J_HC)[:, :dpos] / L).reshape(n * dpos, -1)
         for c in range(n):
-            p = kt.p_HC[c]
-            xt[c] = R @ p + t
-            rows = slice(r0 + c * dpos, r0 + (c + 1) * dpos)
-            ceq[rows] = (xt[c] - sps[c].s)[:dpos] / L
-            J = Jeq[rows]
-            J[:, lay.trans] = np.eye(dpos) / L
-            J[:, lay.rot] = self._rot_derivative(R, Jr, p)[:dpos] / L
-            J[:, lay.qt] = (R @ kt.J_HC[c])[:dpos] / L
             gs = lay.gamma[c]
             if gs.stop > gs.start:
-                J[:, gs] = -sps[c].ds[:dpos] / L
+                J[c * dpos:(c + 1) * dpos, gs] = -sps[c].ds[:dpos] / L
 
         # ---- normal alignment [2]
         if self.alignment:
@@ -324,11 +335,11 @@ class GraspNLP:
                     tang = [(np.array([-mvec[1], mvec[0], 0.0]), np.vstack([-dm[1], dm[0], np.zeros(dm.shape[1])]))]
                 else:
                     e = self.align_axes[c]
-                    v = np.cross(e, mvec)
+                    v = cross3(e, mvec)
                     nv = np.linalg.norm(v)
                     t1 = v / nv
                     dt1 = ((np.eye(3) - np.outer(t1, t1)) / nv) @ (skew(e) @ dm)
-                    t2 = np.cross(mvec, t1)
+                    t2 = cross3(mvec, t1)
                     dt2 = skew(mvec) @ dt1 - skew(t1) @ dm
                     tang = [(t1, dt1), (t2, dt2)]
                 for i, (ti, dti) in enumerate(tang):
@@ -345,20 +356,23 @@ class GraspNLP:
                 if has_g:
                     Jin[row, gs] = u @ dm
 
-        # ---- non-penetration [3]
-        rn = self._rows["nonpenetration"].start
-        for i, c in enumerate(self.chain_finger):
-            p = kt.p_HR[i]
-            r = R @ p + t
-            mvec, s = sps[c].m, sps[c].s
-            row = rn + i
-            cin[row] = mvec @ (s - r) / L
-            Jin[row, lay.trans] = -mvec[:dpos] / L
-            Jin[row, lay.rot] = -(mvec @ self._rot_derivative(R, Jr, p)) / L
-            Jin[row, lay.qt] = -(mvec @ (R @ kt.J_HR[i])) / L
+        # ---- non-penetration [3], all chain origins at once
+        rows = self._rows["nonpenetration"]
+        cf = self.chain_finger
+        Mk = np.array([sp.m for sp in sps])[cf]
+        P = kt.p_HR
+        r = P @ R.T + t
+        gap = S[cf] - r
+        cin[rows] = np.sum(Mk * gap, axis=1) / L
+        Jn = Jin[rows]
+        Jn[:, lay.trans] = -Mk[:, :dpos] / L
+        Jn[:, lay.rot] = -np.einsum("ki,kij->kj", Mk, self._rot_derivatives(R, Jr, P)) / L
+        Jn[:, lay.qt] = -np.einsum("ki,kij->kj", Mk @ R, kt.J_HR) / L
+        for c in range(n):
             gs = lay.gamma[c]
             if gs.stop > gs.start:
-                Jin[row, gs] = ((s - r) @ sps[c].dm + mvec @ sps[c].ds) / L
+                sel = self._chain_rows[c]
+                Jn[sel, gs] = (gap[sel] @ sps[c].dm + sps[c].m @ sps[c].ds) / L
 
         if touch:
             return Evaluation(0.0, np.zeros(nz), ceq, Jeq, cin, Jin)
@@ -512,7 +526,7 @@ class GraspNLP:
         has_g = gs.stop > gs.start
         acc.F += F
         acc.dF += dF
-        acc.M += np.cross(sp.s, F)
+        acc.M += cross3(sp.s, F)
         acc.dM += skew(sp.s) @ dF
         if has_g:
             acc.dM[:, gs] -= skew(F) @ sp.ds

@@ -1,0 +1,195 @@
+"""kinegrasp throughput benchmark (``make bench``): prints a table and writes JSON.
+
+Per problem, with one worker (in-process, BLAS pinned to one thread):
+restarts, fraction verified feasible, median / p90 wall time per restart, verified grasps per
+CPU-second, median optimizer iterations, time of one NLP evaluation (objective, constraints and
+all Jacobians at a point, which is what SLSQP's separate callbacks share through the cache);
+then the same restarts with 2 workers (wall-clock throughput and scaling factor).
+
+A naive reference runs in the same process for comparison: the same compliant problem with
+scipy's finite-difference gradients and naive starts (uniform random joints, random palm pose
+near the object, random surface parameters), SLSQP, verified the same way.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+from scipy.optimize import Bounds, minimize  # noqa: E402
+from threadpoolctl import threadpool_limits  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "tests"))
+
+from kinegrasp_cli.batch import restart_seeds, run_batch  # noqa: E402
+from kinegrasp_cli.config import load_problem  # noqa: E402
+from kinegrasp_cli.model import build_kinestatic  # noqa: E402
+from kinegrasp_cli.problem import GraspNLP, Stage  # noqa: E402
+from kinegrasp_cli.solve import grasp_from_y, initial_placement, solve_restart  # noqa: E402
+from kinegrasp_cli.verify import verify_grasp  # noqa: E402
+
+
+def cpu_name() -> str:
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def problems(quick: bool):
+    import dataclasses
+
+    from helpers import ALLEGRO, allegro_sphere
+
+    out = []
+    ex1 = load_problem(REPO / "configs" / "example1.yaml")
+    out.append(("example1 (τl 0.008, shipped)", ex1, 8 if quick else 48))
+    ex1b = dataclasses.replace(ex1, hand=dataclasses.replace(ex1.hand, torque_lower=0.005))
+    out.append(("example1 (τl 0.005)", ex1b, 8 if quick else 48))
+    out.append(("example2 (shipped)", load_problem(REPO / "configs" / "example2.yaml"), 4 if quick else 16))
+    if ALLEGRO.exists():
+        out.append(("allegro 4 fingers, sphere", allegro_sphere(), 3 if quick else 8))
+    return out
+
+
+def evaluation_time(model, n: int = 300) -> float:
+    """Mean seconds of one full NLP evaluation (f, c, all Jacobians) at nearby points."""
+    place = initial_placement(model, np.random.default_rng(1))
+    nlp = GraspNLP(model, place.R0, place.align_axes, Stage())
+    z = nlp.z_from_y(place.y0)
+    rng = np.random.default_rng(2)
+    dz = rng.normal(scale=1e-6, size=(n, z.size))
+    t = time.perf_counter()
+    for k in range(n):
+        nlp.evaluate(z + dz[k])
+    return (time.perf_counter() - t) / n
+
+
+def run_one_worker(model, restarts: int, seed: int = 0):
+    seeds = restart_seeds(seed, restarts)
+    walls, iters, ok = [], [], 0
+    c0 = time.process_time()
+    for i in range(restarts):
+        t = time.perf_counter()
+        r = solve_restart(model, i, seeds[i])
+        walls.append(time.perf_counter() - t)
+        iters.append(r.iterations)
+        ok += int(r.feasible and verify_grasp(model, r.grasp).max_violation <= model.spec.solver.tolerance)
+    cpu = time.process_time() - c0
+    return ok, cpu, np.array(walls), np.array(iters)
+
+
+def naive_reference(model, restarts: int, seed: int = 0, max_iter: int = 200):
+    """Finite-difference SLSQP on the full problem from naive random starts."""
+    rng = np.random.default_rng(seed)
+    hand, L = model.hand, model.L
+    ok, c0 = 0, time.process_time()
+    for _ in range(restarts):
+        place = initial_placement(model, rng)  # only for R0 / axes / layout
+        nlp = GraspNLP(model, place.R0, place.align_axes, Stage())
+        lay = nlp.layout
+        y = np.zeros(lay.size)
+        lo, hi = hand.lower, hand.upper
+        lo_f = np.where(np.isfinite(lo), lo, -np.pi)
+        hi_f = np.where(np.isfinite(hi), hi, np.pi)
+        q = rng.uniform(lo_f, hi_f)
+        y[lay.qt], y[lay.qg], y[lay.qr] = q, q, q + 0.1 * rng.normal(size=q.size)
+        y[lay.trans] = rng.normal(scale=2 * L, size=lay.trans.stop - lay.trans.start)
+        y[lay.rot] = rng.uniform(-np.pi, np.pi, size=lay.n_rot)
+        for c, g in enumerate(lay.gamma):
+            if g.stop > g.start:
+                y[g] = model.surface.sample_gammas(rng, 1)[0]
+        core = np.arange(lay.n_core)
+        z0 = nlp.z_from_y(y)[core]
+        blo, bhi = nlp.bounds()
+
+        def full(x):
+            z = np.zeros(lay.size)
+            z[core] = x
+            return nlp._evaluate(nlp.y_from_z(z))  # no cache: what a naive code does
+
+        res = minimize(lambda x: full(x).f, np.clip(z0, blo[core], bhi[core]), method="SLSQP",
+                       bounds=Bounds(blo[core], bhi[core]),
+                       constraints=[{"type": "eq", "fun": lambda x: full(x).ceq},
+                                    {"type": "ineq", "fun": lambda x: full(x).cin}],
+                       options={"maxiter": max_iter})
+        z = np.zeros(lay.size)
+        z[core] = res.x
+        v = verify_grasp(model, grasp_from_y(nlp, nlp.y_from_z(z)))
+        ok += int(v.max_violation <= model.spec.solver.tolerance)
+    return ok, time.process_time() - c0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--out", default=str(REPO / "benchmarks" / "out" / "bench.json"))
+    ap.add_argument("--quick", action="store_true", help="few restarts (smoke test of the script)")
+    ap.add_argument("--naive", type=int, default=8, help="restarts of the naive FD reference")
+    args = ap.parse_args()
+
+    info = {"date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"), "cpu": cpu_name(),
+            "cores": os.cpu_count(), "python": platform.python_version(),
+            "numpy": np.__version__}
+    import pinocchio
+    import scipy
+
+    info.update(scipy=scipy.__version__, pinocchio=pinocchio.__version__)
+    print(f"kinegrasp bench — {info['date']} — {info['cpu']} ({info['cores']} cores)")
+    rows = []
+    header = (f"{'problem':<30} {'restarts':>8} {'feasible':>8} {'med ms':>8} {'p90 ms':>8} "
+              f"{'grasps/CPU-s':>12} {'med it':>6} {'eval µs':>8} {'2w grasps/s':>11} {'scale':>6}")
+    print(header)
+    with threadpool_limits(1):
+        for name, spec, n in problems(args.quick):
+            model = build_kinestatic(spec)
+            t_eval = evaluation_time(model)
+            ok, cpu, walls, iters = run_one_worker(model, n)
+            rate1 = ok / cpu if cpu > 0 else 0.0
+            t0 = time.perf_counter()
+            b2 = run_batch(spec, restarts=n, workers=2, seed=0)
+            wall2 = time.perf_counter() - t0
+            rate2 = len(b2.ranked) / wall2
+            row = {"problem": name, "restarts": n, "feasible": ok, "feasible_fraction": ok / n,
+                   "median_wall_s": float(np.median(walls)), "p90_wall_s": float(np.percentile(walls, 90)),
+                   "cpu_s": cpu, "grasps_per_cpu_s": rate1, "median_iterations": float(np.median(iters)),
+                   "evaluation_s": t_eval, "two_workers_wall_s": wall2,
+                   "two_workers_feasible": len(b2.ranked), "two_workers_grasps_per_s": rate2,
+                   "scaling": rate2 / rate1 if rate1 > 0 else None}
+            rows.append(row)
+            scale = f"{row['scaling']:.2f}" if row["scaling"] else "-"
+            print(f"{name:<30} {n:>8} {ok / n:>8.0%} {1e3 * row['median_wall_s']:>8.0f} "
+                  f"{1e3 * row['p90_wall_s']:>8.0f} {rate1:>12.2f} {row['median_iterations']:>6.0f} "
+                  f"{1e6 * t_eval:>8.0f} {rate2:>11.2f} {scale:>6}", flush=True)
+        naive = {}
+        if args.naive > 0:
+            spec = problems(True)[1][1]  # example1, τl 0.005
+            model = build_kinestatic(spec)
+            ok, cpu = naive_reference(model, args.naive)
+            fast = next(r for r in rows if r["problem"].startswith("example1 (τl 0.005"))
+            naive = {"problem": "example1 (τl 0.005)", "restarts": args.naive, "feasible": ok,
+                     "cpu_s": cpu, "grasps_per_cpu_s": ok / cpu,
+                     "speedup": (fast["grasps_per_cpu_s"] / (ok / cpu)) if ok else None}
+            sp = f"{naive['speedup']:.0f}×" if naive["speedup"] else "∞ (naive found none)"
+            print(f"naive FD SLSQP reference (example1 τl 0.005): {ok}/{args.naive} feasible in "
+                  f"{cpu:.1f} CPU-s = {ok / cpu:.3f} grasps/CPU-s; kinegrasp speed-up {sp}")
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps({"machine": info, "problems": rows, "naive": naive}, indent=2))
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
