@@ -14,11 +14,16 @@ import numpy as np
 
 def skew(v: np.ndarray) -> np.ndarray:
     """The matrix [v]× with [v]× w = v × w.  v: shape (3,)."""
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    x, y, z = float(v[0]), float(v[1]), float(v[2])
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
 def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """a × b for shape (..., 3) arrays (broadcasting); much cheaper than np.cross on tiny inputs."""
+    if a.ndim == 1 and b.ndim == 1:
+        a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
+        b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
+        return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
     a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
     b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
     return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)

@@ -590,16 +590,19 @@ class GraspNLP:
         """Torque bounds [15, 16] on loaded joints, for torques tau with Jacobian dtau."""
         model = self.model
         tau0 = model.tau0
-        ru = self._rows["torque_upper"].start
-        for i, j in enumerate(self.upper_idx):
-            cin[ru + 2 * i] = (model.tau_upper[j] - tau[j]) / tau0
-            Jin[ru + 2 * i] = -dtau[j] / tau0
-            cin[ru + 2 * i + 1] = (model.tau_upper[j] + tau[j]) / tau0
-            Jin[ru + 2 * i + 1] = dtau[j] / tau0
-        rl = self._rows["torque_lower"].start
-        for i, j in enumerate(self.lower_idx):
-            cin[rl + i] = (tau[j] ** 2 - self.tau_lower[j] ** 2) / tau0**2
-            Jin[rl + i] = 2.0 * tau[j] * dtau[j] / tau0**2
+        u = self.upper_idx
+        if len(u):
+            ru = self._rows["torque_upper"].start
+            up, dn = slice(ru, ru + 2 * len(u), 2), slice(ru + 1, ru + 2 * len(u), 2)
+            cin[up] = (model.tau_upper[u] - tau[u]) / tau0
+            Jin[up] = -dtau[u] / tau0
+            cin[dn] = (model.tau_upper[u] + tau[u]) / tau0
+            Jin[dn] = dtau[u] / tau0
+        lo = self.lower_idx
+        if len(lo):
+            rows = self._rows["torque_lower"]
+            cin[rows] = (tau[lo] ** 2 - self.tau_lower[lo] ** 2) / tau0**2
+            Jin[rows] = (2.0 * tau[lo] / tau0**2)[:, None] * dtau[lo]
 
     # ---------------------------------------------------------------------------------------
     def _stiffness_match(self, R, Jr, kg, Hg, sps, y):
