@@ -345,7 +345,21 @@ def run_check(results: Results, spec: ProblemSpec) -> None:
 
 def run_show(results: Results, spec: ProblemSpec, *, rank: int, count: int | None,
              figure: Path, html: Path | None) -> None:
-    raise NotImplementedError("show: not implemented yet")
+    from .plot import draw_results, write_html
+
+    draw_results(results, spec, figure, rank=rank, count=count)
+    typer.echo(f"figure: {figure}")
+    if html is not None:
+        write_html(results, spec, html, rank=rank)
+        typer.echo(f"interactive figure: {html}")
+
+
+def run_show_index(index_path: Path, *, figure: Path) -> None:
+    from .plot import plot_sweep
+    from .store import read_index
+
+    plot_sweep(read_index(index_path), figure)
+    typer.echo(f"figure: {figure}")
 
 
 def run_sweep(sweep: Any, points: list, *, workers: int | None, scheduler: str | None,
@@ -366,7 +380,7 @@ def run_sweep(sweep: Any, points: list, *, workers: int | None, scheduler: str |
                 bar = stack.enter_context(click.progressbar(
                     length=n_restarts, file=sys.stderr, show_pos=True, show_eta=True,
                     label=f"{sweep.name}: {n_points - skipped} points",
-                    item_show_func=lambda _: f"{done_points} points done"))
+                    item_show_func=lambda _: f"{done_points}/{n_points - skipped} points done"))
 
         def progress(point: int, result) -> None:
             if bar is not None:
@@ -457,14 +471,26 @@ def show(
     html: Annotated[Path | None, typer.Option(
         "--html", help="Also write an interactive HTML figure.")] = None,
 ) -> None:
-    """Draw the object, the hand in its three configurations, forces and friction cones."""
+    """Draw the object, the hand in its three configurations, forces and friction cones.
+
+    Given a sweep index file instead, draw the feasible fraction, best objective and mean
+    contact force over the grid."""
     with _reporting(ctx):
         if figure.suffix.lower() not in (".png", ".pdf", ".svg", ".jpg", ".jpeg"):
             raise KinegraspError(f"-o: expected a figure file ending in .png, .pdf, .svg or "
                                  f".jpg, got '{figure}'")
         if html is not None and html.suffix.lower() not in (".html", ".htm"):
             raise KinegraspError(f"--html: expected a file ending in .html, got '{html}'")
-        from .store import read_results
+        from .store import file_kind, read_results
+
+        if file_kind(results) == "sweep-index":
+            given = [name for name, used in (("--rank", rank != 0), ("--all", count is not None),
+                                             ("--html", html is not None)) if used]
+            if given:
+                raise KinegraspError(f"{', '.join(given)}: expected only with a results file, "
+                                     f"got a sweep index ({results})")
+            run_show_index(results, figure=figure)
+            return
 
         res = read_results(results)
         spec = stored_problem(res)

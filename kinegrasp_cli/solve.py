@@ -76,6 +76,7 @@ SLSQP_RESTARTS = 3
 RIGID_PHASE1 = True
 BACKOFF = 1.0
 TOUCH_FIXED_SITES = True
+REACH_FIRST = True
 # Function evaluations of the feasibility polish after each optimizer run.
 POLISH_NFEV = 30
 
@@ -542,7 +543,9 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
         free_reach = np.r_[idx[lay.pose], idx[lay.qt]].astype(int) if TOUCH_FIXED_SITES else free_touch
         # Fingers first (palm held): closing the fingers from outside the object onto the sites;
         # moving the palm at once would let least squares push the hand through the object.
-        z, _ = _phase1(touch, touch.z_from_y(place.y0), idx[lay.qt], deadline, groups=("reach",))
+        z = touch.z_from_y(place.y0)
+        if REACH_FIRST:
+            z, _ = _phase1(touch, z, idx[lay.qt], deadline, groups=("reach",))
         run = _stage(touch, z, free_reach, method, max_iter, tol, deadline, optimise=False)
         y = touch.y_from_z(run.z)
         rigid = GraspNLP(model, place.R0, place.align_axes, Stage(rigid=True))

@@ -49,6 +49,7 @@ __all__ = [
     "INDEX_FORMAT",
     "Index",
     "Results",
+    "file_kind",
     "read_index",
     "read_results",
     "write_index",
@@ -321,6 +322,20 @@ def _open_ours(path: str | Path, fmt: str) -> h5py.File:
         raise StoreError(f"{p}: expected {fmt} format_version {FORMAT_VERSION} (the only one "
                          f"this version of kinegrasp reads), got {version!r}")
     return f
+
+
+def file_kind(path: str | Path) -> str:
+    """What a file holds, from its root attribute ``format``: ``"results"``, ``"sweep-index"``,
+    or ``"unknown"`` (missing, not HDF5, another format).  Never raises; the matching reader
+    reports what is wrong with an ``"unknown"`` file."""
+    try:
+        if not h5py.is_hdf5(path):
+            return "unknown"
+        with h5py.File(path, "r") as f:
+            fmt = _attr_out(f.attrs.get("format"))
+    except (OSError, ValueError):
+        return "unknown"
+    return {FORMAT: "results", INDEX_FORMAT: "sweep-index"}.get(fmt, "unknown")
 
 
 def read_results(path: str | Path) -> Results:

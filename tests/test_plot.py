@@ -1,0 +1,339 @@
+"""Figures (kinegrasp_cli.plot) and ``kinegrasp show``.
+
+Most tests draw *synthetic* results files: a hand at a hand-made configuration near the object,
+written with store.write_results (no solve).  The grasp is not feasible; drawing does not care.
+One slow test draws a real Example 1 solve.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+import pytest
+from helpers import example1, example2
+from typer.testing import CliRunner
+
+from kinegrasp_cli import plot, store
+from kinegrasp_cli.cli import app, stored_problem
+from kinegrasp_cli.config import dump_problem
+from kinegrasp_cli.hand import HandModel
+from kinegrasp_cli.shapes import make_surface
+from kinegrasp_cli.specs import OutputSpec
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def _pose(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    X = np.eye(4)
+    X[:3, :3], X[:3, 3] = R, t
+    return X
+
+
+def synthetic_results(path: Path, spec, n_solutions: int = 3) -> Path:
+    """A results file with ``n_solutions`` hand-made grasps: the hand at (perturbed) neutral
+    configurations, placed so that its fingertips' centroid sits at the object's centre plus
+    its size; contacts at the radial projections of the fingertips on the surface."""
+    hand = HandModel(spec.hand, planar=spec.planar)
+    surface = make_surface(spec.object)
+    m, n = hand.m, hand.n_fingers
+    rng = np.random.default_rng(0)
+    L = spec.object.size
+    rows: dict[str, list] = {k: [] for k in (
+        "objective", "max_violation", "restart", "q_touch", "q_grasp", "q_ref", "palm_pose",
+        "gamma", "contact_points", "contact_normals", "fingertip_points_grasp",
+        "contact_wrenches", "joint_torques")}
+    for k in range(n_solutions):
+        lo = np.where(np.isfinite(hand.lower), hand.lower, -1.0)
+        hi = np.where(np.isfinite(hand.upper), hand.upper, 1.0)
+        q_t = np.clip(hand.neutral() + 0.1 * (hi - lo) * rng.uniform(-1, 1, m), lo, hi)
+        q_g = q_t + 0.03
+        q_r = q_t + 0.3
+        tips = hand.contact_points(q_t)
+        if spec.planar:
+            th = rng.uniform(-0.5, 0.5)
+            R = np.array([[np.cos(th), -np.sin(th), 0], [np.sin(th), np.cos(th), 0], [0, 0, 1]])
+        else:
+            R = np.eye(3)
+        t = -R @ tips.mean(axis=0) + np.array([0.0, 0.2 * L, 0.0])
+        X = _pose(R, t)
+        world = tips @ R.T + t
+        p = surface.radial_projection(np.where(np.abs(world) < 1e-9, 1e-9, world))
+        g = surface.gamma_from_point(p)
+        normals = surface.normals(g)
+        force = 0.3 * normals + 0.05 * rng.standard_normal((n, 3)) * (
+            np.array([1, 1, 0]) if spec.planar else 1)
+        wrench = np.concatenate([force, np.cross(p, force)], axis=1)
+        gamma = np.full((n, 2), np.nan)
+        gamma[:, : surface.dim] = g
+        tips_g = hand.contact_points(q_g) @ R.T + t
+        for key, value in (("objective", 0.01 * (k + 1)), ("max_violation", 1e-9),
+                           ("restart", k), ("q_touch", q_t), ("q_grasp", q_g), ("q_ref", q_r),
+                           ("palm_pose", X), ("gamma", gamma), ("contact_points", p),
+                           ("contact_normals", normals), ("fingertip_points_grasp", tips_g),
+                           ("contact_wrenches", wrench),
+                           ("joint_torques", 0.01 * (q_r - q_g) / 0.3)):
+            rows[key].append(value)
+    sols = {k: np.asarray(v) for k, v in rows.items()}
+    store.write_results(
+        path, problem_yaml=dump_problem(spec), urdf_text=hand.urdf_text,
+        joint_names=list(hand.joint_names), finger_links=list(hand.finger_links),
+        contact_points_local=hand.contact_points_local,
+        contact_normals_local=hand.contact_normals_local, solutions=sols,
+        restarts={"status": np.zeros(n_solutions, dtype=int),
+                  "message": np.array(["synthetic"] * n_solutions)},
+        status_names=["converged"], seed_entropy=0, command="test")
+    return path
+
+
+@pytest.fixture(scope="module")
+def planar_file(tmp_path_factory) -> Path:
+    return synthetic_results(tmp_path_factory.mktemp("plot") / "planar.h5", example1())
+
+
+@pytest.fixture(scope="module")
+def spatial_file(tmp_path_factory) -> Path:
+    return synthetic_results(tmp_path_factory.mktemp("plot") / "spatial.h5", example2())
+
+
+def _load(path: Path):
+    res = store.read_results(path)
+    return res, stored_problem(res)
+
+
+def assert_png(path: Path, min_kb: float = 20.0) -> np.ndarray:
+    """A real, non-trivial PNG: signature, size, and more than one colour."""
+    import matplotlib.image as mpimg
+
+    data = path.read_bytes()
+    assert data[:8] == PNG_SIGNATURE
+    assert len(data) > min_kb * 1024, f"{path}: only {len(data)} bytes"
+    img = mpimg.imread(path)
+    assert img.ndim == 3 and img.shape[0] > 300 and img.shape[1] > 300
+    assert float(img[..., :3].std()) > 0.02  # not a single colour
+    return img
+
+
+def assert_svg(path: Path) -> None:
+    root = ET.parse(path).getroot()
+    assert root.tag.endswith("svg")
+    paths = [e for e in root.iter() if e.tag.endswith("path")]
+    assert len(paths) > 20
+
+
+def assert_html(path: Path) -> None:
+    text = path.read_text(encoding="utf-8")
+    assert text.lstrip().lower().startswith("<html") or "<!doctype html" in text[:100].lower()
+    assert "plotly" in text.lower()
+    assert len(text) > 1_000_000  # plotly.js inline: works offline
+    assert "cdn.plot.ly" not in text[:20000]
+
+
+# ------------------------------------------------------------------------------ scene
+
+
+def test_scene_planar(planar_file):
+    res, spec = _load(planar_file)
+    s = plot.scene_from_results(res, spec, rank=1)
+    assert s.planar and s.rank == 1 and s.restart == 1
+    assert set(s.fingers) == {"touch", "grasp", "ref"}
+    for name in s.fingers:
+        assert len(s.fingers[name]) == 2
+        for poly, jt in zip(s.fingers[name], s.joints[name]):
+            assert poly.shape == (len(jt) + 1, 3)
+            assert np.allclose(poly[:, 2], 0.0)
+    # the touching polyline ends at the fingertip of q^t, in mm, in the world frame
+    hand = HandModel(spec.hand, planar=True)
+    X = res.solutions["palm_pose"][1]
+    tip = hand.contact_points(res.solutions["q_touch"][1]) @ X[:3, :3].T + X[:3, 3]
+    assert np.allclose(s.fingers["touch"][0][-1], 1e3 * tip[0])
+    assert s.palm.shape == (2, 3)  # a segment between the finger bases
+    assert np.allclose(s.normal_forces, np.einsum("ij,ij->i", s.forces, s.contact_normals))
+
+
+def test_scene_spatial(spatial_file):
+    res, spec = _load(spatial_file)
+    s = plot.scene_from_results(res, spec)
+    assert not s.planar and len(s.finger_names) == 3
+    assert s.object_outline.shape[0] == 3 and s.object_outline.ndim == 3
+    assert len(s.palm) >= 3
+    text = plot.caption(s)
+    assert "max violation" in text and "thumb" in text and "τ" in text
+    views = plot.view_angles(s)
+    assert len(views) == 3 and all(-15 <= el <= 65 for el, _, _ in views)
+
+
+def test_cone_surface_half_angle():
+    m = np.array([0.0, 0.0, 1.0])
+    grid = plot.cone_surface(np.zeros(3), m, 0.5, 2.0, segments=16)
+    rim = grid[:, 1].T
+    assert np.allclose(np.linalg.norm(rim, axis=1), 2.0)  # slant length
+    ang = np.arctan2(np.linalg.norm(rim[:, :2], axis=1), rim[:, 2])
+    assert np.allclose(ang, np.arctan(0.5))
+
+
+def test_bad_rank(planar_file):
+    res, spec = _load(planar_file)
+    with pytest.raises(Exception, match="expected 0..2"):
+        plot.scene_from_results(res, spec, rank=3)
+
+
+# ------------------------------------------------------------------------------ figures
+
+
+def test_planar_png(planar_file, tmp_path):
+    res, spec = _load(planar_file)
+    out = plot.draw_results(res, spec, tmp_path / "p.png")
+    img = assert_png(out)
+    # the paper's colour code is in the picture: touching black and grasping green pixels
+    rgb = img[..., :3]
+    assert np.any(np.all(rgb < 0.1, axis=-1))
+    green = np.array([0x1a, 0x96, 0x41]) / 255
+    assert np.any(np.all(np.abs(rgb - green) < 0.05, axis=-1))
+
+
+def test_planar_svg_and_pdf(planar_file, tmp_path):
+    res, spec = _load(planar_file)
+    assert_svg(plot.draw_results(res, spec, tmp_path / "p.svg"))
+    pdf = plot.draw_results(res, spec, tmp_path / "p.pdf")
+    assert pdf.read_bytes()[:5] == b"%PDF-" and pdf.stat().st_size > 10_000
+
+
+def test_spatial_png_three_views(spatial_file, tmp_path):
+    res, spec = _load(spatial_file)
+    img = assert_png(plot.draw_results(res, spec, tmp_path / "s.png"))
+    assert img.shape[1] > 2 * img.shape[0]  # views side by side
+
+
+def test_small_multiples(planar_file, spatial_file, tmp_path):
+    for f, name in ((planar_file, "pa.png"), (spatial_file, "sa.png")):
+        res, spec = _load(f)
+        img = assert_png(plot.draw_results(res, spec, tmp_path / name, count=5))  # 3 stored
+        assert img.shape[1] > img.shape[0]
+
+
+def test_html(planar_file, spatial_file, tmp_path):
+    for f, name in ((planar_file, "p.html"), (spatial_file, "s.html")):
+        res, spec = _load(f)
+        out = plot.write_html(res, spec, tmp_path / name)
+        assert_html(out)
+    text = (tmp_path / "s.html").read_text(encoding="utf-8")
+    assert "mesh3d" in text and "scatter3d" in text
+
+
+def test_no_temporary_files_left(planar_file, tmp_path):
+    res, spec = _load(planar_file)
+    plot.draw_results(res, spec, tmp_path / "p.png")
+    plot.write_html(res, spec, tmp_path / "p.html")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["p.html", "p.png"]
+
+
+# ------------------------------------------------------------------------------ sweeps
+
+
+def _index(path: Path, keys: dict[str, list], seed: int = 0) -> Path:
+    import itertools
+
+    rng = np.random.default_rng(seed)
+    combos = list(itertools.product(*keys.values()))
+    P = len(combos)
+    feasible = rng.integers(0, 9, P)
+    feasible[0] = 0
+    cols: dict[str, np.ndarray] = {"point": np.arange(P)}
+    for i, k in enumerate(keys):
+        vals = [c[i] for c in combos]
+        cols[k] = np.array(vals, dtype=str if isinstance(vals[0], str) else float)
+    best = np.where(feasible > 0, rng.uniform(0.001, 0.01, P), np.nan)
+    force = np.where(feasible > 0, rng.uniform(0.1, 1.0, P), np.nan)
+    cols.update(restarts=np.full(P, 8), feasible=feasible, best_objective=best,
+                median_wall_time=rng.uniform(0.1, 1.0, P), mean_normal_force=force,
+                file=np.array([f"point-{p:04d}.h5" for p in range(P)]))
+    store.write_index(path, cols, {"name": "test-sweep", "objective": "joint_energy"})
+    return path
+
+
+@pytest.mark.parametrize("keys", [
+    {"contacts.friction": [0.1, 0.25, 0.5, 1.0]},
+    {"hand.stiffness": ["0.4,0.3", "0.2,0.1", "0.1,0.1"]},
+    {"contacts.friction": [0.1, 0.25, 0.5], "hand.stiffness": [0.01, 0.02]},
+    {"contacts.friction": [0.1, 0.5], "hand.stiffness": [0.01, 0.02],
+     "contacts.stiffness": ["100,100", "200,200"]},
+    {"a.b": [1.0, 2.0, 3.0], "c.d": [1.0, 2.0, 3.0], "e.f": [1.0, 2.0, 3.0], "g.h": [1.0, 2.0]},
+], ids=["one-key", "one-label-key", "two-keys", "three-keys", "four-keys-table"])
+def test_plot_sweep(tmp_path, keys):
+    idx = store.read_index(_index(tmp_path / "index.h5", keys))
+    assert plot.sweep_keys(idx) == list(keys)
+    assert_png(plot.plot_sweep(idx, tmp_path / "sweep.png"), min_kb=10)
+
+
+def test_file_kind(planar_file, tmp_path):
+    assert store.file_kind(planar_file) == "results"
+    assert store.file_kind(_index(tmp_path / "i.h5", {"x.y": [1.0, 2.0]})) == "sweep-index"
+    assert store.file_kind(tmp_path / "missing.h5") == "unknown"
+    (tmp_path / "text.h5").write_text("not hdf5")
+    assert store.file_kind(tmp_path / "text.h5") == "unknown"
+
+
+# ------------------------------------------------------------------------------ CLI
+
+
+def test_cli_show(planar_file, tmp_path):
+    out, html = tmp_path / "f.png", tmp_path / "f.html"
+    r = CliRunner().invoke(app, ["show", str(planar_file), "-o", str(out), "--rank", "2",
+                                 "--html", str(html)])
+    assert r.exit_code == 0, r.output
+    assert_png(out)
+    assert_html(html)
+    r = CliRunner().invoke(app, ["show", str(planar_file), "-o", str(tmp_path / "a.svg"),
+                                 "--all", "3"])
+    assert r.exit_code == 0, r.output
+    assert_svg(tmp_path / "a.svg")
+
+
+def test_cli_show_spatial(spatial_file, tmp_path):
+    r = CliRunner().invoke(app, ["show", str(spatial_file), "-o", str(tmp_path / "s.png")])
+    assert r.exit_code == 0, r.output
+    assert_png(tmp_path / "s.png")
+
+
+def test_cli_show_index(tmp_path):
+    index = _index(tmp_path / "index.h5", {"contacts.friction": [0.1, 0.5],
+                                           "hand.stiffness": [0.01, 0.02, 0.04]})
+    r = CliRunner().invoke(app, ["show", str(index), "-o", str(tmp_path / "sweep.png")])
+    assert r.exit_code == 0, r.output
+    assert_png(tmp_path / "sweep.png", min_kb=10)
+
+
+def test_cli_show_index_rejects_solution_options(tmp_path):
+    index = _index(tmp_path / "index.h5", {"contacts.friction": [0.1, 0.5]})
+    r = CliRunner().invoke(app, ["show", str(index), "-o", str(tmp_path / "s.png"),
+                                 "--html", str(tmp_path / "s.html")])
+    assert r.exit_code == 2
+    assert "--html: expected only with a results file, got a sweep index" in r.output
+    assert not (tmp_path / "s.png").exists()
+
+
+def test_cli_show_rank_out_of_range(planar_file, tmp_path):
+    r = CliRunner().invoke(app, ["show", str(planar_file), "-o", str(tmp_path / "s.png"),
+                                 "--rank", "7"])
+    assert r.exit_code == 2
+    assert "--rank: expected a rank in 0..2" in r.output
+
+
+# ------------------------------------------------------------------------------ real solve
+
+
+@pytest.mark.slow
+def test_real_example1_solve(tmp_path):
+    from kinegrasp_cli.jobs import solve_problem
+
+    spec = example1(tau_lower=0.005, restarts=4, workers=1)
+    spec = dataclasses.replace(spec, output=OutputSpec(str(tmp_path / "ex1.h5"), keep=4))
+    solve_problem(spec)
+    res, stored = _load(tmp_path / "ex1.h5")
+    if res.n_solutions == 0:
+        pytest.skip("the 4 restarts found no feasible grasp: nothing to draw")
+    assert_png(plot.draw_results(res, stored, tmp_path / "ex1.png"))
+    assert_html(plot.write_html(res, stored, tmp_path / "ex1.html"))
