@@ -15,12 +15,13 @@ hand:
   # table is N·cm): 1 N·cm/rad = 0.01 N·m/rad, the same for all four joints.
   stiffness: 0.01                 # [N·m/rad]
   # Table II a): τ^min = 1 N·cm = 0.01 N·m, τ^max = 10 N·cm = 0.1 N·m, every joint.
-  # CHANGED: τ^l = 0.008 N·m instead of the table's 0.01 N·m.  Under this model no grasp has
-  # min_j |τ_j| above about 0.008 N·m (friction cones and non-penetration bind; see README,
+  # CHANGED: τ^l = 0.006 N·m instead of the table's 0.01 N·m.  Under this model no grasp has
+  # min_j |τ_j| above about 0.008 N·m (friction cone, reach and non-penetration bind; README,
   # "The paper's examples"), so the tabulated bound is infeasible: configs/example1_paper.yaml
-  # keeps it and kinegrasp reports it infeasible with a diagnosis.  0.008 is the smallest change.
+  # keeps it and kinegrasp reports it infeasible with a diagnosis.  0.008 is the edge (1-7 of
+  # 64 restarts find a grasp there); 0.006 is the largest bound that solves reliably (~40%).
   torque_limits:
-    lower: 0.008                  # [N·m] (table: 0.01)
+    lower: 0.006                  # [N·m] (table: 0.01)
     upper: 0.1                    # [N·m]
   fingers:
     # Table II a): contact point x = (0, 1) cm in the distal link frame = (0, 0.01) m, the tip

@@ -42,7 +42,12 @@ object:
 
 contacts:
   model: PCWF                     # Table III b): "Friction (PCWF)"
-  friction: 0.25                  # Table III b): μ = 0.25 (dimensionless)
+  # CHANGED: μ = 0.45 instead of the table's 0.25.  With normal alignment every force lies within
+  # atan(μ) of its distal phalanx, and no reachable contact geometry of the SAH on this
+  # ellipsoid balances three pushing fingers with less than μ ≈ 0.38 (README, "The paper's
+  # examples"); lowering τ^l cannot help.  configs/example2_paper.yaml keeps 0.25 and is
+  # reported infeasible with the friction the geometry needs.  0.45 leaves a margin over 0.38.
+  friction: 0.45                  # (table: 0.25)
   # Table III b): K̃ = blkdiag(5, 5, 5) N/mm (printed N/cm; SPEC §2) = 5000 N/m, normal and
   # both tangents.
   stiffness: [5000, 5000, 5000]   # [N/m] [k_n, k_t, k_t]

@@ -364,7 +364,8 @@ def run_show_index(index_path: Path, *, figure: Path) -> None:
 
 def run_sweep(sweep: Any, points: list, *, workers: int | None, scheduler: str | None,
               resume: bool, quiet: bool = False) -> None:
-    from .sweep import format_sweep_summary, run_sweep as sweep_points
+    from .sweep import format_sweep_summary
+    from .sweep import run_sweep as sweep_points
 
     show_bar = not quiet and sys.stderr.isatty()
     done_points = 0

@@ -115,12 +115,22 @@ class Stage:
         torques would store, ½ τᵀ K_q⁻¹ τ.  Its solution seeds the compliant problem.
     tau_lower_scale: multiplies τ^l (homotopy on the lower torque bound).
     alignment: False drops normal alignment [2] (a homotopy step: the rest first).
+    signs: per joint (m,), the sign each loaded joint's torque must have; the lower bound [16]
+        then becomes the linear ``s_j τ_j ≥ τ^l_j`` instead of the smooth ``τ_j² ≥ (τ^l_j)²``,
+        whose gradient vanishes at τ_j = 0 (a joint that does not push yet gets no direction).
+    squeeze: rigid stage only: every contact pushes, ``f_n ≥ squeeze · F0`` (group squeeze_c).
+    demand_power: rigid stage only: when p > 0 the objective is the friction demand
+        ``Σ_c (|f_t| / f_n)^(2p)`` instead of the joint energy (how much friction the contact
+        geometry needs to balance a squeeze).
     """
 
     touch: bool = False
     rigid: bool = False
     tau_lower_scale: float = 1.0
     alignment: bool | None = None  # override the problem's normal alignment (None: as stated)
+    signs: tuple[float, ...] | None = None
+    squeeze: float = 0.0
+    demand_power: int = 0
 
 
 class _Wrenches:
@@ -191,6 +201,8 @@ class GraspNLP:
             eq.append(("equilibrium", 3 if self.planar else 6))
             if not self.stage.rigid:
                 eq.append(("controllability", m))
+            elif self.stage.squeeze > 0:
+                ineq.append(("squeeze_c", n))
             elif not len(self.lower_idx):
                 ineq.append(("squeeze", 1))
             n_cone = n * (2 if self.model.torsion else 1)
@@ -473,6 +485,9 @@ class GraspNLP:
         acc = _Wrenches(m, nz)
         fr0 = self._rows["friction"].start
         fn_total, dfn_total = 0.0, np.zeros(nz)
+        fns, dfns = [], []
+        demand = self.stage.demand_power > 0 and pc
+        f_demand, df_demand = 0.0, np.zeros(nz)
         for c in range(n):
             fs = lay.force[c]
             sp = sps[c]
@@ -494,6 +509,17 @@ class GraspNLP:
                 dfn[gs] += F @ sp.dm
             fn_total += fn
             dfn_total += dfn
+            fns.append(fn)
+            dfns.append(dfn)
+            if demand:
+                # r = |f_t|² / (f_n² + (0.1 F0)²) (regularised: smooth for any f_n), Σ r^p
+                den = fn * fn + (0.1 * model.F0) ** 2
+                ft2 = float(F @ F) - fn * fn
+                r = ft2 / den
+                dr = (2.0 * (F @ dF) - 2.0 * fn * dfn) / den - 2.0 * ft2 * fn * dfn / den**2
+                p = self.stage.demand_power
+                f_demand += r**p
+                df_demand += p * r ** (p - 1) * dr
             ftau, dftau = 0.0, None
             if model.torsion:
                 ftau = float(y[fs.stop - 1])
@@ -507,7 +533,13 @@ class GraspNLP:
             row = self._rows["squeeze"].start
             cin[row] = fn_total / F0 - 0.1 * n
             Jin[row] = dfn_total / F0
+        if "squeeze_c" in self._rows:
+            rows = self._rows["squeeze_c"]
+            cin[rows] = np.array(fns) / F0 - self.stage.squeeze
+            Jin[rows] = np.array(dfns) / F0
         self._torque_rows(tau, dtau, cin, Jin)
+        if demand:
+            return Evaluation(f_demand, df_demand, ceq, Jeq, cin, Jin)
         K = model.stiffness
         E = 0.5 * float(tau @ (tau / K))
         f = E / self._energy_unit
@@ -601,8 +633,13 @@ class GraspNLP:
         lo = self.lower_idx
         if len(lo):
             rows = self._rows["torque_lower"]
-            cin[rows] = (tau[lo] ** 2 - self.tau_lower[lo] ** 2) / tau0**2
-            Jin[rows] = (2.0 * tau[lo] / tau0**2)[:, None] * dtau[lo]
+            if self.stage.signs is not None:
+                sg = np.asarray(self.stage.signs, dtype=float)[lo]
+                cin[rows] = (sg * tau[lo] - self.tau_lower[lo]) / tau0
+                Jin[rows] = (sg / tau0)[:, None] * dtau[lo]
+            else:
+                cin[rows] = (tau[lo] ** 2 - self.tau_lower[lo] ** 2) / tau0**2
+                Jin[rows] = (2.0 * tau[lo] / tau0**2)[:, None] * dtau[lo]
 
     # ---------------------------------------------------------------------------------------
     def _stiffness_match(self, R, Jr, kg, Hg, sps, y):

@@ -77,12 +77,24 @@ RIGID_PHASE1 = True
 BACKOFF = 1.0
 TOUCH_FIXED_SITES = True
 REACH_FIRST = True
+# Scaled violation of the rigid-statics stage above which a restart stops early.
+RIGID_ABORT = 1e-2
+# Run the friction-demand squeeze stage and fix torque signs before the torque stage.
+SQUEEZE_STAGE = True
 # Function evaluations of the feasibility polish after each optimizer run.
 POLISH_NFEV = 30
 
 
 class _Timeout(Exception):
     pass
+
+
+class _Abort(Exception):
+    """A stage showed the restart cannot become feasible; ``run`` is where it stopped."""
+
+    def __init__(self, message: str, run: "_Run"):
+        super().__init__(message)
+        self.run = run
 
 
 class _Run(NamedTuple):
@@ -294,6 +306,25 @@ def initial_placement(model: Kinestatic, rng: np.random.Generator) -> Placement:
     p_B = far_side(surface, p_A, m_A, model.L)
     axis = p_B - p_A
     axis /= max(float(np.linalg.norm(axis)), 1e-12)
+    if model.alignment and len(B) and B[0] != A:
+        # With normal alignment the pads must face the surface head-on: shape the hand so that
+        # the opposing pad faces the others across the sites' distance, then turn it so that
+        # the opposing pad's normal is the inward normal at its site.
+        qt = facing_shape(model, rng, A, B, float(np.linalg.norm(p_B - p_A)))
+        kin = hand.kinematics(qt)
+        tip_A, tips_B = kin.p_HC[A], kin.p_HC[list(B)]
+        mid_B = tips_B.mean(axis=0)
+        u_A = kin.u_HC[A]
+        if planar:
+            theta = math.atan2(m_A[1], m_A[0]) - math.atan2(u_A[1], u_A[0])
+            R = rotation_z(theta)
+        else:
+            roll = rng.uniform(-math.pi, math.pi)
+            R = so3_exp(roll * m_A) @ rotation_aligning(u_A, m_A)
+        t = p_A - R @ tip_A
+        # the other fingers' sites: nearest to where their tips are, normals matching the pads
+        return _placement(model, rng, A, B, qt, kin, R, t, g_A, R @ mid_B + t,
+                          theta if planar else 0.0)
     if planar:
         theta = math.atan2(axis[1], axis[0]) - math.atan2(opp_H[1], opp_H[0])
         R = rotation_z(theta)
@@ -308,7 +339,15 @@ def initial_placement(model: Kinestatic, rng: np.random.Generator) -> Placement:
     a_W = R @ (a_H / max(float(np.linalg.norm(a_H)), 1e-12))
     extent = float(np.max(table.points @ a_W)) - float((0.5 * (p_A + p_B)) @ a_W)
     t = 0.5 * (p_A + p_B) - R @ mid_tips - BACKOFF * max(extent, 0.0) * a_W
+    return _placement(model, rng, A, B, qt, kin, R, t, g_A, p_B, theta if planar else 0.0)
 
+
+def _placement(model: Kinestatic, rng, A: int, B: tuple[int, ...], qt, kin, R, t, g_A, p_B,
+               theta: float) -> Placement:
+    """Assemble a placement: the other fingers' sites spread around ``p_B`` like their tips."""
+    hand, surface, planar, table = model.hand, model.surface, model.planar, model.table
+    tips_B = kin.p_HC[list(B)]
+    mid_B = tips_B.mean(axis=0)
     gam: list[np.ndarray] = [np.zeros(0)] * model.n
     gam[A] = np.asarray(g_A, dtype=float)
     m_B = surface.normals(surface.gamma_from_point(p_B))
@@ -339,6 +378,47 @@ def initial_placement(model: Kinestatic, rng: np.random.Generator) -> Placement:
             y[sl] = gam[c]
         axes[c] = least_aligned_axis(surface.normals(np.asarray(gam[c], dtype=float)))
     return Placement(np.eye(3) if planar else R, y, axes)
+
+
+def facing_shape(model: Kinestatic, rng: np.random.Generator, A: int, B: tuple[int, ...],
+                 span: float, tries: int = 3) -> np.ndarray:
+    """A joint configuration whose opposing pad (finger A) faces the pads of fingers B.
+
+    Least squares on ``u_A + u_c = 0`` and ``(p_c − p_A)·u_A = span`` for c in B (pads
+    antiparallel, tips ``span`` apart along the opposing pad's normal), within joint limits,
+    from random starts; the best of ``tries``.  Shape (m,).
+    """
+    hand = model.hand
+    lo, hi = hand.lower, hand.upper
+    lo_f = np.where(np.isfinite(lo), lo, -math.pi)
+    hi_f = np.where(np.isfinite(hi), hi, math.pi)
+    scale = 1.0 / model.L
+
+    def res(q):
+        k = hand.kinematics(q)
+        uA, pA = k.u_HC[A], k.p_HC[A]
+        out = [k.u_HC[c] + uA for c in B]
+        out.append(np.array([scale * ((k.p_HC[c] - pA) @ uA - span) for c in B]))
+        return np.concatenate(out)
+
+    def jac(q):
+        k = hand.kinematics(q)
+        uA, pA = k.u_HC[A], k.p_HC[A]
+        du = -np.einsum("cij,cjm->cim", np.array([skew(u) for u in k.u_HC]), k.Jw_HL)  # (n,3,m)
+        rows = [du[c] + du[A] for c in B]
+        rows.append(np.array([scale * ((k.J_HC[c] - k.J_HC[A]).T @ uA + du[A].T @ (k.p_HC[c] - pA))
+                              for c in B]))
+        return np.vstack(rows)
+
+    best = None
+    for _ in range(tries):
+        x0 = np.clip(rng.uniform(lo_f, hi_f), lo_f + 1e-9, hi_f - 1e-9)
+        sol = least_squares(res, x0, jac=jac, bounds=(lo_f, hi_f), max_nfev=60)
+        if best is None or sol.cost < best.cost:
+            best = sol
+        if best.cost < 1e-4:
+            break
+    return np.clip(best.x, lo, hi)
 
 
 def far_side(surface, p: np.ndarray, m: np.ndarray, L: float) -> np.ndarray:
@@ -438,6 +518,36 @@ def forces_of(nlp: GraspNLP, y: np.ndarray) -> np.ndarray:
         else:
             F[c, :d] = y[sl.start:sl.start + d]
     return F
+
+
+def friction_demand(model: Kinestatic, nlp: GraspNLP, y: np.ndarray) -> float:
+    """max_c |f_t| / f_n of the rigid stage's forces in ``y``: the friction the grasp needs."""
+    F = forces_of(nlp, y)
+    mW = np.array([model.surface.normals(np.asarray(g, dtype=float)) for g in nlp.gammas(y)])
+    fn = np.sum(F * mW, axis=1)
+    ft = np.linalg.norm(F - fn[:, None] * mW, axis=1)
+    return float(np.max(ft / np.maximum(fn, 1e-300)))
+
+
+def torque_signs_and_forces(model: Kinestatic, nlp: GraspNLP, y: np.ndarray):
+    """Signs of the loaded joints' torques under the rigid forces in ``y`` and those forces
+    scaled so that every loaded joint meets its lower bound with margin (within the upper).
+
+    Returns (signs (m,) as a tuple, forces (n, 3)).
+    """
+    lay = nlp.layout
+    R = nlp.palm_rotation(y)
+    kt = model.hand.kinematics(y[lay.qt])
+    F = forces_of(nlp, y)
+    tau = sum(kt.J_HC[c].T @ (R.T @ F[c]) for c in range(model.n))
+    signs = np.where(tau >= 0.0, 1.0, -1.0)
+    loaded = model.loaded
+    at = np.maximum(np.abs(tau[loaded]), 1e-12 * max(float(np.abs(tau).max()), 1e-300))
+    scale = 1.5 * float(np.max(model.tau_lower[loaded] / at, initial=0.0))
+    cap = 0.8 * float(np.min(model.tau_upper[loaded] / at, initial=np.inf))
+    if scale <= 0.0:
+        scale = min(1.0, cap) if np.isfinite(cap) else 1.0
+    return tuple(signs), F * min(scale, cap)
 
 
 def compliant_seed(model: Kinestatic, nlp: GraspNLP, y: np.ndarray, F: np.ndarray) -> np.ndarray:
@@ -548,20 +658,50 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
             z, _ = _phase1(touch, z, idx[lay.qt], deadline, groups=("reach",))
         run = _stage(touch, z, free_reach, method, max_iter, tol, deadline, optimise=False)
         y = touch.y_from_z(run.z)
-        rigid = GraspNLP(model, place.R0, place.align_axes, Stage(rigid=True))
-        y = set_forces(rigid, y, initial_forces(model, rigid, y))
         free_rigid = np.r_[free_touch, *[idx[f] for f in lay.force]].astype(int)
+        signs = None
+        if SQUEEZE_STAGE:
+            # Squeeze: slide the contacts to where a squeeze balances with the least friction
+            # (every contact pushing, no torque bounds yet).
+            sq = GraspNLP(model, place.R0, place.align_axes,
+                          Stage(rigid=True, tau_lower_scale=0.0, squeeze=1.0, demand_power=2))
+            y = set_forces(sq, y, initial_forces(model, sq, y))
+            run = _stage(sq, sq.z_from_y(y), free_rigid, "slsqp", max_iter, tol, deadline,
+                         phase1=True)
+            iterations += run.iterations
+            y = sq.y_from_z(run.z)
+            v = sq.group_violations(sq.evaluate(run.z))
+            worst = max(v, key=v.get)
+            demand = friction_demand(model, sq, y)
+            if v[worst] > RIGID_ABORT:
+                raise _Abort(f"no squeezing equilibrium reached ({worst} {v[worst]:.2g})", run)
+            if model.contact_model != "PC" and demand > 1.05 * model.mu:
+                raise _Abort(f"this contact geometry needs friction {demand:.3g} > μ = "
+                             f"{model.mu:g}", run)
+            signs, F = torque_signs_and_forces(model, sq, y)
+            y = set_forces(sq, y, F)
+        rigid = GraspNLP(model, place.R0, place.align_axes, Stage(rigid=True, signs=signs))
+        if signs is None:
+            y = set_forces(rigid, y, initial_forces(model, rigid, y))
         run = _stage(rigid, rigid.z_from_y(y), free_rigid, "slsqp", max_iter, tol, deadline,
                      proximal=1e-4, phase1=RIGID_PHASE1)
         iterations += run.iterations
         y = rigid.y_from_z(run.z)
+        rigid_viol = rigid.group_violations(rigid.evaluate(run.z))
+        worst = max(rigid_viol, key=rigid_viol.get)
+        if rigid_viol[worst] > RIGID_ABORT:
+            # Without a rigid-body squeeze at the touching configuration, the compliant problem
+            # practically never becomes feasible: give the time to the next restart.
+            raise _Abort(f"rigid-statics stage infeasible ({worst} {rigid_viol[worst]:.2g})", run)
         if run.status != Status.TIMEOUT:
             y = compliant_seed(model, rigid, y, forces_of(rigid, y))
-            full = GraspNLP(model, place.R0, place.align_axes, Stage())
+            full = GraspNLP(model, place.R0, place.align_axes, Stage(signs=signs))
             run = _stage(full, full.z_from_y(y), idx[: lay.n_core], method, max_iter, tol, deadline)
             iterations += run.iterations
             y = full.y_from_z(run.z)
         final = run
+    except _Abort as stop:
+        final = _Run(stop.run.z, Status.INFEASIBLE, f"{stop}; compliant stage skipped", iterations)
     except _Timeout:
         final = _Run(np.zeros(0), Status.TIMEOUT, "time limit reached", iterations)
     full = GraspNLP(model, place.R0, place.align_axes, Stage())

@@ -80,15 +80,17 @@ def write(path: Path, data: dict | str) -> Path:
 # -- shipped configs -------------------------------------------------------------------------
 
 
-def test_example1_parses_to_the_paper_values():
-    spec = load_problem(CONFIGS / "example1.yaml")
+@pytest.mark.parametrize("name,tau_lower", [("example1_paper.yaml", 0.01), ("example1.yaml", 0.006)])
+def test_example1_parses_to_the_paper_values(name, tau_lower):
+    """example1.yaml differs from the table only in τ^l (documented there)."""
+    spec = load_problem(CONFIGS / name)
     assert spec.planar and spec.object.type == "ellipse"
     assert spec.object.semi_axes == (0.008, 0.007)
     assert spec.hand.urdf == str((REPO / "hands" / "planar_2f.urdf").resolve())
     assert [f.link for f in spec.hand.fingers] == ["right_distal", "left_distal"]
     assert spec.hand.fingers[0].contact_point == (0.0, 0.01, 0.0)
     assert spec.hand.stiffness == 0.01
-    assert (spec.hand.torque_lower, spec.hand.torque_upper) == (0.01, 0.1)
+    assert (spec.hand.torque_lower, spec.hand.torque_upper) == (tau_lower, 0.1)
     assert spec.contacts.model == "PCWF" and spec.contacts.friction == 0.5
     assert spec.contacts.stiffness == (100.0, 100.0)
     assert spec.contacts.normal_alignment is False
@@ -96,8 +98,10 @@ def test_example1_parses_to_the_paper_values():
     assert spec.solver.seed == 0
 
 
-def test_example2_parses_to_the_paper_values():
-    spec = load_problem(CONFIGS / "example2.yaml")
+@pytest.mark.parametrize("name,mu", [("example2_paper.yaml", 0.25), ("example2.yaml", 0.45)])
+def test_example2_parses_to_the_paper_values(name, mu):
+    """example2.yaml differs from the table only in μ (documented there)."""
+    spec = load_problem(CONFIGS / name)
     assert not spec.planar and spec.object.type == "ellipsoid"
     assert spec.object.semi_axes == (0.060, 0.040, 0.020)
     assert [f.name for f in spec.hand.fingers] == ["thumb", "index", "middle"]
@@ -105,7 +109,7 @@ def test_example2_parses_to_the_paper_values():
     assert all(f.contact_normal == (1.0, 0.0, 0.0) for f in spec.hand.fingers)
     assert spec.hand.stiffness == (0.4, 0.3, 0.2, 0.1, 0.3, 0.2, 0.1, 0.3, 0.2, 0.1)
     assert (spec.hand.torque_lower, spec.hand.torque_upper) == (0.01, 1.0)
-    assert spec.contacts.friction == 0.25
+    assert spec.contacts.friction == mu
     assert spec.contacts.stiffness == (5000.0, 5000.0, 5000.0)
     assert spec.contacts.normal_alignment is True
 

@@ -64,6 +64,9 @@ CASES = [
 @pytest.mark.parametrize("seed", [0, 1])
 def test_jacobians_match_finite_differences(name, make, seed):
     model, place, y = _random_point(make(), seed)
-    for stage in (Stage(touch=True), Stage(rigid=True), Stage(), Stage(tau_lower_scale=0.0)):
+    signs = tuple(np.where(np.arange(model.m) % 2 == 0, 1.0, -1.0))
+    for stage in (Stage(touch=True), Stage(rigid=True), Stage(), Stage(tau_lower_scale=0.0),
+                  Stage(rigid=True, tau_lower_scale=0.0, squeeze=1.0, demand_power=3),
+                  Stage(rigid=True, signs=signs), Stage(signs=signs)):
         nlp = GraspNLP(model, place.R0, place.align_axes, stage)
         _fd_check(nlp, nlp.z_from_y(y))
