@@ -81,8 +81,14 @@ REACH_FIRST = True
 RIGID_ABORT = 1e-2
 # Run the friction-demand squeeze stage and fix torque signs before the torque stage.
 SQUEEZE_STAGE = True
+SQUEEZE_PHASE1 = True
+# Placements tried per restart until one leads to a touching configuration.
+TOUCH_ATTEMPTS = 3
+# With normal alignment: share of placements that pinch across a principal object axis.
+AXIS_PINCH = 0.5
 # Function evaluations of the feasibility polish after each optimizer run.
 POLISH_NFEV = 30
+LONG_POLISH_NFEV = 200
 
 
 class _Timeout(Exception):
@@ -301,6 +307,14 @@ def initial_placement(model: Kinestatic, rng: np.random.Generator) -> Placement:
     # Sites: the thumb's anywhere in its region, the others' across the object.
     cand = table.candidates(model.gamma_bounds[A], model.gamma_fixed[A], surface)
     kA = int(rng.choice(cand))
+    axis_pinch = model.alignment and not planar and len(B) > 1 and rng.random() < AXIS_PINCH
+    if axis_pinch:
+        # Head-on pads balance best across a principal axis of the object: put the opposing
+        # site where the inward normal is (close to) ∓e_k.
+        k_ax = int(rng.integers(3))
+        want = np.zeros(3)
+        want[k_ax] = rng.choice((-1.0, 1.0))
+        kA = table.nearest(-want * model.L, want, model.L, cand)
     g_A = table.gammas[kA] if model.gamma_fixed[A] is None else model.gamma_fixed[A]
     p_A, m_A = surface.points(g_A), surface.normals(g_A)
     p_B = far_side(surface, p_A, m_A, model.L)
@@ -319,8 +333,19 @@ def initial_placement(model: Kinestatic, rng: np.random.Generator) -> Placement:
             theta = math.atan2(m_A[1], m_A[0]) - math.atan2(u_A[1], u_A[0])
             R = rotation_z(theta)
         else:
+            R = rotation_aligning(u_A, m_A)
             roll = rng.uniform(-math.pi, math.pi)
-            R = so3_exp(roll * m_A) @ rotation_aligning(u_A, m_A)
+            if axis_pinch:
+                # and the other fingers side by side along the longest remaining object axis
+                spread = R @ (tips_B[-1] - tips_B[0])
+                spread -= (spread @ m_A) * m_A
+                axes_left = [i for i in range(3) if i != k_ax]
+                longest = max(axes_left, key=lambda i: model.spec.object.semi_axes[i])
+                target = np.eye(3)[longest] * rng.choice((-1.0, 1.0))
+                if np.linalg.norm(spread) > 1e-9:
+                    sp = spread / np.linalg.norm(spread)
+                    roll = math.atan2(float(m_A @ np.cross(sp, target)), float(sp @ target))
+            R = so3_exp(roll * m_A) @ R
         t = p_A - R @ tip_A
         # the other fingers' sites: nearest to where their tips are, normals matching the pads
         return _placement(model, rng, A, B, qt, kin, R, t, g_A, R @ mid_B + t,
@@ -640,24 +665,31 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
     seed_int = int(seed.generate_state(1, dtype=np.uint32)[0])
     tol, method, max_iter = spec.tolerance, spec.method, spec.max_iter
     iterations = 0
-    place = initial_placement(model, rng)
-    y = place.y0
     final = None
     try:
-        touch = GraspNLP(model, place.R0, place.align_axes, Stage(touch=True))
-        lay = touch.layout
-        idx = np.arange(lay.size)
-        free_touch = np.r_[idx[lay.pose], idx[lay.qt], *[idx[g] for g in lay.gamma]].astype(int)
-        # Reach the chosen (opposing) sites first, the sites held fixed; the rigid stage then
-        # lets them slide.  Freeing γ here lets least squares slide the sites together instead.
-        free_reach = np.r_[idx[lay.pose], idx[lay.qt]].astype(int) if TOUCH_FIXED_SITES else free_touch
-        # Fingers first (palm held): closing the fingers from outside the object onto the sites;
-        # moving the palm at once would let least squares push the hand through the object.
-        z = touch.z_from_y(place.y0)
-        if REACH_FIRST:
-            z, _ = _phase1(touch, z, idx[lay.qt], deadline, groups=("reach",))
-        run = _stage(touch, z, free_reach, method, max_iter, tol, deadline, optimise=False)
-        y = touch.y_from_z(run.z)
+        for attempt in range(TOUCH_ATTEMPTS):
+            # A touching configuration is cheap next to what follows: if the placement does not
+            # lead to one, draw another (same restart, same random stream: still deterministic).
+            place = initial_placement(model, rng)
+            y = place.y0
+            touch = GraspNLP(model, place.R0, place.align_axes, Stage(touch=True))
+            lay = touch.layout
+            idx = np.arange(lay.size)
+            free_touch = np.r_[idx[lay.pose], idx[lay.qt], *[idx[g] for g in lay.gamma]].astype(int)
+            # Reach the chosen (opposing) sites with the sites held fixed; later stages let them
+            # slide.  Freeing γ here lets least squares slide the sites together instead.
+            free_reach = (np.r_[idx[lay.pose], idx[lay.qt]].astype(int) if TOUCH_FIXED_SITES
+                          else free_touch)
+            # Fingers first (palm held): closing the fingers from outside the object onto the
+            # sites; moving the palm at once lets least squares push the hand through it.
+            z = touch.z_from_y(place.y0)
+            if REACH_FIRST:
+                z, _ = _phase1(touch, z, idx[lay.qt], deadline, groups=("reach",))
+            run = _stage(touch, z, free_reach, method, max_iter, tol, deadline, optimise=False)
+            y = touch.y_from_z(run.z)
+            v = touch.group_violations(touch.evaluate(run.z))
+            if max(v.values()) <= 1e-6:
+                break
         free_rigid = np.r_[free_touch, *[idx[f] for f in lay.force]].astype(int)
         signs = None
         if SQUEEZE_STAGE:
@@ -667,7 +699,7 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
                           Stage(rigid=True, tau_lower_scale=0.0, squeeze=1.0, demand_power=2))
             y = set_forces(sq, y, initial_forces(model, sq, y))
             run = _stage(sq, sq.z_from_y(y), free_rigid, "slsqp", max_iter, tol, deadline,
-                         phase1=True)
+                         phase1=SQUEEZE_PHASE1)
             iterations += run.iterations
             y = sq.y_from_z(run.z)
             v = sq.group_violations(sq.evaluate(run.z))
@@ -699,6 +731,11 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
             run = _stage(full, full.z_from_y(y), idx[: lay.n_core], method, max_iter, tol, deadline)
             iterations += run.iterations
             y = full.y_from_z(run.z)
+            v = full.group_violations(full.evaluate(run.z))
+            if 1e-9 < max(v.values()) < 1e-1 and run.status != Status.TIMEOUT:
+                # close but not there (typically a failed line search): a longer polish
+                z, _ = _phase1(full, run.z, idx[: lay.n_core], deadline, max_nfev=LONG_POLISH_NFEV)
+                y = full.y_from_z(z)
         final = run
     except _Abort as stop:
         final = _Run(stop.run.z, Status.INFEASIBLE, f"{stop}; compliant stage skipped", iterations)
