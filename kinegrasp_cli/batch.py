@@ -229,6 +229,7 @@ def restart_arrays(batch: BatchResult) -> dict[str, np.ndarray]:
         "seed": np.array([r.seed for r in rs], dtype=np.int64),
         "restart": np.array([r.restart for r in rs], dtype=np.int64),
         "feasible": np.array([r.feasible for r in rs], dtype=bool),
+        "friction_demand": np.array([r.friction_demand for r in rs], dtype=float),
     }
 
 

@@ -319,6 +319,10 @@ def format_solve_summary(outcome, top: int = 10) -> str:
                   "smallest violation reached per group: "
                   + ", ".join(f"{k} {v:.2g}" for k, v in sorted(d.group_best.items(),
                                                                    key=lambda kv: -kv[1]))]
+        if np.isfinite(d.least_demand):
+            lines.append(f"least friction any restart's squeezing contacts needed: "
+                         f"{d.least_demand:.3g} (μ = {model.mu:g})"
+                         + (" — friction is what is missing" if d.least_demand > model.mu else ""))
     if outcome.path:
         lines.append(f"results: {outcome.path}")
     return "\n".join(lines)

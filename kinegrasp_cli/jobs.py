@@ -29,6 +29,8 @@ class Diagnosis(NamedTuple):
     worst_groups: constraint group -> number of restarts in which it was the most violated.
     best_violation: the smallest max_violation reached, and its restart.
     group_best: per constraint group, the smallest violation any restart reached.
+    least_demand: the least friction coefficient any restart's squeezing contact geometry
+        needed (NaN when no restart got that far); above μ means friction is what is missing.
     """
 
     restarts: int
@@ -36,6 +38,7 @@ class Diagnosis(NamedTuple):
     best_restart: int
     worst_groups: dict[str, int]
     group_best: dict[str, float]
+    least_demand: float = float("nan")
 
 
 class SolveOutcome(NamedTuple):
@@ -118,7 +121,9 @@ def diagnose(batch: BatchResult) -> Diagnosis:
             group_best[k] = min(group_best.get(k, float("inf")), x)
         if r.max_violation < best:
             best, best_i = r.max_violation, r.restart
-    return Diagnosis(len(batch.results), best, best_i, dict(worst.most_common()), group_best)
+    demands = [r.friction_demand for r in batch.results if np.isfinite(r.friction_demand)]
+    least = float(min(demands)) if demands else float("nan")
+    return Diagnosis(len(batch.results), best, best_i, dict(worst.most_common()), group_best, least)
 
 
 class CheckRow(NamedTuple):

@@ -21,6 +21,7 @@ kinegrasp does the same for every restart (:func:`solve_restart`):
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 import time
@@ -53,7 +54,9 @@ class RestartResult(NamedTuple):
     """One restart's outcome (never an exception).
 
     feasible: verified (max_violation <= tolerance).  grasp/verification are None only for a
-    restart that crashed before producing a point.  stage_violations: per constraint group, the
+    restart that crashed before producing a point.  friction_demand: max_c |f_t|/f_n of the
+    squeeze stage, the friction this restart's contact geometry needed (NaN if not reached).
+    stage_violations: per constraint group, the
     NLP's scaled violation at the final point (for the infeasibility diagnosis).
     """
 
@@ -69,6 +72,7 @@ class RestartResult(NamedTuple):
     grasp: Grasp | None
     verification: Verification | None
     stage_violations: dict
+    friction_demand: float = float("nan")
 
 
 # Fresh-Hessian restarts of SLSQP after a failed line search (exit mode 8).
@@ -82,6 +86,8 @@ RIGID_ABORT = 1e-2
 # Run the friction-demand squeeze stage and fix torque signs before the torque stage.
 SQUEEZE_STAGE = True
 SQUEEZE_PHASE1 = True
+# Exponent p of the friction-demand objective Σ (|f_t|/f_n)^(2p): larger is closer to the max.
+DEMAND_POWER = 4
 # Placements tried per restart until one leads to a touching configuration.
 TOUCH_ATTEMPTS = 3
 # With normal alignment: share of placements that pinch across a principal object axis.
@@ -666,6 +672,7 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
     tol, method, max_iter = spec.tolerance, spec.method, spec.max_iter
     iterations = 0
     final = None
+    demand = float("nan")
     try:
         for attempt in range(TOUCH_ATTEMPTS):
             # A touching configuration is cheap next to what follows: if the placement does not
@@ -695,8 +702,11 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
         if SQUEEZE_STAGE:
             # Squeeze: slide the contacts to where a squeeze balances with the least friction
             # (every contact pushing, no torque bounds yet).
-            sq = GraspNLP(model, place.R0, place.align_axes,
-                          Stage(rigid=True, tau_lower_scale=0.0, squeeze=1.0, demand_power=2))
+            # Friction is not bounded here (μ is loosened) so that the demand is measured even
+            # when it exceeds μ: that is the diagnosis of a problem short of friction.
+            loose = dataclasses.replace(model, mu=max(2.0 * model.mu, 1.0))
+            sq = GraspNLP(loose, place.R0, place.align_axes,
+                          Stage(rigid=True, tau_lower_scale=0.0, squeeze=1.0, demand_power=DEMAND_POWER))
             y = set_forces(sq, y, initial_forces(model, sq, y))
             run = _stage(sq, sq.z_from_y(y), free_rigid, "slsqp", max_iter, tol, deadline,
                          phase1=SQUEEZE_PHASE1)
@@ -704,9 +714,9 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
             y = sq.y_from_z(run.z)
             v = sq.group_violations(sq.evaluate(run.z))
             worst = max(v, key=v.get)
-            demand = friction_demand(model, sq, y)
             if v[worst] > RIGID_ABORT:
                 raise _Abort(f"no squeezing equilibrium reached ({worst} {v[worst]:.2g})", run)
+            demand = friction_demand(model, sq, y)
             if model.contact_model != "PC" and demand > 1.05 * model.mu:
                 raise _Abort(f"this contact geometry needs friction {demand:.3g} > μ = "
                              f"{model.mu:g}", run)
@@ -762,6 +772,7 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
         grasp=grasp,
         verification=ver,
         stage_violations=full.group_violations(ev),
+        friction_demand=demand,
     )
 
 
