@@ -44,6 +44,8 @@ contacts.stiffness                  yes       springs > 0 in P_c's order, expand
                                               [k_n, k_t, k_tor] or [k_n, k_t, k_t, k_tor]
                                               (k_tor [N·m/rad]; no scalar form for SF)
 contacts.normal_alignment           no        false
+contacts.min_separation             no        0 [m]: least distance between two fingers'
+                                              contact points (finger-collision guard; 0 = off)
 contacts.regions                    no        null; or a list with one entry per finger, or a
                                               map {finger: region}; a region is null,
                                               {gamma_bounds: [[lo, hi], ...]} or {point: [γ...]}
@@ -138,6 +140,7 @@ SWEEP_KEYS = (
     "contacts.torsional_friction",
     "contacts.model",
     "contacts.normal_alignment",
+    "contacts.min_separation",
     "hand.stiffness",
     "hand.torque_limits.lower",
     "hand.torque_limits.upper",
@@ -157,7 +160,7 @@ _TOP_KEYS = ("schema", "name", "planar", "hand", "object", "contacts", "objectiv
 _HAND_KEYS = ("urdf", "palm_link", "stiffness", "torque_limits", "fingers")
 _FINGER_KEYS = ("name", "link", "contact_point", "contact_normal")
 _CONTACT_KEYS = ("model", "friction", "torsional_friction", "stiffness", "normal_alignment",
-                 "regions")
+                 "regions", "min_separation")
 _SOLVER_KEYS = ("method", "restarts", "workers", "seed", "max_iter", "tolerance", "time_limit")
 _OUTPUT_KEYS = ("path", "keep")
 _SWEEP_TOP_KEYS = ("schema", "name", "base", "grid", "zip", "output")
@@ -829,11 +832,13 @@ def _parse_contacts(ck: _Checker, data: Any, planar: bool | _Bad, n_params: int 
         stiffness = _contact_stiffness(ck, data["stiffness"], f"{path}.stiffness", model, planar)
     alignment = ck.boolean(data.get("normal_alignment", False), f"{path}.normal_alignment")
     regions = _parse_regions(ck, data.get("regions"), f"{path}.regions", n_params, fingers)
-    parts = (model, friction, torsional, stiffness, alignment, regions)
+    separation = ck.number(data.get("min_separation", 0.0), f"{path}.min_separation", lower=0.0)
+    parts = (model, friction, torsional, stiffness, alignment, regions, separation)
     if any(x is BAD for x in parts):
         return BAD
     return ContactSpec(model=model, friction=friction, stiffness=stiffness,
-                       torsional_friction=torsional, normal_alignment=alignment, regions=regions)
+                       torsional_friction=torsional, normal_alignment=alignment, regions=regions,
+                       min_separation=separation)
 
 
 def _contact_stiffness(ck: _Checker, value: Any, path: str, model: str, planar: bool
@@ -1057,6 +1062,7 @@ def problem_to_dict(spec: ProblemSpec) -> dict[str, Any]:
             "stiffness": [float(k) for k in c.stiffness],
             "normal_alignment": bool(c.normal_alignment),
             "regions": None if c.regions is None else [_region_out(r) for r in c.regions],
+            "min_separation": float(c.min_separation),
         },
         "objective": spec.objective,
         "solver": {"method": s.method, "restarts": int(s.restarts), "workers": int(s.workers),

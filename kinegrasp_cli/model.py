@@ -56,6 +56,7 @@ class Kinestatic:
     tau0: float
     table: "SurfaceTable"
     opposition: np.ndarray
+    min_separation: float = 0.0
 
     @property
     def planar(self) -> bool:
@@ -144,6 +145,7 @@ def build_kinestatic(spec: ProblemSpec, hand: HandModel | None = None) -> Kinest
         tau0=tau0,
         table=SurfaceTable.build(surface),
         opposition=opposition_weights(hand),
+        min_separation=float(c.min_separation),
     )
 
 

@@ -26,6 +26,7 @@ equilibrium        eq    Σ_c F_c / F0,  Σ_c (s_c × F_c + f_τ m_c) / (F0 L)  
 controllability    eq    (K_q (q^r − q^g) − Σ_c J_c(q^g)^T W_c) / τ0                  [13]
 align_cos          ineq  u^t_c · m_c ≥ 0                                             [2]
 nonpenetration     ineq  m_c · (s_c − r_i) / L ≥ 0 for every chain origin r_i         [3]
+separation         ineq  (|s_c − s_d|² − d_min²) / L² ≥ 0 per finger pair (optional, not in the paper)
 friction           ineq  (μ f_n − sqrt(|f_t|² + (ε F0)²)) / F0 ≥ 0 (PCWF; SF: two
                          sign-split halves of ||f_t||/μ + |f_τ|/ν ≤ f_n; PC: f_n ≥ 0) [10]
 torque_upper       ineq  (τ^u ∓ τ_j) / τ0 ≥ 0                                         [15]
@@ -197,6 +198,10 @@ class GraspNLP:
         if self.alignment:
             ineq.append(("align_cos", n))
         ineq.append(("nonpenetration", len(self.chain_finger)))
+        self.pairs = ([(c, d) for c in range(n) for d in range(c + 1, n)]
+                      if self.model.min_separation > 0 else [])
+        if self.pairs:
+            ineq.append(("separation", len(self.pairs)))
         if not touch:
             eq.append(("equilibrium", 3 if self.planar else 6))
             if not self.stage.rigid:
@@ -385,6 +390,18 @@ class GraspNLP:
             if gs.stop > gs.start:
                 sel = self._chain_rows[c]
                 Jn[sel, gs] = (gap[sel] @ sps[c].dm + sps[c].m @ sps[c].ds) / L
+
+        # ---- finger-finger separation of the contact points (beyond the paper)
+        if self.pairs:
+            r0 = self._rows["separation"].start
+            d2 = model.min_separation**2
+            for i, (c, d) in enumerate(self.pairs):
+                diff = sps[c].s - sps[d].s
+                cin[r0 + i] = (float(diff @ diff) - d2) / L**2
+                for e, sign in ((c, 2.0), (d, -2.0)):
+                    gs = lay.gamma[e]
+                    if gs.stop > gs.start:
+                        Jin[r0 + i, gs] += sign * (diff @ sps[e].ds) / L**2
 
         if touch:
             return Evaluation(0.0, np.zeros(nz), ceq, Jeq, cin, Jin)

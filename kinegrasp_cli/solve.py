@@ -77,6 +77,8 @@ class RestartResult(NamedTuple):
 
 # Fresh-Hessian restarts of SLSQP after a failed line search (exit mode 8).
 SLSQP_RESTARTS = 3
+# SLSQP objective tolerance (objectives are nondimensional, of order 1).
+SLSQP_FTOL = 1e-9
 RIGID_PHASE1 = True
 BACKOFF = 1.0
 TOUCH_FIXED_SITES = True
@@ -95,10 +97,20 @@ AXIS_PINCH = 0.5
 # Function evaluations of the feasibility polish after each optimizer run.
 POLISH_NFEV = 30
 LONG_POLISH_NFEV = 200
+# Largest scaled residual at which phase 1 counts a point as feasible and stops.
+PHASE1_ATOL = 1e-11
 
 
 class _Timeout(Exception):
     pass
+
+
+class _Feasible(Exception):
+    """Phase 1 reached feasibility (to PHASE1_ATOL) at ``x``."""
+
+    def __init__(self, x: np.ndarray):
+        super().__init__("feasible")
+        self.x = x
 
 
 class _Abort(Exception):
@@ -167,7 +179,7 @@ def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_
             if nlp.n_in:
                 cons.append({"type": "ineq", "fun": cin, "jac": jin})
             res = minimize(fun, x0, jac=jac, method="SLSQP", bounds=bounds, constraints=cons,
-                           callback=remember, options={"maxiter": max_iter, "ftol": tol * 1e-3})
+                           callback=remember, options={"maxiter": max_iter, "ftol": SLSQP_FTOL})
             nit = int(res.nit)
             # A failed line search usually means a stale quasi-Newton Hessian: restart from the
             # last iterate with a fresh one (a few times at most).
@@ -176,7 +188,7 @@ def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_
                     break
                 res = minimize(fun, np.clip(res.x, lo, hi), jac=jac, method="SLSQP", bounds=bounds,
                                constraints=cons, callback=remember,
-                               options={"maxiter": max_iter - nit, "ftol": tol * 1e-3})
+                               options={"maxiter": max_iter - nit, "ftol": SLSQP_FTOL})
                 nit += int(res.nit)
             res.nit = nit
             status = _slsqp_status(res)
@@ -237,7 +249,12 @@ def _phase1(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, deadline: float,
 
     def res(x):
         e = ev(x)
-        return np.concatenate([e.ceq[rows_eq], np.minimum(e.cin[rows_in], 0.0)])
+        r = np.concatenate([e.ceq[rows_eq], np.minimum(e.cin[rows_in], 0.0)])
+        if r.size == 0 or float(np.max(np.abs(r))) <= PHASE1_ATOL:
+            # feasible to working precision: stop here (least_squares' own tolerances are
+            # relative and would keep iterating on a residual of 1e-15)
+            raise _Feasible(x.copy())
+        return r
 
     def jac(x):
         e = ev(x)
@@ -249,6 +266,8 @@ def _phase1(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, deadline: float,
         out = least_squares(res, x0, jac=jac, bounds=(lo, hi), method="trf", max_nfev=max_nfev,
                             xtol=1e-12, ftol=1e-12, gtol=1e-12)
         x, nfev = out.x, int(out.nfev)
+    except _Feasible as done:
+        x, nfev = done.x, nlp.n_evaluations
     except _Timeout:
         x, nfev = x0, max_nfev
     z = z_full.copy()

@@ -104,6 +104,8 @@ class ContactSpec:
     stiffness: springs in P_c's order, expanded to full length h: PC (k_n,); PCWF planar
         (k_n, k_t), spatial (k_n, k_t, k_t); SF adds k_torsion [N·m/rad] last.
     regions: one entry per finger (``None`` = whole surface), or ``None`` for all whole surface.
+    min_separation: [m] smallest distance between the contact points of two fingers (a
+        finger–finger collision guard beyond the paper); 0 disables it.
     """
 
     model: str
@@ -112,6 +114,7 @@ class ContactSpec:
     torsional_friction: float = 0.0
     normal_alignment: bool = False
     regions: tuple[RegionSpec | None, ...] | None = None
+    min_separation: float = 0.0
 
 
 @dataclass(frozen=True)

@@ -88,6 +88,9 @@ def verify_grasp(model: Kinestatic, grasp: Grasp) -> Verification:
     fingers = np.asarray(hand.chain_finger, dtype=int)
     depth = np.sum(mW[fingers] * (s[fingers] - r), axis=1)
     viol["nonpenetration"] = float(max(0.0, -np.min(depth))) / L if depth.size else 0.0
+    if model.min_separation > 0 and n > 1:
+        gaps = [float(np.linalg.norm(s[c] - s[d])) for c in range(n) for d in range(c + 1, n)]
+        viol["separation"] = max(0.0, model.min_separation - min(gaps)) / L
     lo, hi = hand.lower, hand.upper
     viol["joint_limits"] = float(
         max(0.0, np.max(lo - qt), np.max(qt - hi), np.max(lo - qg), np.max(qg - hi))

@@ -28,7 +28,8 @@ def example1(tau_lower: float = 0.005, model: str = "PCWF", objective: str = "jo
 
 
 def example2(tau_lower: float = 0.01, model: str = "PCWF", objective: str = "joint_energy",
-             restarts: int = 8, alignment: bool = True, **solver) -> ProblemSpec:
+             restarts: int = 8, alignment: bool = True, min_separation: float = 0.0,
+             friction: float = 0.25, **solver) -> ProblemSpec:
     stiffness = {"PC": (5000.0,), "PCWF": (5000.0, 5000.0, 5000.0), "SF": (5000.0, 5000.0, 5000.0, 0.05)}[model]
     fingers = tuple(FingerSpec(f, f"{f}_distal", (0.0295, 0.0, 0.0), (1.0, 0.0, 0.0))
                     for f in ("thumb", "index", "middle"))
@@ -38,8 +39,8 @@ def example2(tau_lower: float = 0.01, model: str = "PCWF", objective: str = "joi
                       stiffness=(0.4, 0.3, 0.2, 0.1, 0.3, 0.2, 0.1, 0.3, 0.2, 0.1),
                       torque_lower=tau_lower, torque_upper=1.0),
         object=ObjectSpec("ellipsoid", (0.060, 0.040, 0.020)),
-        contacts=ContactSpec(model, 0.25, stiffness, torsional_friction=0.01 if model == "SF" else 0.0,
-                             normal_alignment=alignment),
+        contacts=ContactSpec(model, friction, stiffness, torsional_friction=0.01 if model == "SF" else 0.0,
+                             normal_alignment=alignment, min_separation=min_separation),
         objective=objective,
         solver=SolverSpec(restarts=restarts, max_iter=500, **solver),
     )

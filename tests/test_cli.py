@@ -125,6 +125,12 @@ def test_negative_value(tmp_path):
                      "contacts.friction: expected a positive number, got -0.5")
 
 
+def test_negative_min_separation(tmp_path):
+    path = write_problem(tmp_path, edited(lambda d: d["contacts"].update(min_separation=-0.01)))
+    r = invoke("validate", path)
+    assert_bad_input(r, "contacts.min_separation: expected")
+
+
 def test_nan_value(tmp_path):
     path = write_problem(tmp_path, edited(lambda d: d["hand"].update(stiffness=math.nan)))
     assert_bad_input(invoke("validate", path),

@@ -57,6 +57,7 @@ CASES = [
     ("ex2-SF", lambda: example2(model="SF")),
     ("ex2-noalign", lambda: example2(alignment=False)),
     ("ex2-stiffness", lambda: example2(objective="stiffness_match")),
+    ("ex2-separation", lambda: example2(min_separation=0.05)),
 ]
 
 
