@@ -25,19 +25,19 @@ from pathlib import Path
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-import numpy as np  # noqa: E402
-from scipy.optimize import Bounds, minimize  # noqa: E402
-from threadpoolctl import threadpool_limits  # noqa: E402
+import numpy as np
+from scipy.optimize import Bounds, minimize
+from threadpoolctl import threadpool_limits
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))
 
-from kinegrasp_cli.batch import restart_seeds, run_batch  # noqa: E402
-from kinegrasp_cli.config import load_problem  # noqa: E402
-from kinegrasp_cli.model import build_kinestatic  # noqa: E402
-from kinegrasp_cli.problem import GraspNLP, Stage  # noqa: E402
-from kinegrasp_cli.solve import grasp_from_y, initial_placement, solve_restart  # noqa: E402
-from kinegrasp_cli.verify import verify_grasp  # noqa: E402
+from kinegrasp_cli.batch import restart_seeds, run_batch
+from kinegrasp_cli.config import load_problem
+from kinegrasp_cli.model import build_kinestatic
+from kinegrasp_cli.problem import GraspNLP, Stage
+from kinegrasp_cli.solve import grasp_from_y, initial_placement, solve_restart
+from kinegrasp_cli.verify import verify_grasp
 
 
 def cpu_name() -> str:
@@ -117,8 +117,8 @@ def naive_reference(model, restarts: int, seed: int = 0, max_iter: int = 200):
         z0 = nlp.z_from_y(y)[core]
         blo, bhi = nlp.bounds()
 
-        def full(x):
-            z = np.zeros(lay.size)
+        def full(x, nlp=nlp, core=core, size=lay.size):
+            z = np.zeros(size)
             z[core] = x
             return nlp._evaluate(nlp.y_from_z(z))  # no cache: what a naive code does
 

@@ -11,6 +11,7 @@ SIGINT: on Ctrl-C the parent stops the pool and returns what is done.
 
 from __future__ import annotations
 
+import multiprocessing as mp
 import os
 import signal
 import time
@@ -20,7 +21,6 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from typing import NamedTuple
 
-import multiprocessing as mp
 import numpy as np
 
 from .model import Kinestatic, build_kinestatic
@@ -233,4 +233,4 @@ def restart_arrays(batch: BatchResult) -> dict[str, np.ndarray]:
     }
 
 
-__all__ = ["BatchResult", "STATUS_NAMES", "run_batch", "rank", "solution_arrays", "restart_arrays"]
+__all__ = ["STATUS_NAMES", "BatchResult", "rank", "restart_arrays", "run_batch", "solution_arrays"]

@@ -54,7 +54,7 @@ class Kinestatic:
     gamma_bounds: tuple[np.ndarray, ...]
     L: float
     tau0: float
-    table: "SurfaceTable"
+    table: SurfaceTable
     opposition: np.ndarray
     min_separation: float = 0.0
 
@@ -177,7 +177,7 @@ class SurfaceTable:
     normals: np.ndarray
 
     @staticmethod
-    def build(surface: Surface, count: int = 2000) -> "SurfaceTable":
+    def build(surface: Surface, count: int = 2000) -> SurfaceTable:
         g = surface.sample_gammas(np.random.default_rng(12345), count if surface.dim > 1 else 360)
         return SurfaceTable(g, surface.points(g), surface.normals(g))
 

@@ -45,7 +45,15 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .geometry import cross3, rotation_z, skew, so3_exp, so3_left_jacobian_inverse, so3_log, so3_right_jacobian
+from .geometry import (
+    cross3,
+    rotation_z,
+    skew,
+    so3_exp,
+    so3_left_jacobian_inverse,
+    so3_log,
+    so3_right_jacobian,
+)
 from .model import Kinestatic
 
 _Z = np.array([0.0, 0.0, 1.0])
@@ -163,10 +171,9 @@ class GraspNLP:
         self.stage = stage
         self.R0 = np.asarray(R0, dtype=float)
         self.align_axes = np.asarray(align_axes, dtype=float)
-        m, n = model.m, model.n
         self.planar = model.planar
         dims = tuple(0 if g is not None else model.surface.dim for g in model.gamma_fixed)
-        self.layout = Layout(self.planar, m, dims, model.torsion)
+        self.layout = Layout(self.planar, model.m, dims, model.torsion)
         self.scale = np.ones(self.layout.size)
         self.scale[self.layout.trans] = model.L
         for c, sl in enumerate(self.layout.force):
@@ -309,7 +316,6 @@ class GraspNLP:
         Jr = None if self.planar else so3_right_jacobian(y[lay.rot])
         t = np.zeros(3)
         t[:dpos] = y[lay.trans]
-        ntr = dpos
 
         qt = y[lay.qt]
         kt = hand.kinematics(qt)
@@ -414,7 +420,6 @@ class GraspNLP:
         Hg = hand.contact_hessians(kg)  # (n, 3, m, m): d J_HC[c, :, a] / d q_b
         Hw = hand.contact_angular_hessians(kg) if model.torsion else None
         k_n, k_t, k_tor = model.k_contact
-        F0 = model.F0
         pc = model.contact_model != "PC"
         ctrl_rows = self._rows["controllability"]
         fr0 = self._rows["friction"].start

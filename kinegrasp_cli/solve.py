@@ -1,22 +1,33 @@
-"""One restart: staged initialisation, the scipy solve, status mapping and verification.
+"""One restart: staged initialisation, the scipy solves, status mapping and verification.
 
 The paper initialised its second example "by introducing the constraints sequentially".
 kinegrasp does the same for every restart (:func:`solve_restart`):
 
-1. **Placement.** Sample an approach direction ``d`` (uniform on the circle / sphere) and a roll
-   about it; turn the palm so that its approach axis (palm origin → fingertip centroid at the
-   neutral configuration) points at the object's centre from the ``d`` side, with the fingertip
-   centroid on the centre; perturb the neutral joint configuration; project each fingertip
-   radially onto the surface for its initial γ.
-2. **Touch.** Solve reachability, alignment and non-penetration [1-4] over (palm, q^t, γ) with a
-   proximal objective (stay near the placement).
-3. **Force seed.** Pick squeezing contact forces that balance the object as well as possible
-   (a small least-squares problem), scale them so that the joint torques fall inside
-   [τ^l, τ^u], invert the contact springs for the fingertip displacements, solve the finger IK
-   for q^g and set q^r = q^g + K_q⁻¹ J^T W.
-4. **Full problem** from that point, with the chosen objective.  If it does not verify, retry it
-   once with the lower torque bound reduced by homotopy (0 → full).
-5. **Verify** from scratch (:mod:`kinegrasp_cli.verify`); only a verified point is feasible.
+1. **Placement** (:func:`initial_placement`): an opposing finger and two opposing surface
+   sites; the palm spans them from outside the object (with normal alignment, the hand is first
+   shaped so that the pads face each other, :func:`facing_shape`).  Up to ``TOUCH_ATTEMPTS``
+   placements are drawn until one leads to a touching configuration.
+2. **Touch**: least squares (phase 1) of reachability, fingers first with the palm held, then
+   with alignment and non-penetration [1-4].
+3. **Squeeze**: rigid statics at q^t with free contact forces, every contact pushing, no torque
+   bounds and friction unbounded; the objective is the friction demand Σ (|f_t|/f_n)^(2p), so
+   the contacts slide to where a squeeze balances with the least friction.  A restart whose
+   contacts need more than μ stops here, and says so (that is the diagnosis of a problem short
+   of friction).
+4. **Torque signs**: each loaded joint's torque sign under the squeeze forces fixes the lower
+   bound [16] as the linear ``s_j τ_j ≥ τ^l`` from now on (the smooth ``τ² ≥ τ^l²`` has no
+   gradient at τ = 0).
+5. **Rigid statics** with the torque bounds, minimising the joint energy those torques store.
+6. **Compliant seed** (:func:`compliant_seed`): contact springs inverted, finger IK for q^g,
+   q^r = q^g + K_q⁻¹ Jᵀ W.
+7. **Full problem**: phase 1, the optimizer (SLSQP or trust-constr) on the objective, a
+   feasibility polish, and a longer polish if still short.
+8. **Verification** from scratch (:mod:`kinegrasp_cli.verify`): only a verified point is
+   feasible, whatever the optimizer said.
+
+Every stage runs on the exact Jacobians of :mod:`kinegrasp_cli.problem`; a stage that cannot
+reach feasibility ends the restart early (status ``infeasible`` with the reason), so the time
+goes to the next restart.
 """
 
 from __future__ import annotations
@@ -79,15 +90,9 @@ class RestartResult(NamedTuple):
 SLSQP_RESTARTS = 3
 # SLSQP objective tolerance (objectives are nondimensional, of order 1).
 SLSQP_FTOL = 1e-9
-RIGID_PHASE1 = True
 BACKOFF = 1.0
-TOUCH_FIXED_SITES = True
-REACH_FIRST = True
 # Scaled violation of the rigid-statics stage above which a restart stops early.
 RIGID_ABORT = 1e-2
-# Run the friction-demand squeeze stage and fix torque signs before the torque stage.
-SQUEEZE_STAGE = True
-SQUEEZE_PHASE1 = True
 # Exponent p of the friction-demand objective Σ (|f_t|/f_n)^(2p): larger is closer to the max.
 DEMAND_POWER = 4
 # Placements tried per restart until one leads to a touching configuration.
@@ -116,7 +121,7 @@ class _Feasible(Exception):
 class _Abort(Exception):
     """A stage showed the restart cannot become feasible; ``run`` is where it stopped."""
 
-    def __init__(self, message: str, run: "_Run"):
+    def __init__(self, message: str, run: _Run):
         super().__init__(message)
         self.run = run
 
@@ -395,7 +400,7 @@ def initial_placement(model: Kinestatic, rng: np.random.Generator) -> Placement:
 def _placement(model: Kinestatic, rng, A: int, B: tuple[int, ...], qt, kin, R, t, g_A, p_B,
                theta: float) -> Placement:
     """Assemble a placement: the other fingers' sites spread around ``p_B`` like their tips."""
-    hand, surface, planar, table = model.hand, model.surface, model.planar, model.table
+    surface, planar, table = model.surface, model.planar, model.table
     tips_B = kin.p_HC[list(B)]
     mid_B = tips_B.mean(axis=0)
     gam: list[np.ndarray] = [np.zeros(0)] * model.n
@@ -677,7 +682,7 @@ def _stage(nlp: GraspNLP, z: np.ndarray, free: np.ndarray, method: str, max_iter
     run = _minimize(nlp, z, free, method, max_iter, tol, deadline, proximal)
     if run.status == Status.TIMEOUT:
         return run
-    z, nfev2 = _phase1(nlp, run.z, free, deadline, max_nfev=POLISH_NFEV)
+    z, _ = _phase1(nlp, run.z, free, deadline, max_nfev=POLISH_NFEV)
     return _Run(z, run.status, run.message, max(run.iterations, 0))
 
 
@@ -701,51 +706,45 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
             touch = GraspNLP(model, place.R0, place.align_axes, Stage(touch=True))
             lay = touch.layout
             idx = np.arange(lay.size)
-            free_touch = np.r_[idx[lay.pose], idx[lay.qt], *[idx[g] for g in lay.gamma]].astype(int)
+            free_touch = np.concatenate([idx[lay.pose], idx[lay.qt], *[idx[g] for g in lay.gamma]])
             # Reach the chosen (opposing) sites with the sites held fixed; later stages let them
             # slide.  Freeing γ here lets least squares slide the sites together instead.
-            free_reach = (np.r_[idx[lay.pose], idx[lay.qt]].astype(int) if TOUCH_FIXED_SITES
-                          else free_touch)
+            free_reach = np.r_[idx[lay.pose], idx[lay.qt]].astype(int)
             # Fingers first (palm held): closing the fingers from outside the object onto the
             # sites; moving the palm at once lets least squares push the hand through it.
-            z = touch.z_from_y(place.y0)
-            if REACH_FIRST:
-                z, _ = _phase1(touch, z, idx[lay.qt], deadline, groups=("reach",))
+            z, _ = _phase1(touch, touch.z_from_y(place.y0), idx[lay.qt], deadline,
+                           groups=("reach",))
             run = _stage(touch, z, free_reach, method, max_iter, tol, deadline, optimise=False)
             y = touch.y_from_z(run.z)
             v = touch.group_violations(touch.evaluate(run.z))
             if max(v.values()) <= 1e-6:
                 break
-        free_rigid = np.r_[free_touch, *[idx[f] for f in lay.force]].astype(int)
-        signs = None
-        if SQUEEZE_STAGE:
-            # Squeeze: slide the contacts to where a squeeze balances with the least friction
-            # (every contact pushing, no torque bounds yet).
-            # Friction is not bounded here (μ is loosened) so that the demand is measured even
-            # when it exceeds μ: that is the diagnosis of a problem short of friction.
-            loose = dataclasses.replace(model, mu=max(2.0 * model.mu, 1.0))
-            sq = GraspNLP(loose, place.R0, place.align_axes,
-                          Stage(rigid=True, tau_lower_scale=0.0, squeeze=1.0, demand_power=DEMAND_POWER))
-            y = set_forces(sq, y, initial_forces(model, sq, y))
-            run = _stage(sq, sq.z_from_y(y), free_rigid, "slsqp", max_iter, tol, deadline,
-                         phase1=SQUEEZE_PHASE1)
-            iterations += run.iterations
-            y = sq.y_from_z(run.z)
-            v = sq.group_violations(sq.evaluate(run.z))
-            worst = max(v, key=v.get)
-            if v[worst] > RIGID_ABORT:
-                raise _Abort(f"no squeezing equilibrium reached ({worst} {v[worst]:.2g})", run)
-            demand = friction_demand(model, sq, y)
-            if model.contact_model != "PC" and demand > 1.05 * model.mu:
-                raise _Abort(f"this contact geometry needs friction {demand:.3g} > μ = "
-                             f"{model.mu:g}", run)
-            signs, F = torque_signs_and_forces(model, sq, y)
-            y = set_forces(sq, y, F)
+        free_rigid = np.concatenate([free_touch, *[idx[f] for f in lay.force]])
+        # Squeeze: slide the contacts to where a squeeze balances with the least friction
+        # (every contact pushing, no torque bounds yet).
+        # Friction is not bounded here (μ is loosened) so that the demand is measured even
+        # when it exceeds μ: that is the diagnosis of a problem short of friction.
+        loose = dataclasses.replace(model, mu=max(2.0 * model.mu, 1.0))
+        sq = GraspNLP(loose, place.R0, place.align_axes,
+                      Stage(rigid=True, tau_lower_scale=0.0, squeeze=1.0,
+                            demand_power=DEMAND_POWER))
+        y = set_forces(sq, y, initial_forces(model, sq, y))
+        run = _stage(sq, sq.z_from_y(y), free_rigid, "slsqp", max_iter, tol, deadline)
+        iterations += run.iterations
+        y = sq.y_from_z(run.z)
+        v = sq.group_violations(sq.evaluate(run.z))
+        worst = max(v, key=v.get)
+        if v[worst] > RIGID_ABORT:
+            raise _Abort(f"no squeezing equilibrium reached ({worst} {v[worst]:.2g})", run)
+        demand = friction_demand(model, sq, y)
+        if model.contact_model != "PC" and demand > 1.05 * model.mu:
+            raise _Abort(f"this contact geometry needs friction {demand:.3g} > μ = "
+                         f"{model.mu:g}", run)
+        signs, F = torque_signs_and_forces(model, sq, y)
+        y = set_forces(sq, y, F)
         rigid = GraspNLP(model, place.R0, place.align_axes, Stage(rigid=True, signs=signs))
-        if signs is None:
-            y = set_forces(rigid, y, initial_forces(model, rigid, y))
         run = _stage(rigid, rigid.z_from_y(y), free_rigid, "slsqp", max_iter, tol, deadline,
-                     proximal=1e-4, phase1=RIGID_PHASE1)
+                     proximal=1e-4)
         iterations += run.iterations
         y = rigid.y_from_z(run.z)
         rigid_viol = rigid.group_violations(rigid.evaluate(run.z))

@@ -4,7 +4,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from kinegrasp_cli.specs import ContactSpec, FingerSpec, HandSpec, ObjectSpec, ProblemSpec, SolverSpec
+from kinegrasp_cli.specs import (
+    ContactSpec,
+    FingerSpec,
+    HandSpec,
+    ObjectSpec,
+    ProblemSpec,
+    SolverSpec,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 HANDS = REPO / "hands"

@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers import example1, example2
 
 from kinegrasp_cli.model import build_kinestatic
 from kinegrasp_cli.problem import GraspNLP, Stage
 from kinegrasp_cli.solve import initial_placement, seed_forces
-
-from helpers import example1, example2
 
 
 def _random_point(spec, seed):
@@ -18,7 +17,6 @@ def _random_point(spec, seed):
     place = initial_placement(model, rng)
     touch = GraspNLP(model, place.R0, place.align_axes, Stage(touch=True))
     y = seed_forces(model, touch, place.y0)
-    lay = touch.layout
     y = y + rng.normal(scale=0.05, size=y.shape) * touch.scale
     return model, place, y
 
