@@ -57,10 +57,11 @@ def problems(quick: bool):
 
     out = []
     ex1 = load_problem(REPO / "configs" / "example1.yaml")
-    out.append(("example1 (τl 0.008, shipped)", ex1, 8 if quick else 48))
+    out.append((f"example1 (τl {ex1.hand.torque_lower:g}, shipped)", ex1, 8 if quick else 48))
     ex1b = dataclasses.replace(ex1, hand=dataclasses.replace(ex1.hand, torque_lower=0.005))
     out.append(("example1 (τl 0.005)", ex1b, 8 if quick else 48))
-    out.append(("example2 (shipped)", load_problem(REPO / "configs" / "example2.yaml"), 4 if quick else 16))
+    ex2 = load_problem(REPO / "configs" / "example2.yaml")
+    out.append((f"example2 (μ {ex2.contacts.friction:g}, shipped)", ex2, 4 if quick else 16))
     if ALLEGRO.exists():
         out.append(("allegro 4 fingers, sphere", allegro_sphere(), 3 if quick else 8))
     return out

@@ -6,10 +6,10 @@
 #   HTML=1 docs/make_figures.sh     # also docs/example{1,2}.html, interactive (~5 MB each:
 #                                   # plotly.js inline; not meant to be committed)
 #
-# Example 1: configs/example1.yaml as shipped (τ^l = 0.008 N·m).  If that solve keeps no
+# Example 1: configs/example1.yaml as shipped (τ^l = 0.006 N·m).  If that solve keeps no
 #   verified grasp, the figure is drawn from a temporary copy with τ^l = 0.005 N·m instead, and
 #   the script says so (the caption's torques show which bound was active).
-# Example 2: configs/example2.yaml as shipped (μ = 0.25).  If that keeps no verified grasp, from
+# Example 2: configs/example2.yaml as shipped (μ = 0.45).  If that keeps no verified grasp, from
 #   a temporary copy with contacts.friction = 1.0 (the development variant), said likewise.
 # Temporary copies live in a scratch directory; their urdf: paths are made absolute because
 # paths in a problem file are relative to the file.

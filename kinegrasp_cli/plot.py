@@ -795,13 +795,18 @@ _METRICS = (("feasible_fraction", "feasible fraction"), ("best_objective", "best
 
 def sweep_keys(index: Index) -> list[str]:
     """The swept dotted keys of an index: attr ``keys`` when present, else every column that
-    is not one of the per-point results (in column order)."""
+    is not one of the per-point results (in column order).  Keys that take a single value
+    (a one-value grid key overriding the base, e.g. ``solver.restarts: [8]``) are not axes and
+    are left out, unless every key is constant."""
     keys = index.attrs.get("keys", index.attrs.get("grid_keys"))
     if keys is not None:
         keys = [str(k) for k in np.atleast_1d(keys)]
-        if all(k in index.columns for k in keys):
-            return keys
-    return [k for k in index.columns if k not in RESULT_COLUMNS]
+        if not all(k in index.columns for k in keys):
+            keys = None
+    if keys is None:
+        keys = [k for k in index.columns if k not in RESULT_COLUMNS]
+    varying = [k for k in keys if len({str(v) for v in np.asarray(index.columns[k]).tolist()}) > 1]
+    return varying or keys
 
 
 def _metrics(index: Index) -> dict[str, np.ndarray]:

@@ -337,3 +337,18 @@ def test_real_example1_solve(tmp_path):
         pytest.skip("the 4 restarts found no feasible grasp: nothing to draw")
     assert_png(plot.draw_results(res, stored, tmp_path / "ex1.png"))
     assert_html(plot.write_html(res, stored, tmp_path / "ex1.html"))
+
+
+def test_sweep_keys_leave_out_constant_overrides():
+    """A one-value grid key (e.g. solver.restarts: [8]) is an override, not an axis."""
+    from kinegrasp_cli.plot import sweep_keys
+    from kinegrasp_cli.store import Index
+
+    cols = {"point": np.arange(4), "solver.restarts": np.full(4, 8.0),
+            "contacts.friction": np.array([0.3, 0.3, 0.5, 0.5]),
+            "contacts.stiffness": np.array(["50,50", "100,100", "50,50", "100,100"], dtype=object),
+            "restarts": np.full(4, 8), "feasible": np.array([0, 7, 0, 7]),
+            "best_objective": np.array([np.nan, 0.01, np.nan, 0.01]),
+            "median_wall_time": np.full(4, 0.1), "mean_normal_force": np.full(4, 0.5),
+            "file": np.array(["0000.h5", "0001.h5", "0002.h5", "0003.h5"], dtype=object)}
+    assert sweep_keys(Index(cols, {})) == ["contacts.friction", "contacts.stiffness"]
