@@ -161,3 +161,14 @@ def test_allegro_four_fingers_on_a_sphere():
     assert _reverified(model, r) <= 1e-6
     # every fingertip pushes on the sphere
     assert np.all(r.verification.contact_forces_local[:, 0] > 0)
+
+
+def test_trust_constr_behind_the_same_interface():
+    spec = example1(tau_lower=0.006, restarts=3, method="trust-constr")
+    model = build_kinestatic(spec)
+    batch = run_batch(spec, workers=1, model=model)
+    assert batch.ranked, [(r.status.name, r.message) for r in batch.results]
+    for i in batch.ranked:
+        r = {r.restart: r for r in batch.results}[i]
+        assert _reverified(model, r) <= 1e-6
+        assert r.message  # scipy's raw message is kept
