@@ -175,13 +175,36 @@ def run_batch(spec: ProblemSpec, restarts: int | None = None, workers: int | Non
     t0 = time.monotonic()
     done, interrupted = run_restarts(spec, range(restarts), seeds, workers, progress, model)
     results = sorted(done, key=lambda r: r.restart)
-    return BatchResult(results, rank(results), interrupted, time.monotonic() - t0, workers)
+    L = model.L if model is not None else float(spec.object.size)
+    return BatchResult(results, rank(results, L), interrupted, time.monotonic() - t0, workers)
 
 
-def rank(results: list[RestartResult]) -> list[int]:
+# Two verified grasps are the same grasp when every joint angle [rad] of the three
+# configurations and the palm pose (translation / object size, rotation matrix entries) agree
+# to this tolerance.
+DUPLICATE_TOL = 1e-6
+
+
+def rank(results: list[RestartResult], L: float | None = None) -> list[int]:
+    """Restart indices of the distinct verified grasps, best objective first.
+
+    Restarts that converged to the same grasp (within ``DUPLICATE_TOL``) are listed once, by
+    the first of them in rank order; every restart keeps its row in ``/restarts``.
+    """
     ok = [r for r in results if r.feasible]
     ok.sort(key=lambda r: (r.objective, r.restart))
-    return [r.restart for r in ok]
+    kept: list[RestartResult] = []
+    keys: list[np.ndarray] = []
+    for r in ok:
+        g = r.grasp
+        scale = L if L else max(float(np.max(np.abs(g.palm_pose[:3, 3]))), 1e-12)
+        key = np.concatenate([g.q_touch, g.q_grasp, g.q_ref, g.palm_pose[:3, 3] / scale,
+                              g.palm_pose[:3, :3].ravel()])
+        if any(np.max(np.abs(key - k)) <= DUPLICATE_TOL for k in keys):
+            continue
+        kept.append(r)
+        keys.append(key)
+    return [r.restart for r in kept]
 
 
 # ------------------------------------------------------------------------------ storage arrays

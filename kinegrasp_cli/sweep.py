@@ -676,8 +676,9 @@ def _write_point(spec: ProblemSpec, by_restart: dict[int, RestartResult], wall: 
     from .jobs import write_batch
 
     results = [by_restart[r] for r in sorted(by_restart)]
-    batch = BatchResult(results, rank(results), False, wall, workers)
-    path = write_batch(spec, build_kinestatic(spec), batch, command)
+    model = build_kinestatic(spec)
+    batch = BatchResult(results, rank(results, model.L), False, wall, workers)
+    path = write_batch(spec, model, batch, command)
     return index_row(read_results(path))
 
 

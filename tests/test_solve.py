@@ -37,9 +37,16 @@ def test_example1_finds_distinct_verified_grasps():
     # at least two different touching configurations, as in the paper's Fig. 4
     qts = np.array([by[i].grasp.q_touch for i in batch.ranked])
     assert np.max(np.abs(qts - qts[0])) > 1e-2
-    # ranked by objective
+    # ranked by objective, each grasp once
     objs = [by[i].objective for i in batch.ranked]
     assert objs == sorted(objs)
+    keys = [np.concatenate([by[i].grasp.q_touch, by[i].grasp.q_grasp, by[i].grasp.q_ref,
+                            by[i].grasp.palm_pose[:3, :3].ravel(),
+                            by[i].grasp.palm_pose[:3, 3] / model.L])
+            for i in batch.ranked]
+    for a in range(len(keys)):
+        for b in range(a):
+            assert np.max(np.abs(keys[a] - keys[b])) > 1e-6
 
 
 def test_same_seed_same_ranking_for_any_worker_count():
