@@ -36,6 +36,7 @@ import dataclasses
 import enum
 import math
 import time
+from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
@@ -95,6 +96,8 @@ BACKOFF = 1.0
 RIGID_ABORT = 1e-2
 # Exponent p of the friction-demand objective Σ (|f_t|/f_n)^(2p): larger is closer to the max.
 DEMAND_POWER = 4
+# The squeeze stage stops once its friction demand is below this fraction of μ.
+SQUEEZE_TARGET = 0.9
 # Placements tried per restart until one leads to a touching configuration.
 TOUCH_ATTEMPTS = 3
 # With normal alignment: share of placements that pinch across a principal object axis.
@@ -134,8 +137,13 @@ class _Run(NamedTuple):
 
 
 def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_iter: int,
-              tol: float, deadline: float, proximal: float = 0.0) -> _Run:
-    """Solve ``nlp`` over the variables ``free`` (index array), the rest fixed at ``z0``."""
+              tol: float, deadline: float, proximal: float = 0.0,
+              good_enough: Callable[[np.ndarray], bool] | None = None) -> _Run:
+    """Solve ``nlp`` over the variables ``free`` (index array), the rest fixed at ``z0``.
+
+    good_enough: optional test of a full point z; the solve stops at the first objective
+    evaluation where it holds (a stage that only needs to reach a target, not an optimum).
+    """
     z_full = z0.copy()
     anchor = z0[free].copy()
     lo, hi = nlp.bounds()
@@ -151,6 +159,11 @@ def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_
 
     def fun(x):
         ev = full(x)
+        if good_enough is not None:
+            z = z_full.copy()
+            z[free] = x
+            if good_enough(z):
+                raise _Feasible(x.copy())
         d = x - anchor
         return ev.f + 0.5 * proximal * float(d @ d)
 
@@ -210,6 +223,8 @@ def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_
         x = np.asarray(res.x, dtype=float)
         message = str(res.message)
         iterations = int(getattr(res, "nit", 0) or 0)
+    except _Feasible as done:
+        x, status, message, iterations = done.x, Status.CONVERGED, "target reached", 0
     except _Timeout:
         x, status, message, iterations = last["x"], Status.TIMEOUT, "time limit reached", -1
     if not np.all(np.isfinite(x)):
@@ -668,7 +683,7 @@ def grasp_from_y(nlp: GraspNLP, y: np.ndarray) -> Grasp:
 
 def _stage(nlp: GraspNLP, z: np.ndarray, free: np.ndarray, method: str, max_iter: int, tol: float,
            deadline: float, optimise: bool = True, proximal: float = 0.0,
-           phase1: bool = True) -> _Run:
+           phase1: bool = True, good_enough: Callable[[np.ndarray], bool] | None = None) -> _Run:
     """Phase-1 feasibility, then (optionally) the optimizer, then a feasibility polish.
 
     SLSQP often stops a hair short of feasibility (a failed line search near the solution); a
@@ -679,7 +694,7 @@ def _stage(nlp: GraspNLP, z: np.ndarray, free: np.ndarray, method: str, max_iter
         z, nfev = _phase1(nlp, z, free, deadline)
     if not optimise:
         return _Run(z, Status.CONVERGED, "phase-1 feasibility", nfev)
-    run = _minimize(nlp, z, free, method, max_iter, tol, deadline, proximal)
+    run = _minimize(nlp, z, free, method, max_iter, tol, deadline, proximal, good_enough)
     if run.status == Status.TIMEOUT:
         return run
     z, _ = _phase1(nlp, run.z, free, deadline, max_nfev=POLISH_NFEV)
@@ -708,8 +723,11 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
             idx = np.arange(lay.size)
             free_touch = np.concatenate([idx[lay.pose], idx[lay.qt], *[idx[g] for g in lay.gamma]])
             # Reach the chosen (opposing) sites with the sites held fixed; later stages let them
-            # slide.  Freeing γ here lets least squares slide the sites together instead.
-            free_reach = np.r_[idx[lay.pose], idx[lay.qt]].astype(int)
+            # slide.  Freeing γ here lets least squares slide the sites together instead.  With
+            # normal alignment a fixed site also fixes the pad's direction, which over-determines
+            # the fingers: the sites are free then.
+            free_reach = free_touch if model.alignment else np.concatenate([idx[lay.pose],
+                                                                            idx[lay.qt]])
             # Fingers first (palm held): closing the fingers from outside the object onto the
             # sites; moving the palm at once lets least squares push the hand through it.
             z, _ = _phase1(touch, touch.z_from_y(place.y0), idx[lay.qt], deadline,
@@ -729,7 +747,14 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
                       Stage(rigid=True, tau_lower_scale=0.0, squeeze=1.0,
                             demand_power=DEMAND_POWER))
         y = set_forces(sq, y, initial_forces(model, sq, y))
-        run = _stage(sq, sq.z_from_y(y), free_rigid, "slsqp", max_iter, tol, deadline)
+        def squeeze_ok(z: np.ndarray) -> bool:
+            # feasible (friction aside) with a demand comfortably inside the true cone
+            viol = sq.group_violations(sq.evaluate(z))
+            return (max(viol.values()) <= 1e-9
+                    and friction_demand(model, sq, sq.y_from_z(z)) <= SQUEEZE_TARGET * model.mu)
+
+        run = _stage(sq, sq.z_from_y(y), free_rigid, "slsqp", max_iter, tol, deadline,
+                     good_enough=squeeze_ok)
         iterations += run.iterations
         y = sq.y_from_z(run.z)
         v = sq.group_violations(sq.evaluate(run.z))
