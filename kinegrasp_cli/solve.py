@@ -104,6 +104,11 @@ TOUCH_ATTEMPTS = 3
 AXIS_PINCH = 0.5
 # Function evaluations of the feasibility polish after each optimizer run.
 POLISH_NFEV = 30
+# Stall test of the optimizer: feasible to STALL_VIOLATION (scaled) and less than STALL_RTOL
+# relative objective progress over STALL_ITERATIONS iterations.
+STALL_ITERATIONS = 30
+STALL_RTOL = 1e-6
+STALL_VIOLATION = 1e-6
 LONG_POLISH_NFEV = 200
 # Largest scaled residual at which phase 1 counts a point as feasible and stops.
 PHASE1_ATOL = 1e-11
@@ -119,6 +124,10 @@ class _Feasible(Exception):
     def __init__(self, x: np.ndarray):
         super().__init__("feasible")
         self.x = x
+
+
+class _Stalled(_Feasible):
+    """The optimizer is feasible and its objective has stopped improving, at ``x``."""
 
 
 class _Abort(Exception):
@@ -184,9 +193,21 @@ def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_
         return full(x).Jin[:, free]
 
     last = {"x": x0}
+    history: list[float] = []
 
     def remember(xk, *args):
-        last["x"] = np.array(xk if not hasattr(xk, "x") else xk.x, dtype=float)
+        x = np.array(xk if not hasattr(xk, "x") else xk.x, dtype=float)
+        last["x"] = x
+        # Stop a feasible run whose objective no longer moves: SLSQP on these problems often
+        # creeps along the constraint manifold for hundreds of iterations after converging.
+        ev = full(x)
+        viol = max(float(np.max(np.abs(ev.ceq), initial=0.0)),
+                   float(-np.min(ev.cin, initial=0.0)))
+        history.append(ev.f if viol <= STALL_VIOLATION else np.inf)
+        if len(history) > STALL_ITERATIONS and np.isfinite(history[-1]):
+            old = history[-1 - STALL_ITERATIONS]
+            if np.isfinite(old) and old - history[-1] <= STALL_RTOL * max(abs(old), 1e-12):
+                raise _Stalled(x)
 
     bounds = Bounds(lo, hi)
     try:
@@ -223,6 +244,11 @@ def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_
         x = np.asarray(res.x, dtype=float)
         message = str(res.message)
         iterations = int(getattr(res, "nit", 0) or 0)
+    except _Stalled as done:
+        x, status = done.x, Status.CONVERGED
+        message = (f"objective stalled: less than {STALL_RTOL:g} relative progress in "
+                   f"{STALL_ITERATIONS} feasible iterations")
+        iterations = len(history)
     except _Feasible as done:
         x, status, message, iterations = done.x, Status.CONVERGED, "target reached", 0
     except _Timeout:
