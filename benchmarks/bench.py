@@ -1,7 +1,8 @@
 """kinegrasp throughput benchmark (``make bench``): prints a table and writes JSON.
 
 Per problem, with one worker (in-process, BLAS pinned to one thread):
-restarts, fraction verified feasible, median / p90 wall time per restart, verified grasps per
+restarts, fraction verified feasible (a "verified grasp" is a restart whose end point passes
+verification; "distinct" counts them once per grasp, as the results file stores them), median / p90 wall time per restart, verified grasps per
 CPU-second, median optimizer iterations, time of one NLP evaluation (objective, constraints and
 all Jacobians at a point, which is what SLSQP's separate callbacks share through the cache);
 then the same restarts with 2 workers (wall-clock throughput and scaling factor).
@@ -152,7 +153,8 @@ def main() -> None:
     print(f"kinegrasp bench — {info['date']} — {info['cpu']} ({info['cores']} cores)")
     rows = []
     header = (f"{'problem':<30} {'restarts':>8} {'feasible':>8} {'med ms':>8} {'p90 ms':>8} "
-              f"{'grasps/CPU-s':>12} {'med it':>6} {'eval µs':>8} {'2w grasps/s':>11} {'scale':>6}")
+              f"{'grasps/CPU-s':>12} {'med it':>6} {'eval µs':>8} {'2w grasps/s':>11} {'scale':>6} "
+              f"{'distinct':>8}")
     print(header)
     with threadpool_limits(1):
         for name, spec, n in problems(args.quick):
@@ -163,18 +165,20 @@ def main() -> None:
             t0 = time.perf_counter()
             b2 = run_batch(spec, restarts=n, workers=2, seed=0)
             wall2 = time.perf_counter() - t0
-            rate2 = len(b2.ranked) / wall2
+            ok2 = sum(r.feasible for r in b2.results)
+            rate2 = ok2 / wall2
             row = {"problem": name, "restarts": n, "feasible": ok, "feasible_fraction": ok / n,
                    "median_wall_s": float(np.median(walls)), "p90_wall_s": float(np.percentile(walls, 90)),
                    "cpu_s": cpu, "grasps_per_cpu_s": rate1, "median_iterations": float(np.median(iters)),
                    "evaluation_s": t_eval, "two_workers_wall_s": wall2,
-                   "two_workers_feasible": len(b2.ranked), "two_workers_grasps_per_s": rate2,
+                   "two_workers_feasible": ok2, "distinct_grasps": len(b2.ranked),
+                   "two_workers_grasps_per_s": rate2,
                    "scaling": rate2 / rate1 if rate1 > 0 else None}
             rows.append(row)
             scale = f"{row['scaling']:.2f}" if row["scaling"] else "-"
             print(f"{name:<30} {n:>8} {ok / n:>8.0%} {1e3 * row['median_wall_s']:>8.0f} "
                   f"{1e3 * row['p90_wall_s']:>8.0f} {rate1:>12.2f} {row['median_iterations']:>6.0f} "
-                  f"{1e6 * t_eval:>8.0f} {rate2:>11.2f} {scale:>6}", flush=True)
+                  f"{1e6 * t_eval:>8.0f} {rate2:>11.2f} {scale:>6} {len(b2.ranked):>8}", flush=True)
         naive = {}
         if args.naive > 0:
             spec = problems(True)[1][1]  # example1, τl 0.005

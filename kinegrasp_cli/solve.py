@@ -145,6 +145,24 @@ class _Run(NamedTuple):
     iterations: int
 
 
+class _Subset:
+    """An NLP seen through a subset ``free`` of its variables, the rest fixed at ``z_full``;
+    evaluating past ``deadline`` raises _Timeout."""
+
+    def __init__(self, nlp: GraspNLP, z_full: np.ndarray, free: np.ndarray, deadline: float):
+        self.nlp, self.z_full, self.free, self.deadline = nlp, z_full.copy(), free, deadline
+
+    def z(self, x: np.ndarray) -> np.ndarray:
+        z = self.z_full.copy()
+        z[self.free] = x
+        return z
+
+    def __call__(self, x: np.ndarray):
+        if time.monotonic() > self.deadline:
+            raise _Timeout
+        return self.nlp.evaluate(self.z(x))
+
+
 def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_iter: int,
               tol: float, deadline: float, proximal: float = 0.0,
               good_enough: Callable[[np.ndarray], bool] | None = None) -> _Run:
@@ -153,26 +171,16 @@ def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_
     good_enough: optional test of a full point z; the solve stops at the first objective
     evaluation where it holds (a stage that only needs to reach a target, not an optimum).
     """
-    z_full = z0.copy()
+    full = _Subset(nlp, z0, free, deadline)
     anchor = z0[free].copy()
     lo, hi = nlp.bounds()
     lo, hi = lo[free], hi[free]
     x0 = np.clip(anchor, lo, hi)
 
-    def full(x):
-        if time.monotonic() > deadline:
-            raise _Timeout
-        z = z_full.copy()
-        z[free] = x
-        return nlp.evaluate(z)
-
     def fun(x):
         ev = full(x)
-        if good_enough is not None:
-            z = z_full.copy()
-            z[free] = x
-            if good_enough(z):
-                raise _Feasible(x.copy())
+        if good_enough is not None and good_enough(full.z(x)):
+            raise _Feasible(x.copy())
         d = x - anchor
         return ev.f + 0.5 * proximal * float(d @ d)
 
@@ -256,9 +264,7 @@ def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_
     if not np.all(np.isfinite(x)):
         x, status = last["x"], Status.NUMERICAL_FAILURE
         message = "non-finite iterate; " + message
-    z = z_full.copy()
-    z[free] = x
-    return _Run(z, status, message, iterations)
+    return _Run(full.z(x), status, message, iterations)
 
 
 def _phase1(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, deadline: float,
@@ -278,20 +284,13 @@ def _phase1(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, deadline: float,
                                   if g.kind == "eq" and g.name in groups] or [np.zeros(0, int)])
         rows_in = np.concatenate([np.arange(nlp.n_in)[g.rows] for g in nlp.groups
                                   if g.kind == "ineq" and g.name in groups] or [np.zeros(0, int)])
-    z_full = z0.copy()
+    ev = _Subset(nlp, z0, free, deadline)
     lo, hi = nlp.bounds()
     lo, hi = lo[free], hi[free]
     x0 = np.clip(z0[free], lo, hi)
     # least_squares needs a strictly interior start
     span = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
     x0 = np.clip(x0, lo + 1e-9 * span, hi - 1e-9 * span)
-
-    def ev(x):
-        if time.monotonic() > deadline:
-            raise _Timeout
-        z = z_full.copy()
-        z[free] = x
-        return nlp.evaluate(z)
 
     def res(x):
         e = ev(x)
@@ -316,9 +315,7 @@ def _phase1(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, deadline: float,
         x, nfev = done.x, nlp.n_evaluations
     except _Timeout:
         x, nfev = x0, max_nfev
-    z = z_full.copy()
-    z[free] = x
-    return z, nfev
+    return ev.z(x), nfev
 
 
 def _slsqp_status(res) -> Status:
