@@ -285,13 +285,15 @@ def format_solve_summary(outcome, top: int = 10) -> str:
     batch, model = outcome.batch, outcome.model
     rs = batch.results
     by_index = {r.restart: r for r in rs}
-    n_ok = len(batch.ranked)
+    n_ok = len(batch.ranked)  # distinct grasps
+    n_feasible = sum(1 for r in rs if r.feasible)
     times = np.array([r.wall_time for r in rs]) if rs else np.zeros(1)
     statuses = ", ".join(f"{name} {sum(1 for r in rs if r.status.name.lower() == name)}"
                          for name in sorted({r.status.name.lower() for r in rs}))
     lines = [
         f"{model.spec.name}: {len(rs)} restarts ({batch.workers} workers, {batch.wall_time:.1f} s), "
-        f"{n_ok} verified feasible ({100.0 * n_ok / max(len(rs), 1):.0f}%), median "
+        f"{n_feasible} verified feasible ({100.0 * n_feasible / max(len(rs), 1):.0f}%) = "
+        f"{n_ok} distinct grasps, median "
         f"{1e3 * float(np.median(times)):.0f} ms per restart",
         f"solver statuses: {statuses}",
     ]
