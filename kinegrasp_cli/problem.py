@@ -705,6 +705,12 @@ class GraspNLP:
         return f, df
 
     # ---------------------------------------------------------------------------------------
+    def worst_violation(self, z: np.ndarray) -> tuple[str, float]:
+        """The most violated constraint group at z and its scaled violation."""
+        v = self.group_violations(self.evaluate(z))
+        name = max(v, key=v.get)
+        return name, v[name]
+
     def group_violations(self, ev: Evaluation) -> dict[str, float]:
         """Largest scaled violation per constraint group at an evaluation (for diagnosis)."""
         out = {}

@@ -757,8 +757,7 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
                            groups=("reach",))
             run = _stage(touch, z, free_reach, method, max_iter, tol, deadline, optimise=False)
             y = touch.y_from_z(run.z)
-            v = touch.group_violations(touch.evaluate(run.z))
-            if max(v.values()) <= 1e-6:
+            if touch.worst_violation(run.z)[1] <= 1e-6:
                 break
         free_rigid = np.concatenate([free_touch, *[idx[f] for f in lay.force]])
         # Squeeze: slide the contacts to where a squeeze balances with the least friction
@@ -772,18 +771,16 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
         y = set_forces(sq, y, initial_forces(model, sq, y))
         def squeeze_ok(z: np.ndarray) -> bool:
             # feasible (friction aside) with a demand comfortably inside the true cone
-            viol = sq.group_violations(sq.evaluate(z))
-            return (max(viol.values()) <= 1e-9
+            return (sq.worst_violation(z)[1] <= 1e-9
                     and friction_demand(model, sq, sq.y_from_z(z)) <= SQUEEZE_TARGET * model.mu)
 
         run = _stage(sq, sq.z_from_y(y), free_rigid, "slsqp", max_iter, tol, deadline,
                      good_enough=squeeze_ok)
         iterations += run.iterations
         y = sq.y_from_z(run.z)
-        v = sq.group_violations(sq.evaluate(run.z))
-        worst = max(v, key=v.get)
-        if v[worst] > RIGID_ABORT:
-            raise _Abort(f"no squeezing equilibrium reached ({worst} {v[worst]:.2g})", run)
+        worst, value = sq.worst_violation(run.z)
+        if value > RIGID_ABORT:
+            raise _Abort(f"no squeezing equilibrium reached ({worst} {value:.2g})", run)
         demand = friction_demand(model, sq, y)
         if model.contact_model != "PC" and demand > 1.05 * model.mu:
             raise _Abort(f"this contact geometry needs friction {demand:.3g} > μ = "
@@ -795,20 +792,18 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
                      proximal=1e-4)
         iterations += run.iterations
         y = rigid.y_from_z(run.z)
-        rigid_viol = rigid.group_violations(rigid.evaluate(run.z))
-        worst = max(rigid_viol, key=rigid_viol.get)
-        if rigid_viol[worst] > RIGID_ABORT:
+        worst, value = rigid.worst_violation(run.z)
+        if value > RIGID_ABORT:
             # Without a rigid-body squeeze at the touching configuration, the compliant problem
             # practically never becomes feasible: give the time to the next restart.
-            raise _Abort(f"rigid-statics stage infeasible ({worst} {rigid_viol[worst]:.2g})", run)
+            raise _Abort(f"rigid-statics stage infeasible ({worst} {value:.2g})", run)
         if run.status != Status.TIMEOUT:
             y = compliant_seed(model, rigid, y, forces_of(rigid, y))
             full = GraspNLP(model, place.R0, place.align_axes, Stage(signs=signs))
             run = _stage(full, full.z_from_y(y), idx[: lay.n_core], method, max_iter, tol, deadline)
             iterations += run.iterations
             y = full.y_from_z(run.z)
-            v = full.group_violations(full.evaluate(run.z))
-            if 1e-9 < max(v.values()) < 1e-1 and run.status != Status.TIMEOUT:
+            if 1e-9 < full.worst_violation(run.z)[1] < 1e-1 and run.status != Status.TIMEOUT:
                 # close but not there (typically a failed line search): a longer polish
                 z, _ = _phase1(full, run.z, idx[: lay.n_core], deadline, max_nfev=LONG_POLISH_NFEV)
                 y = full.y_from_z(z)

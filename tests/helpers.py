@@ -18,6 +18,29 @@ HANDS = REPO / "hands"
 SHARED_HANDS = REPO.parent / "shared" / "hands"
 
 
+def planar_problem_data(urdf: Path | str = HANDS / "planar_2f.urdf") -> dict:
+    """A small valid planar problem as YAML data (Example 1's shape, feasible torque bounds)."""
+    return {
+        "schema": 1,
+        "name": "tiny",
+        "planar": True,
+        "hand": {
+            "urdf": str(urdf),
+            "palm_link": "palm",
+            "stiffness": 0.01,
+            "torque_limits": {"lower": 0.001, "upper": 0.1},
+            "fingers": [
+                {"name": "right", "link": "right_distal", "contact_point": [0, 0.01, 0],
+                 "contact_normal": [0, 1, 0]},
+                {"name": "left", "link": "left_distal", "contact_point": [0, 0.01, 0],
+                 "contact_normal": [0, 1, 0]},
+            ],
+        },
+        "object": {"type": "ellipse", "semi_axes": [0.008, 0.007]},
+        "contacts": {"model": "PCWF", "friction": 0.5, "stiffness": [100, 100]},
+    }
+
+
 def example1(tau_lower: float = 0.005, model: str = "PCWF", objective: str = "joint_energy",
              restarts: int = 8, **solver) -> ProblemSpec:
     stiffness = {"PC": (100.0,), "PCWF": (100.0, 100.0), "SF": (100.0, 100.0, 1e-4)}[model]

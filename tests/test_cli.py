@@ -17,6 +17,8 @@ from kinegrasp_cli import __version__
 from kinegrasp_cli.cli import app
 from kinegrasp_cli.store import write_results
 
+from helpers import planar_problem_data
+
 REPO = Path(__file__).resolve().parents[1]
 CONFIGS = REPO / "configs"
 PLANAR_URDF = REPO / "hands" / "planar_2f.urdf"
@@ -26,26 +28,9 @@ runner = CliRunner()
 
 def problem() -> dict:
     """A valid planar problem (Example 1's shape, feasible torque bounds)."""
-    return {
-        "schema": 1,
-        "name": "tiny",
-        "planar": True,
-        "hand": {
-            "urdf": str(PLANAR_URDF),
-            "palm_link": "palm",
-            "stiffness": 0.01,
-            "torque_limits": {"lower": 0.001, "upper": 0.1},
-            "fingers": [
-                {"name": "right", "link": "right_distal", "contact_point": [0, 0.01, 0],
-                 "contact_normal": [0, 1, 0]},
-                {"name": "left", "link": "left_distal", "contact_point": [0, 0.01, 0],
-                 "contact_normal": [0, 1, 0]},
-            ],
-        },
-        "object": {"type": "ellipse", "semi_axes": [0.008, 0.007]},
-        "contacts": {"model": "PCWF", "friction": 0.5, "stiffness": [100, 100]},
-        "solver": {"method": "slsqp", "restarts": 4},
-    }
+    data = planar_problem_data(PLANAR_URDF)
+    data["solver"] = {"method": "slsqp", "restarts": 4}
+    return data
 
 
 def write_problem(tmp_path: Path, data: dict | str, name: str = "p.yaml") -> Path:

@@ -23,6 +23,8 @@ from kinegrasp_cli.config import (
 from kinegrasp_cli.errors import ConfigError
 from kinegrasp_cli.specs import ProblemSpec, RegionSpec
 
+from helpers import planar_problem_data
+
 REPO = Path(__file__).resolve().parents[1]
 CONFIGS = REPO / "configs"
 PLANAR_URDF = REPO / "hands" / "planar_2f.urdf"
@@ -32,25 +34,7 @@ JOINTS = ("right_proximal_joint", "right_distal_joint", "left_proximal_joint",
 
 def planar_problem(urdf: Path) -> dict:
     """A small valid planar problem as YAML data (Example 1's shape)."""
-    return {
-        "schema": 1,
-        "name": "tiny",
-        "planar": True,
-        "hand": {
-            "urdf": str(urdf),
-            "palm_link": "palm",
-            "stiffness": 0.01,
-            "torque_limits": {"lower": 0.001, "upper": 0.1},
-            "fingers": [
-                {"name": "right", "link": "right_distal", "contact_point": [0, 0.01, 0],
-                 "contact_normal": [0, 1, 0]},
-                {"name": "left", "link": "left_distal", "contact_point": [0, 0.01, 0],
-                 "contact_normal": [0, 1, 0]},
-            ],
-        },
-        "object": {"type": "ellipse", "semi_axes": [0.008, 0.007]},
-        "contacts": {"model": "PCWF", "friction": 0.5, "stiffness": [100, 100]},
-    }
+    return planar_problem_data(urdf)
 
 
 def spatial_problem(urdf: Path) -> dict:
