@@ -6,7 +6,9 @@ number of workers.  Ranking is by (objective, restart index) among verified-feas
 
 Each worker builds its own Pinocchio model from the (picklable) problem spec in its
 initializer, with BLAS limited to one thread; models are never pickled.  Worker processes ignore
-SIGINT: on Ctrl-C the parent stops the pool and returns what is done.
+SIGINT: on Ctrl-C the parent stops the pool and returns what is done.  A restart that raises is a
+CRASHED result; a worker that dies takes the restarts in flight with it, and those are re-run
+one at a time so that only the one that kills its worker is recorded as CRASHED.
 """
 
 from __future__ import annotations
@@ -86,8 +88,15 @@ def _safe_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
                               time.monotonic() - t0)
 
 
+# Fault injection for the tests: a worker given this restart index dies (os._exit) as if it had
+# segfaulted, so that the pool's recovery can be exercised.
+FAULT_ENV = "KINEGRASP_FAULT_CRASH_RESTART"
+
+
 def _task(restart: int, seed: np.random.SeedSequence) -> RestartResult:
     assert _WORKER_MODEL is not None, "worker not initialised"
+    if os.environ.get(FAULT_ENV, "") == str(restart):
+        os._exit(70)
     return _safe_restart(_WORKER_MODEL, restart, seed)
 
 
@@ -124,43 +133,68 @@ def run_restarts(spec: ProblemSpec, restarts: Iterable[int], seeds: list[np.rand
         return done, interrupted
 
     ctx = mp.get_context("spawn")
-    attempts: dict[int, int] = {}
-    while todo and not interrupted:
-        pool = ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx,
-                                   initializer=_init_worker, initargs=(spec,))
-        futures = {pool.submit(_task, i, seeds[i]): i for i in todo}
-        todo = []
-        broken = False
-        try:
-            pending = set(futures)
-            while pending:
-                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for f in finished:
-                    i = futures[f]
-                    try:
-                        r = f.result()
-                    except BrokenProcessPool:
-                        broken = True
-                        attempts[i] = attempts.get(i, 0) + 1
-                        if attempts[i] >= 2:
-                            r = crashed_result(i, seeds[i], "worker process died")
-                        else:
-                            todo.append(i)
-                            continue
-                    done.append(r)
-                    if progress:
-                        progress(r)
-        except KeyboardInterrupt:
-            interrupted = True
-            for proc in list(getattr(pool, "_processes", {}).values()):
-                proc.terminate()
-            pool.shutdown(wait=False, cancel_futures=True)
-            break
-        pool.shutdown(wait=not broken, cancel_futures=True)
-        if broken and len(todo) > 1:
-            # Re-run survivors one per pool so that the restart that kills a worker is identified.
-            workers = max(1, workers)
+    pool = _pool(ctx, min(workers, len(todo)), spec)
+    futures = {pool.submit(_task, i, seeds[i]): i for i in todo}
+    survivors: list[int] = []
+    try:
+        pending = set(futures)
+        while pending:
+            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for f in finished:
+                i = futures[f]
+                try:
+                    r = f.result()
+                except BrokenProcessPool:
+                    # A worker died (not an exception: those are CRASHED results already);
+                    # every restart still in flight fails with it.  Re-run those one at a time.
+                    survivors.append(i)
+                    continue
+                done.append(r)
+                if progress:
+                    progress(r)
+    except KeyboardInterrupt:
+        _terminate(pool)
+        return done, True
+    pool.shutdown(wait=not survivors, cancel_futures=True)
+    if survivors:
+        more, interrupted = _run_serially(ctx, spec, sorted(survivors), seeds, progress)
+        done += more
     return done, interrupted
+
+
+def _pool(ctx, workers: int, spec: ProblemSpec) -> ProcessPoolExecutor:
+    return ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
+                               initargs=(spec,))
+
+
+def _terminate(pool: ProcessPoolExecutor) -> None:
+    for proc in list(getattr(pool, "_processes", {}).values()):
+        proc.terminate()
+    pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _run_serially(ctx, spec: ProblemSpec, todo: list[int], seeds, progress
+                  ) -> tuple[list[RestartResult], bool]:
+    """Restarts that were in flight when a worker died, one at a time in a one-worker pool,
+    so that the restart that kills its worker is identified and recorded as CRASHED."""
+    done: list[RestartResult] = []
+    pool = _pool(ctx, 1, spec)
+    try:
+        for i in todo:
+            try:
+                r = pool.submit(_task, i, seeds[i]).result()
+            except BrokenProcessPool:
+                r = crashed_result(i, seeds[i], "worker process died while running this restart")
+                pool.shutdown(wait=False, cancel_futures=True)
+                pool = _pool(ctx, 1, spec)
+            done.append(r)
+            if progress:
+                progress(r)
+    except KeyboardInterrupt:
+        _terminate(pool)
+        return done, True
+    pool.shutdown(wait=True)
+    return done, False
 
 
 def run_batch(spec: ProblemSpec, restarts: int | None = None, workers: int | None = None,

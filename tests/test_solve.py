@@ -179,3 +179,21 @@ def test_trust_constr_behind_the_same_interface():
         r = {r.restart: r for r in batch.results}[i]
         assert _reverified(model, r) <= 1e-6
         assert r.message  # scipy's raw message is kept
+
+
+def test_a_dying_worker_is_recorded_and_the_run_completes(monkeypatch):
+    """A worker that dies (here: os._exit in restart 2) costs only that restart."""
+    from kinegrasp_cli.batch import FAULT_ENV
+    from kinegrasp_cli.solve import Status
+
+    monkeypatch.setenv(FAULT_ENV, "2")
+    spec = example1(tau_lower=0.006, restarts=5)
+    batch = run_batch(spec, workers=2)
+    assert [r.restart for r in batch.results] == [0, 1, 2, 3, 4]
+    status = {r.restart: r.status for r in batch.results}
+    assert status[2] == Status.CRASHED
+    assert all(status[i] != Status.CRASHED for i in (0, 1, 3, 4))
+    clean = run_batch(spec, workers=1)  # the survivors are unaffected by the crash
+    for a, b in zip(batch.results, clean.results):
+        if a.restart != 2:
+            assert a.feasible == b.feasible and a.objective == pytest.approx(b.objective)
