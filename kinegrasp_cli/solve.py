@@ -487,11 +487,17 @@ def facing_shape(model: Kinestatic, rng: np.random.Generator, A: int, B: tuple[i
     hi_f = np.where(np.isfinite(hi), hi, math.pi)
     scale = 1.0 / model.L
 
+    sep = model.min_separation
+    pairs = [(c, d) for i, c in enumerate(B) for d in B[i + 1:]] if sep > 0 else []
+
     def res(q):
         k = hand.kinematics(q)
         uA, pA = k.u_HC[A], k.p_HC[A]
         out = [k.u_HC[c] + uA for c in B]
         out.append(np.array([scale * ((k.p_HC[c] - pA) @ uA - span) for c in B]))
+        if pairs:  # the other fingers' tips at least min_separation apart (hinge)
+            out.append(np.array([scale * min(np.linalg.norm(k.p_HC[c] - k.p_HC[d]) - sep, 0.0)
+                                 for c, d in pairs]))
         return np.concatenate(out)
 
     def jac(q):
@@ -501,6 +507,15 @@ def facing_shape(model: Kinestatic, rng: np.random.Generator, A: int, B: tuple[i
         rows = [du[c] + du[A] for c in B]
         rows.append(np.array([scale * ((k.J_HC[c] - k.J_HC[A]).T @ uA + du[A].T @ (k.p_HC[c] - pA))
                               for c in B]))
+        if pairs:
+            hinge = []
+            for c, d in pairs:
+                diff = k.p_HC[c] - k.p_HC[d]
+                dist = float(np.linalg.norm(diff))
+                active = dist < sep and dist > 0
+                hinge.append(scale * (diff / dist) @ (k.J_HC[c] - k.J_HC[d]) if active
+                             else np.zeros(model.m))
+            rows.append(np.array(hinge))
         return np.vstack(rows)
 
     best = None
