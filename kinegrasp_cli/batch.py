@@ -124,10 +124,7 @@ def run_restarts(spec: ProblemSpec, restarts: Iterable[int], seeds: list[np.rand
         with threadpool_limits(1):
             try:
                 for i in todo:
-                    r = _safe_restart(model, i, seeds[i])
-                    done.append(r)
-                    if progress:
-                        progress(r)
+                    _record(done, progress, _safe_restart(model, i, seeds[i]))
             except KeyboardInterrupt:
                 interrupted = True
         return done, interrupted
@@ -149,9 +146,7 @@ def run_restarts(spec: ProblemSpec, restarts: Iterable[int], seeds: list[np.rand
                     # every restart still in flight fails with it.  Re-run those one at a time.
                     survivors.append(i)
                     continue
-                done.append(r)
-                if progress:
-                    progress(r)
+                _record(done, progress, r)
     except KeyboardInterrupt:
         _terminate(pool)
         return done, True
@@ -160,6 +155,12 @@ def run_restarts(spec: ProblemSpec, restarts: Iterable[int], seeds: list[np.rand
         more, interrupted = _run_serially(ctx, spec, sorted(survivors), seeds, progress)
         done += more
     return done, interrupted
+
+
+def _record(done: list[RestartResult], progress, r: RestartResult) -> None:
+    done.append(r)
+    if progress:
+        progress(r)
 
 
 def _pool(ctx, workers: int, spec: ProblemSpec) -> ProcessPoolExecutor:
@@ -187,9 +188,7 @@ def _run_serially(ctx, spec: ProblemSpec, todo: list[int], seeds, progress
                 r = crashed_result(i, seeds[i], "worker process died while running this restart")
                 pool.shutdown(wait=False, cancel_futures=True)
                 pool = _pool(ctx, 1, spec)
-            done.append(r)
-            if progress:
-                progress(r)
+            _record(done, progress, r)
     except KeyboardInterrupt:
         _terminate(pool)
         return done, True
