@@ -19,7 +19,7 @@ from .model import Kinestatic, build_kinestatic
 from .shapes import make_surface
 from .solve import STATUS_NAMES, RestartResult
 from .specs import ProblemSpec
-from .store import Results, write_results
+from .store import Results, check_writable, write_results
 from .verify import Grasp, verify_grasp
 
 
@@ -67,6 +67,8 @@ def solve_problem(spec: ProblemSpec, command: str = "kinegrasp solve",
     The file is written even when interrupted (what is done) and when nothing is feasible
     (every restart is recorded; ``/solutions`` is empty).
     """
+    if spec.output is not None:
+        check_writable(spec.output.path)  # before the solve, not after it
     model = build_kinestatic(spec)
     batch = run_batch(spec, progress=progress, model=model)
     path = write_batch(spec, model, batch, command) if spec.output is not None else None

@@ -120,6 +120,28 @@ def _fsync_dir(directory: Path) -> None:
         os.close(fd)
 
 
+def check_writable(path: str | Path) -> None:
+    """Fail early (before a long solve) if a results file could not be written at ``path``.
+
+    Creates the parent folder if needed and writes and removes a probe file there; an existing
+    file at ``path`` is left untouched.  Raises StoreError.
+    """
+    target = Path(path)
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise StoreError(f"{target}: expected a writable location, got {exc.strerror} "
+                         f"creating {target.parent}") from None
+    if target.is_dir():
+        raise StoreError(f"{target}: expected a file path, got a directory")
+    probe = target.parent / f".{target.name}.probe-{os.getpid()}-{secrets.token_hex(4)}"
+    try:
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise StoreError(f"{target}: expected a writable location, got {exc.strerror}") from None
+
+
 @contextlib.contextmanager
 def _atomic_h5(path: str | Path) -> Iterator[h5py.File]:
     """Yield an open HDF5 file that becomes ``path`` only if the block completes."""

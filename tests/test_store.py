@@ -256,3 +256,23 @@ def test_index_columns_must_have_equal_length(tmp_path):
     with pytest.raises(ValueError, match="equal length"):
         write_index(tmp_path / "i.h5", {"a": np.zeros(2), "b": np.zeros(3)}, {})
     assert not (tmp_path / "i.h5").exists()
+
+
+def test_unwritable_output_is_reported_before_solving(tmp_path):
+    """`kinegrasp solve -o` into a place that cannot be written fails at once (exit 2), not
+    after the restarts (no summary line was printed)."""
+    from pathlib import Path
+
+    from typer.testing import CliRunner
+
+    from kinegrasp_cli.cli import app
+
+    config = Path(__file__).resolve().parents[1] / "configs" / "example1.yaml"
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    r = CliRunner().invoke(app, ["solve", str(config), "--restarts", "64", "--workers", "1",
+                                 "-o", str(blocker / "out.h5")])
+    assert r.exit_code == 2
+    assert "expected a writable location" in r.output
+    assert "Traceback" not in r.output
+    assert "restarts (" not in r.output
