@@ -721,15 +721,13 @@ def grasp_from_y(nlp: GraspNLP, y: np.ndarray) -> Grasp:
 
 def _stage(nlp: GraspNLP, z: np.ndarray, free: np.ndarray, method: str, max_iter: int, tol: float,
            deadline: float, optimise: bool = True, proximal: float = 0.0,
-           phase1: bool = True, good_enough: Callable[[np.ndarray], bool] | None = None) -> _Run:
+           good_enough: Callable[[np.ndarray], bool] | None = None) -> _Run:
     """Phase-1 feasibility, then (optionally) the optimizer, then a feasibility polish.
 
     SLSQP often stops a hair short of feasibility (a failed line search near the solution); a
     few Gauss-Newton steps of the phase-1 least squares from its final point restore it.
     """
-    nfev = 0
-    if phase1:
-        z, nfev = _phase1(nlp, z, free, deadline)
+    z, nfev = _phase1(nlp, z, free, deadline)
     if not optimise:
         return _Run(z, Status.CONVERGED, "phase-1 feasibility", nfev)
     run = _minimize(nlp, z, free, method, max_iter, tol, deadline, proximal, good_enough)

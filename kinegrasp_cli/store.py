@@ -120,12 +120,8 @@ def _fsync_dir(directory: Path) -> None:
         os.close(fd)
 
 
-def check_writable(path: str | Path) -> None:
-    """Fail early (before a long solve) if a results file could not be written at ``path``.
-
-    Creates the parent folder if needed and writes and removes a probe file there; an existing
-    file at ``path`` is left untouched.  Raises StoreError.
-    """
+def _file_target(path: str | Path) -> Path:
+    """``path`` as a file target whose folder exists (created if needed); raises StoreError."""
     target = Path(path)
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
@@ -134,6 +130,16 @@ def check_writable(path: str | Path) -> None:
                          f"creating {target.parent}") from None
     if target.is_dir():
         raise StoreError(f"{target}: expected a file path, got a directory")
+    return target
+
+
+def check_writable(path: str | Path) -> None:
+    """Fail early (before a long solve) if a results file could not be written at ``path``.
+
+    Creates the parent folder if needed and writes and removes a probe file there; an existing
+    file at ``path`` is left untouched.  Raises StoreError.
+    """
+    target = _file_target(path)
     probe = target.parent / f".{target.name}.probe-{os.getpid()}-{secrets.token_hex(4)}"
     try:
         probe.write_bytes(b"")
@@ -145,14 +151,7 @@ def check_writable(path: str | Path) -> None:
 @contextlib.contextmanager
 def _atomic_h5(path: str | Path) -> Iterator[h5py.File]:
     """Yield an open HDF5 file that becomes ``path`` only if the block completes."""
-    target = Path(path)
-    try:
-        target.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise StoreError(f"{target}: expected a writable location, got {exc.strerror} "
-                         f"creating {target.parent}") from None
-    if target.is_dir():
-        raise StoreError(f"{target}: expected a file path, got a directory")
+    target = _file_target(path)
     tmp = target.parent / f".{target.name}.tmp-{os.getpid()}-{secrets.token_hex(4)}"
     h5 = None
     try:
