@@ -17,7 +17,7 @@ kinegrasp does the same for every restart (:func:`solve_restart`):
 4. **Torque signs**: each loaded joint's torque sign under the squeeze forces fixes the lower
    bound [16] as the linear ``s_j τ_j ≥ τ^l`` from now on (the smooth ``τ² ≥ τ^l²`` has no
    gradient at τ = 0).
-5. **Rigid statics** with the torque bounds, minimising the joint energy those torques store.
+5. **Rigid statics** with the torque bounds (feasibility: phase 1 only).
 6. **Compliant seed** (:func:`compliant_seed`): contact springs inverted, finger IK for q^g,
    q^r = q^g + K_q⁻¹ Jᵀ W.
 7. **Full problem**: phase 1, the optimizer (SLSQP or trust-constr) on the objective, a
@@ -89,8 +89,14 @@ class RestartResult(NamedTuple):
 
 # Fresh-Hessian restarts of SLSQP after a failed line search (exit mode 8).
 SLSQP_RESTARTS = 3
-# SLSQP objective tolerance (objectives are nondimensional, of order 1).
-SLSQP_FTOL = 1e-9
+# SLSQP sees each stage's objective rescaled to OBJECTIVE_START at the stage's start point.
+# Its first step is the steepest-descent step of an identity Hessian: an objective of order 1
+# sends that step far along the constraint manifold, and the line search then needs a hundred
+# small steps to come back to feasibility (Example 1's compliant stage: 110 iterations at scale
+# 1, 41 at 1e-2, same optima to 5e-5).
+OBJECTIVE_START = 1e-2
+# SLSQP objective tolerance, relative to the stage's start value.
+SLSQP_FTOL = 1e-7
 BACKOFF = 1.0
 # Scaled violation of the rigid-statics stage above which a restart stops early.
 RIGID_ABORT = 1e-2
@@ -104,14 +110,20 @@ TOUCH_ATTEMPTS = 3
 AXIS_PINCH = 0.5
 # Function evaluations of the feasibility polish after each optimizer run.
 POLISH_NFEV = 30
-# Stall test of the optimizer: feasible to STALL_VIOLATION (scaled) and less than STALL_RTOL
-# relative objective progress over STALL_ITERATIONS iterations.
+# Stall test of the optimizer (stages without a target): the best iterate feasible to
+# STALL_VIOLATION (scaled) has improved by less than STALL_RTOL (relative) over the last
+# STALL_ITERATIONS iterations.  The optimizer then stops and that best iterate is the result.
 STALL_ITERATIONS = 30
 STALL_RTOL = 1e-6
 STALL_VIOLATION = 1e-6
 LONG_POLISH_NFEV = 200
 # Largest scaled residual at which phase 1 counts a point as feasible and stops.
 PHASE1_ATOL = 1e-11
+# Phase 1 also stops when a trust-region step reduces the squared residual by less than this
+# fraction: it has found a local least-squares minimum that is not feasible (an unreachable
+# placement), and iterating on to 1e-12 cost Allegro's touch stage 770 evaluations per restart
+# (190 at 1e-4, with as many restarts ending feasible).
+PHASE1_FTOL = 1e-4
 
 
 class _Timeout(Exception):
@@ -164,29 +176,30 @@ class _Subset:
 
 
 def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_iter: int,
-              tol: float, deadline: float, proximal: float = 0.0,
+              tol: float, deadline: float,
               good_enough: Callable[[np.ndarray], bool] | None = None) -> _Run:
     """Solve ``nlp`` over the variables ``free`` (index array), the rest fixed at ``z0``.
 
     good_enough: optional test of a full point z; the solve stops at the first objective
     evaluation where it holds (a stage that only needs to reach a target, not an optimum).
+    Such a stage has no stall stop: its way to the target may leave the feasible set for long.
     """
     full = _Subset(nlp, z0, free, deadline)
-    anchor = z0[free].copy()
     lo, hi = nlp.bounds()
     lo, hi = lo[free], hi[free]
-    x0 = np.clip(anchor, lo, hi)
+    x0 = np.clip(z0[free], lo, hi)
+    # SLSQP: the objective is OBJECTIVE_START at x0 (see there); trust-constr as it is.
+    scale = (OBJECTIVE_START / max(abs(float(full(x0).f)), 1e-6)) if method == "slsqp" else 1.0
 
     def fun(x):
         ev = full(x)
         if good_enough is not None and good_enough(full.z(x)):
             raise _Feasible(x.copy())
-        d = x - anchor
-        return ev.f + 0.5 * proximal * float(d @ d)
+        return scale * ev.f
 
     def jac(x):
         ev = full(x)
-        return ev.df[free] + proximal * (x - anchor)
+        return scale * ev.df[free]
 
     def ceq(x):
         return full(x).ceq
@@ -202,31 +215,40 @@ def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_
 
     last = {"x": x0}
     history: list[float] = []
+    # The best feasible iterate (to STALL_VIOLATION): its objective, point and iteration, and
+    # the iteration of the last improvement by more than STALL_RTOL.
+    best = {"f": np.inf, "x": None, "improved": 0}
+
+    def violation(ev) -> float:
+        return max(float(np.max(np.abs(ev.ceq), initial=0.0)), float(-np.min(ev.cin, initial=0.0)))
 
     def remember(xk, *args):
         x = np.array(xk if not hasattr(xk, "x") else xk.x, dtype=float)
         last["x"] = x
-        # Stop a feasible run whose objective no longer moves: SLSQP on these problems often
-        # creeps along the constraint manifold for hundreds of iterations after converging.
+        # Stop once the best feasible objective has not improved for STALL_ITERATIONS: SLSQP on
+        # these problems often creeps along the constraint manifold, or wanders off and back,
+        # for hundreds of iterations after it has found its optimum.
         ev = full(x)
-        viol = max(float(np.max(np.abs(ev.ceq), initial=0.0)),
-                   float(-np.min(ev.cin, initial=0.0)))
-        history.append(ev.f if viol <= STALL_VIOLATION else np.inf)
-        if len(history) > STALL_ITERATIONS and np.isfinite(history[-1]):
-            old = history[-1 - STALL_ITERATIONS]
-            if np.isfinite(old) and old - history[-1] <= STALL_RTOL * max(abs(old), 1e-12):
-                raise _Stalled(x)
+        history.append(ev.f)
+        if violation(ev) <= STALL_VIOLATION and ev.f < best["f"]:
+            if ev.f < best["f"] - STALL_RTOL * max(abs(best["f"]), 1e-12) or best["x"] is None:
+                best["improved"] = len(history)
+            best["f"], best["x"] = ev.f, x
+        if (good_enough is None and best["x"] is not None
+                and len(history) - best["improved"] >= STALL_ITERATIONS):
+            raise _Stalled(best["x"])
 
     bounds = Bounds(lo, hi)
     try:
         if method == "slsqp":
+            ftol = SLSQP_FTOL * OBJECTIVE_START
             cons = []
             if nlp.n_eq:
                 cons.append({"type": "eq", "fun": ceq, "jac": jeq})
             if nlp.n_in:
                 cons.append({"type": "ineq", "fun": cin, "jac": jin})
             res = minimize(fun, x0, jac=jac, method="SLSQP", bounds=bounds, constraints=cons,
-                           callback=remember, options={"maxiter": max_iter, "ftol": SLSQP_FTOL})
+                           callback=remember, options={"maxiter": max_iter, "ftol": ftol})
             nit = int(res.nit)
             # A failed line search usually means a stale quasi-Newton Hessian: restart from the
             # last iterate with a fresh one (a few times at most).
@@ -235,7 +257,7 @@ def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_
                     break
                 res = minimize(fun, np.clip(res.x, lo, hi), jac=jac, method="SLSQP", bounds=bounds,
                                constraints=cons, callback=remember,
-                               options={"maxiter": max_iter - nit, "ftol": SLSQP_FTOL})
+                               options={"maxiter": max_iter - nit, "ftol": ftol})
                 nit += int(res.nit)
             res.nit = nit
             status = _slsqp_status(res)
@@ -252,10 +274,15 @@ def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_
         x = np.asarray(res.x, dtype=float)
         message = str(res.message)
         iterations = int(getattr(res, "nit", 0) or 0)
+        if (good_enough is None and best["x"] is not None
+                and not (np.all(np.isfinite(x)) and violation(full(x)) <= STALL_VIOLATION)):
+            # ended off the feasible set (iteration limit, failed line search): the best
+            # feasible iterate it passed is the better answer
+            x, message = best["x"], message + "; best feasible iterate kept"
     except _Stalled as done:
         x, status = done.x, Status.CONVERGED
-        message = (f"objective stalled: less than {STALL_RTOL:g} relative progress in "
-                   f"{STALL_ITERATIONS} feasible iterations")
+        message = (f"objective stalled: the best feasible iterate improved less than "
+                   f"{STALL_RTOL:g} (relative) in {STALL_ITERATIONS} iterations")
         iterations = len(history)
     except _Feasible as done:
         x, status, message, iterations = done.x, Status.CONVERGED, "target reached", 0
@@ -268,14 +295,17 @@ def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_
 
 
 def _phase1(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, deadline: float,
-            max_nfev: int = 200, groups: tuple[str, ...] | None = None) -> tuple[np.ndarray, int]:
+            max_nfev: int = 200, groups: tuple[str, ...] | None = None,
+            newton_start: float = 0.0) -> tuple[np.ndarray, int]:
     """Phase-1 feasibility: least squares on the constraint violations over ``free``.
 
     Residuals are the equality residuals and the hinge ``min(c, 0)`` of the inequalities
-    (bounds are kept as bounds), solved by scipy's trust-region reflective method, which makes
-    steady progress from far away where SLSQP's line search tends to give up.  Returns the
-    point and the number of function evaluations.  ``groups``: only these constraint groups
-    (all when None).
+    (bounds are kept as bounds).  A start that is feasible already costs one evaluation; a start
+    close to feasibility goes to :func:`_newton_projection` (a few minimum-norm Gauss-Newton
+    steps); whatever that leaves goes to scipy's trust-region reflective least squares, which
+    makes steady progress from far away where SLSQP's line search tends to give up.  Returns
+    the point and the number of evaluations.  ``groups``: only these constraint groups (all
+    when None).
     """
     rows_eq = np.arange(nlp.n_eq)
     rows_in = np.arange(nlp.n_in)
@@ -287,35 +317,91 @@ def _phase1(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, deadline: float,
     ev = _Subset(nlp, z0, free, deadline)
     lo, hi = nlp.bounds()
     lo, hi = lo[free], hi[free]
-    x0 = np.clip(z0[free], lo, hi)
-    # least_squares needs a strictly interior start
-    span = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
-    x0 = np.clip(x0, lo + 1e-9 * span, hi - 1e-9 * span)
+    n0 = nlp.n_evaluations
 
-    def res(x):
+    def residual(x):
         e = ev(x)
-        r = np.concatenate([e.ceq[rows_eq], np.minimum(e.cin[rows_in], 0.0)])
-        if r.size == 0 or float(np.max(np.abs(r))) <= PHASE1_ATOL:
-            # feasible to working precision: stop here (least_squares' own tolerances are
-            # relative and would keep iterating on a residual of 1e-15)
-            raise _Feasible(x.copy())
-        return r
+        return np.concatenate([e.ceq[rows_eq], np.minimum(e.cin[rows_in], 0.0)])
 
-    def jac(x):
+    def jacobian(x):
         e = ev(x)
-        cin = e.cin[rows_in]
-        active = (cin < 0.0)[:, None]
-        return np.vstack([e.Jeq[np.ix_(rows_eq, free)], np.where(active, e.Jin[np.ix_(rows_in, free)], 0.0)])
+        active = (e.cin[rows_in] < 0.0)[:, None]
+        return np.vstack([e.Jeq[np.ix_(rows_eq, free)],
+                          np.where(active, e.Jin[np.ix_(rows_in, free)], 0.0)])
 
     try:
-        out = least_squares(res, x0, jac=jac, bounds=(lo, hi), method="trf", max_nfev=max_nfev,
-                            xtol=1e-12, ftol=1e-12, gtol=1e-12)
-        x, nfev = out.x, int(out.nfev)
+        x, feasible = _newton_projection(residual, jacobian, np.clip(z0[free], lo, hi), lo, hi,
+                                         newton_start or NEWTON_START)
+        if feasible:
+            return ev.z(x), nlp.n_evaluations - n0
+
+        def res(x):
+            r = residual(x)
+            if float(np.max(np.abs(r), initial=0.0)) <= PHASE1_ATOL:
+                # feasible to working precision: stop here (least_squares' own tolerances are
+                # relative and would keep iterating on a residual of 1e-15)
+                raise _Feasible(x.copy())
+            return r
+
+        # least_squares needs a strictly interior start
+        span = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
+        x = np.clip(x, lo + 1e-9 * span, hi - 1e-9 * span)
+        x = least_squares(res, x, jac=jacobian, bounds=(lo, hi), method="trf",
+                          max_nfev=max_nfev, xtol=1e-12, ftol=PHASE1_FTOL, gtol=1e-12).x
     except _Feasible as done:
-        x, nfev = done.x, nlp.n_evaluations
+        x = done.x
     except _Timeout:
-        x, nfev = x0, max_nfev
-    return ev.z(x), nfev
+        x = np.clip(z0[free], lo, hi)
+    return ev.z(x), nlp.n_evaluations - n0
+
+
+# Newton projection: tried from a start whose largest residual is below NEWTON_START; at most
+# NEWTON_STEPS steps, each halved at most NEWTON_HALVINGS times until the residual decreases.
+NEWTON_START = 1e-2
+NEWTON_STEPS = 8
+NEWTON_HALVINGS = 3
+
+
+def _newton_projection(residual: Callable[[np.ndarray], np.ndarray],
+                       jacobian: Callable[[np.ndarray], np.ndarray], x: np.ndarray,
+                       lo: np.ndarray, hi: np.ndarray,
+                       start: float = NEWTON_START) -> tuple[np.ndarray, bool]:
+    """Minimum-norm Gauss-Newton steps ``dx = −J⁺ r`` from a start near feasibility.
+
+    Near a feasible point of an underdetermined system these converge quadratically, where the
+    trust-region method spends ten or more evaluations on its radius.  Variables at a bound
+    whose step would leave it are held.  Returns (the best point, whether it is feasible to
+    PHASE1_ATOL); the caller goes on from there when it is not.
+    """
+    r = residual(x)
+    size = float(np.max(np.abs(r), initial=0.0))
+    if size <= PHASE1_ATOL or size > start:
+        return x, size <= PHASE1_ATOL
+    for _ in range(NEWTON_STEPS):
+        J = jacobian(x)
+        dx = np.zeros_like(x)
+        free = np.ones(x.size, dtype=bool)
+        for _ in range(2):  # hold the variables the step would push through their bounds
+            dx[free] = -np.linalg.lstsq(J[:, free], r, rcond=None)[0]
+            dx[~free] = 0.0
+            blocked = ((x <= lo) & (dx < 0.0)) | ((x >= hi) & (dx > 0.0))
+            if not np.any(blocked & free):
+                break
+            free &= ~blocked
+        step = 1.0
+        for _ in range(NEWTON_HALVINGS + 1):
+            x_new = np.clip(x + step * dx, lo, hi)
+            r_new = residual(x_new)
+            size_new = float(np.max(np.abs(r_new), initial=0.0))
+            if size_new < size:
+                break
+            step *= 0.5
+        else:
+            return x, False
+        x, r, size = x_new, r_new, size_new
+        if size <= PHASE1_ATOL:
+            return x, True
+    return x, False
 
 
 def _slsqp_status(res) -> Status:
@@ -720,7 +806,7 @@ def grasp_from_y(nlp: GraspNLP, y: np.ndarray) -> Grasp:
 
 
 def _stage(nlp: GraspNLP, z: np.ndarray, free: np.ndarray, method: str, max_iter: int, tol: float,
-           deadline: float, optimise: bool = True, proximal: float = 0.0,
+           deadline: float, optimise: bool = True,
            good_enough: Callable[[np.ndarray], bool] | None = None) -> _Run:
     """Phase-1 feasibility, then (optionally) the optimizer, then a feasibility polish.
 
@@ -730,7 +816,7 @@ def _stage(nlp: GraspNLP, z: np.ndarray, free: np.ndarray, method: str, max_iter
     z, nfev = _phase1(nlp, z, free, deadline)
     if not optimise:
         return _Run(z, Status.CONVERGED, "phase-1 feasibility", nfev)
-    run = _minimize(nlp, z, free, method, max_iter, tol, deadline, proximal, good_enough)
+    run = _minimize(nlp, z, free, method, max_iter, tol, deadline, good_enough)
     if run.status == Status.TIMEOUT:
         return run
     z, _ = _phase1(nlp, run.z, free, deadline, max_nfev=POLISH_NFEV)
@@ -801,8 +887,10 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
         signs, F = torque_signs_and_forces(model, sq, y)
         y = set_forces(sq, y, F)
         rigid = GraspNLP(model, place.R0, place.align_axes, Stage(rigid=True, signs=signs))
+        # Feasibility only: optimising its joint energy took 58 SLSQP iterations per restart
+        # on Example 1 and changed neither the feasible fraction nor the compliant optima.
         run = _stage(rigid, rigid.z_from_y(y), free_rigid, "slsqp", max_iter, tol, deadline,
-                     proximal=1e-4)
+                     optimise=False)
         iterations += run.iterations
         y = rigid.y_from_z(run.z)
         worst, value = rigid.worst_violation(run.z)
