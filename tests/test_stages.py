@@ -1,0 +1,126 @@
+"""The building blocks of a restart: Newton projection, phase 1, the optimizer wrapper."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from helpers import example1
+
+from kinegrasp_cli import solve
+from kinegrasp_cli.batch import restart_seeds
+from kinegrasp_cli.model import build_kinestatic
+from kinegrasp_cli.problem import GraspNLP
+from kinegrasp_cli.solve import PHASE1_ATOL, _minimize, _newton_projection, _phase1
+
+NO_BOUNDS = (np.full(2, -np.inf), np.full(2, np.inf))
+
+
+class _Counted:
+    """A residual r(x) with Jacobian, counting residual evaluations."""
+
+    def __init__(self, r, J):
+        self.r, self.J, self.calls = r, J, 0
+
+    def residual(self, x):
+        self.calls += 1
+        return self.r(x)
+
+
+def test_newton_projection_reaches_the_circle_in_a_few_steps():
+    # one equation, two unknowns: the minimum-norm step is radial, convergence quadratic
+    circle = _Counted(lambda x: np.array([x @ x - 1.0]), lambda x: 2.0 * x[None, :])
+    x0 = np.array([1.05, 0.02])
+    x, ok = _newton_projection(circle.residual, circle.J, x0, *NO_BOUNDS, start=1.0)
+    assert ok
+    assert abs(x @ x - 1.0) <= PHASE1_ATOL
+    assert circle.calls <= 6
+    # radial: the direction of x0 is kept
+    assert math.atan2(x[1], x[0]) == pytest.approx(math.atan2(x0[1], x0[0]), abs=1e-9)
+
+
+def test_newton_projection_holds_a_variable_at_its_bound():
+    # x0 + x1 = 1 with x0 <= 0.2: the minimum-norm step would push x0 past its bound
+    line = _Counted(lambda x: np.array([x[0] + x[1] - 1.0]), lambda x: np.array([[1.0, 1.0]]))
+    lo, hi = np.array([0.0, -np.inf]), np.array([0.2, np.inf])
+    x, ok = _newton_projection(line.residual, line.J, np.array([0.2, 0.7]), lo, hi, start=1.0)
+    assert ok
+    assert x[0] == 0.2 and x[1] == pytest.approx(0.8, abs=1e-12)
+
+
+def test_newton_projection_leaves_far_starts_and_failures_to_the_caller():
+    circle = _Counted(lambda x: np.array([x @ x - 1.0]), lambda x: 2.0 * x[None, :])
+    x0 = np.array([3.0, 0.0])
+    x, ok = _newton_projection(circle.residual, circle.J, x0, *NO_BOUNDS, start=1.0)
+    assert not ok and np.array_equal(x, x0) and circle.calls == 1
+    # no real solution (x² + 1 = 0): no step decreases the residual, the start comes back
+    imaginary = _Counted(lambda x: np.array([x @ x + 0.5]), lambda x: 2.0 * x[None, :])
+    x, ok = _newton_projection(imaginary.residual, imaginary.J, np.array([0.0, 0.0]),
+                               *NO_BOUNDS, start=1.0)
+    assert not ok and np.array_equal(x, [0.0, 0.0])
+
+
+def _full_stage_point(monkeypatch, seed=0):
+    """Example 1's compliant-stage NLP and the start point the pipeline gives it."""
+    model = build_kinestatic(example1(tau_lower=0.005))
+    seen = []
+    stage = solve._stage
+
+    def spy(nlp, z, *args, **kwargs):
+        if not (nlp.stage.touch or nlp.stage.rigid):
+            seen.append((nlp, z.copy()))
+        return stage(nlp, z, *args, **kwargs)
+
+    monkeypatch.setattr(solve, "_stage", spy)
+    r = solve.solve_restart(model, 0, restart_seeds(seed, 1)[0])
+    assert r.feasible and len(seen) == 1
+    return model, *seen[0]
+
+
+def test_phase1_from_a_feasible_point_costs_one_evaluation(monkeypatch):
+    _, nlp, z0 = _full_stage_point(monkeypatch)
+    core = np.arange(nlp.layout.n_core)
+    z, _ = _phase1(nlp, z0, core, deadline=math.inf)
+    assert nlp.worst_violation(z)[1] <= PHASE1_ATOL
+    before = nlp.n_evaluations
+    z2, n = _phase1(nlp, z, core, deadline=math.inf)
+    assert n <= 1 and nlp.n_evaluations - before <= 1
+    np.testing.assert_array_equal(z2, z)
+
+
+class _ScaledObjective:
+    """The same NLP with its objective multiplied by ``factor``."""
+
+    def __init__(self, nlp: GraspNLP, factor: float):
+        self._nlp, self._factor = nlp, factor
+
+    def __getattr__(self, name):
+        return getattr(self._nlp, name)
+
+    def evaluate(self, z):
+        ev = self._nlp.evaluate(z)
+        return ev._replace(f=self._factor * ev.f, df=self._factor * ev.df)
+
+
+def test_slsqp_runs_do_not_depend_on_the_objective_unit(monkeypatch):
+    # The optimizer sees the objective rescaled to a fixed value at its start point, so a
+    # change of energy unit (J vs mJ) changes neither the iterates nor the result.
+    _, nlp, z0 = _full_stage_point(monkeypatch)
+    core = np.arange(nlp.layout.n_core)
+    z0, _ = _phase1(nlp, z0, core, deadline=math.inf)
+    runs = [_minimize(_ScaledObjective(nlp, k), z0, core, "slsqp", 200, 1e-6, math.inf)
+            for k in (1.0, 1e3)]
+    assert runs[0].iterations == runs[1].iterations > 0
+    np.testing.assert_allclose(runs[0].z, runs[1].z, rtol=0, atol=1e-7)
+
+
+def test_minimize_returns_a_feasible_point_no_worse_than_its_feasible_start(monkeypatch):
+    model, nlp, z0 = _full_stage_point(monkeypatch)
+    core = np.arange(nlp.layout.n_core)
+    z0, _ = _phase1(nlp, z0, core, deadline=math.inf)
+    assert nlp.worst_violation(z0)[1] <= PHASE1_ATOL
+    run = _minimize(nlp, z0, core, "slsqp", 200, 1e-6, math.inf)
+    z, _ = _phase1(nlp, run.z, core, deadline=math.inf)
+    assert nlp.worst_violation(z)[1] <= 1e-9
+    assert nlp.evaluate(z).f <= nlp.evaluate(z0).f + 1e-9
