@@ -257,13 +257,23 @@ class GraspNLP:
         return out
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """Bounds on z: joint limits on q^t, q^g [4, 14], region bounds on γ."""
+        """Bounds on z: joint limits on q^t, q^g [4, 14], region bounds on γ.
+
+        q^r gets the bounds the other constraints imply, ``[q_lo − τ^u/K, q_hi + τ^u/K]``: a
+        loaded joint's torque ``K (q^r − q^g)`` is at most τ^u [15] with q^g within its limits
+        [14], and an unloaded joint has q^r = q^g [13].  They cut off no feasible point; they
+        stop SLSQP's quasi-Newton steps from sending q^r tens of radians away (seen on the
+        Allegro hand, where such excursions cost a hundred iterations).
+        """
         lo = np.full(self.layout.size, -np.inf)
         hi = np.full(self.layout.size, np.inf)
         L = self.layout
         for s in (L.qt, L.qg):
             lo[s] = self.hand.lower
             hi[s] = self.hand.upper
+        reach = self.model.tau_upper / self.model.stiffness
+        lo[L.qr] = self.hand.lower - reach
+        hi[L.qr] = self.hand.upper + reach
         for c, sl in enumerate(L.gamma):
             if sl.stop > sl.start:
                 b = self.model.gamma_bounds[c]

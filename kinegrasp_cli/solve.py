@@ -89,13 +89,15 @@ class RestartResult(NamedTuple):
 
 # Fresh-Hessian restarts of SLSQP after a failed line search (exit mode 8).
 SLSQP_RESTARTS = 3
-# SLSQP sees each stage's objective rescaled to OBJECTIVE_START at the stage's start point.
-# Its first step is the steepest-descent step of an identity Hessian: an objective of order 1
-# sends that step far along the constraint manifold, and the line search then needs a hundred
-# small steps to come back to feasibility (Example 1's compliant stage: 110 iterations at scale
-# 1, 41 at 1e-2, same optima to 5e-5).
-OBJECTIVE_START = 1e-2
-# SLSQP objective tolerance, relative to the stage's start value.
+# SLSQP sees each stage's objective divided by its value at the stage's start point (times
+# OBJECTIVE_START), so that its identity-Hessian first step and its tolerance do not depend on
+# the objective's unit or on how far above the optimum a seed starts (Example 1's compliant
+# seeds start near 4 natural units, Allegro's near 1e4).
+OBJECTIVE_START = 1.0
+# SLSQP objective tolerance: absolute in the NLP's nondimensional objective, relative to the
+# start value when that is below 1.  (Example 1, 32 restarts: 1e-9 and 1e-7 give the same
+# optima to 1e-11, in 45 and 41 compliant-stage iterations per restart; most of the iterations
+# saved are the stall test's, below.)
 SLSQP_FTOL = 1e-7
 BACKOFF = 1.0
 # Scaled violation of the rigid-statics stage above which a restart stops early.
@@ -189,7 +191,8 @@ def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_
     lo, hi = lo[free], hi[free]
     x0 = np.clip(z0[free], lo, hi)
     # SLSQP: the objective is OBJECTIVE_START at x0 (see there); trust-constr as it is.
-    scale = (OBJECTIVE_START / max(abs(float(full(x0).f)), 1e-6)) if method == "slsqp" else 1.0
+    f0 = max(abs(float(full(x0).f)), 1e-6)
+    scale = OBJECTIVE_START / f0 if method == "slsqp" else 1.0
 
     def fun(x):
         ev = full(x)
@@ -241,7 +244,7 @@ def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_
     bounds = Bounds(lo, hi)
     try:
         if method == "slsqp":
-            ftol = SLSQP_FTOL * OBJECTIVE_START
+            ftol = SLSQP_FTOL * min(f0, 1.0) * scale
             cons = []
             if nlp.n_eq:
                 cons.append({"type": "eq", "fun": ceq, "jac": jeq})
