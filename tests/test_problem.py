@@ -69,3 +69,23 @@ def test_jacobians_match_finite_differences(name, make, seed):
                   Stage(rigid=True, signs=signs), Stage(signs=signs)):
         nlp = GraspNLP(model, place.R0, place.align_axes, stage)
         _fd_check(nlp, nlp.z_from_y(y))
+
+
+def test_reference_bounds_are_those_the_torque_limits_imply():
+    # q^r ∈ [q_lo − τ^u/K, q_hi + τ^u/K]: at the edge (q^g at its limit, q^r at the bound) the
+    # spring torque K (q^r − q^g) is exactly ±τ^u, so the bound cuts off no feasible point
+    # and is tight.
+    model, place, y = _random_point(example1(), 0)
+    nlp = GraspNLP(model, place.R0, place.align_axes, Stage())
+    lay = nlp.layout
+    lo, hi = (b * nlp.scale for b in nlp.bounds())
+    reach = model.tau_upper / model.stiffness
+    np.testing.assert_allclose(lo[lay.qr], model.hand.lower - reach)
+    np.testing.assert_allclose(hi[lay.qr], model.hand.upper + reach)
+    rows = nlp._rows["torque_upper"]
+    for q_g, q_r, side in ((model.hand.upper, hi[lay.qr], 0), (model.hand.lower, lo[lay.qr], 1)):
+        edge = y.copy()
+        edge[lay.qg], edge[lay.qr] = q_g, q_r
+        cin = nlp.evaluate(nlp.z_from_y(edge)).cin[rows]
+        # rows alternate τ^u − τ and τ^u + τ; the one for this side is active
+        np.testing.assert_allclose(cin[side::2], 0.0, atol=1e-12)
