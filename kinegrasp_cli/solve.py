@@ -104,8 +104,12 @@ BACKOFF = 1.0
 RIGID_ABORT = 1e-2
 # Exponent p of the friction-demand objective Σ (|f_t|/f_n)^(2p): larger is closer to the max.
 DEMAND_POWER = 4
-# The squeeze stage stops once its friction demand is below this fraction of μ.
+# The squeeze stage stops once its friction demand is below this fraction of μ, and gives up
+# when its best demand is above μ and has not fallen by SQUEEZE_PROGRESS (relative) in
+# SQUEEZE_PATIENCE objective evaluations (:class:`_SqueezeWatch`).
 SQUEEZE_TARGET = 0.9
+SQUEEZE_PROGRESS = 0.01
+SQUEEZE_PATIENCE = 100
 # Placements tried per restart until one leads to a touching configuration.
 TOUCH_ATTEMPTS = 3
 # With normal alignment: share of placements that pinch across a principal object axis.
@@ -144,6 +148,10 @@ class _Stalled(_Feasible):
     """The optimizer is feasible and its objective has stopped improving, at ``x``."""
 
 
+class _Hopeless(_Feasible):
+    """A stage's target is out of reach (its ``hopeless`` test holds) at ``x``."""
+
+
 class _Abort(Exception):
     """A stage showed the restart cannot become feasible; ``run`` is where it stopped."""
 
@@ -179,12 +187,15 @@ class _Subset:
 
 def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_iter: int,
               tol: float, deadline: float,
-              good_enough: Callable[[np.ndarray], bool] | None = None) -> _Run:
+              good_enough: Callable[[np.ndarray], bool] | None = None,
+              hopeless: Callable[[np.ndarray], bool] | None = None) -> _Run:
     """Solve ``nlp`` over the variables ``free`` (index array), the rest fixed at ``z0``.
 
     good_enough: optional test of a full point z; the solve stops at the first objective
     evaluation where it holds (a stage that only needs to reach a target, not an optimum).
     Such a stage has no stall stop: its way to the target may leave the feasible set for long.
+    hopeless: optional test, at every objective evaluation, that the target is out of reach;
+    the solve then stops with status INFEASIBLE at that point.
     """
     full = _Subset(nlp, z0, free, deadline)
     lo, hi = nlp.bounds()
@@ -198,6 +209,8 @@ def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_
         ev = full(x)
         if good_enough is not None and good_enough(full.z(x)):
             raise _Feasible(x.copy())
+        if hopeless is not None and hopeless(full.z(x)):
+            raise _Hopeless(x.copy())
         return scale * ev.f
 
     def jac(x):
@@ -287,6 +300,8 @@ def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_
         message = (f"objective stalled: the best feasible iterate improved less than "
                    f"{STALL_RTOL:g} (relative) in {STALL_ITERATIONS} iterations")
         iterations = len(history)
+    except _Hopeless as stop:
+        x, status, message, iterations = stop.x, Status.INFEASIBLE, "target out of reach", len(history)
     except _Feasible as done:
         x, status, message, iterations = done.x, Status.CONVERGED, "target reached", 0
     except _Timeout:
@@ -405,6 +420,39 @@ def _newton_projection(residual: Callable[[np.ndarray], np.ndarray],
         if size <= PHASE1_ATOL:
             return x, True
     return x, False
+
+
+class _SqueezeWatch:
+    """The squeeze stage's two tests of a point z, sharing one friction-demand evaluation.
+
+    ``reached``: feasible (friction aside) with a demand below SQUEEZE_TARGET · μ.
+    ``stuck``: the best demand so far is above μ and has not fallen by SQUEEZE_PROGRESS in
+    SQUEEZE_PATIENCE evaluations.  Measured on Example 2 (μ 0.45): a squeeze either reaches
+    its target or settles within about a hundred evaluations on a plateau above μ (0.51: a
+    pinch across the thin axis, off its centre), where it used to spend up to 1700 more.
+    """
+
+    def __init__(self, model: Kinestatic, nlp: GraspNLP):
+        self.model, self.nlp = model, nlp
+        self.best, self.calls, self.since = np.inf, 0, 0
+        self._key, self._demand = None, np.inf
+
+    def demand(self, z: np.ndarray) -> float:
+        key = z.tobytes()
+        if key != self._key:
+            self._key, self._demand = key, friction_demand(self.model, self.nlp, self.nlp.y_from_z(z))
+        return self._demand
+
+    def reached(self, z: np.ndarray) -> bool:
+        return (self.demand(z) <= SQUEEZE_TARGET * self.model.mu
+                and self.nlp.worst_violation(z)[1] <= 1e-9)
+
+    def stuck(self, z: np.ndarray) -> bool:
+        self.calls += 1
+        demand = self.demand(z)
+        if demand < (1.0 - SQUEEZE_PROGRESS) * self.best:
+            self.best, self.since = demand, self.calls
+        return self.best > self.model.mu and self.calls - self.since >= SQUEEZE_PATIENCE
 
 
 def _slsqp_status(res) -> Status:
@@ -720,7 +768,7 @@ def forces_of(nlp: GraspNLP, y: np.ndarray) -> np.ndarray:
 def friction_demand(model: Kinestatic, nlp: GraspNLP, y: np.ndarray) -> float:
     """max_c |f_t| / f_n of the rigid stage's forces in ``y``: the friction the grasp needs."""
     F = forces_of(nlp, y)
-    mW = np.array([model.surface.normals(np.asarray(g, dtype=float)) for g in nlp.gammas(y)])
+    mW = model.surface.normals(np.stack([np.asarray(g, dtype=float) for g in nlp.gammas(y)]))
     fn = np.sum(F * mW, axis=1)
     ft = np.linalg.norm(F - fn[:, None] * mW, axis=1)
     return float(np.max(ft / np.maximum(fn, 1e-300)))
@@ -810,7 +858,8 @@ def grasp_from_y(nlp: GraspNLP, y: np.ndarray) -> Grasp:
 
 def _stage(nlp: GraspNLP, z: np.ndarray, free: np.ndarray, method: str, max_iter: int, tol: float,
            deadline: float, optimise: bool = True,
-           good_enough: Callable[[np.ndarray], bool] | None = None) -> _Run:
+           good_enough: Callable[[np.ndarray], bool] | None = None,
+           hopeless: Callable[[np.ndarray], bool] | None = None) -> _Run:
     """Phase-1 feasibility, then (optionally) the optimizer, then a feasibility polish.
 
     SLSQP often stops a hair short of feasibility (a failed line search near the solution); a
@@ -819,7 +868,7 @@ def _stage(nlp: GraspNLP, z: np.ndarray, free: np.ndarray, method: str, max_iter
     z, nfev = _phase1(nlp, z, free, deadline)
     if not optimise:
         return _Run(z, Status.CONVERGED, "phase-1 feasibility", nfev)
-    run = _minimize(nlp, z, free, method, max_iter, tol, deadline, good_enough)
+    run = _minimize(nlp, z, free, method, max_iter, tol, deadline, good_enough, hopeless)
     if run.status == Status.TIMEOUT:
         return run
     z, _ = _phase1(nlp, run.z, free, deadline, max_nfev=POLISH_NFEV)
@@ -871,13 +920,9 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
                       Stage(rigid=True, tau_lower_scale=0.0, squeeze=1.0,
                             demand_power=DEMAND_POWER))
         y = set_forces(sq, y, initial_forces(model, sq, y))
-        def squeeze_ok(z: np.ndarray) -> bool:
-            # feasible (friction aside) with a demand comfortably inside the true cone
-            return (sq.worst_violation(z)[1] <= 1e-9
-                    and friction_demand(model, sq, sq.y_from_z(z)) <= SQUEEZE_TARGET * model.mu)
-
+        watch = _SqueezeWatch(model, sq)
         run = _stage(sq, sq.z_from_y(y), free_rigid, "slsqp", max_iter, tol, deadline,
-                     good_enough=squeeze_ok)
+                     good_enough=watch.reached, hopeless=watch.stuck)
         iterations += run.iterations
         y = sq.y_from_z(run.z)
         worst, value = sq.worst_violation(run.z)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -124,3 +125,20 @@ def test_minimize_returns_a_feasible_point_no_worse_than_its_feasible_start(monk
     z, _ = _phase1(nlp, run.z, core, deadline=math.inf)
     assert nlp.worst_violation(z)[1] <= 1e-9
     assert nlp.evaluate(z).f <= nlp.evaluate(z0).f + 1e-9
+
+
+def test_squeeze_watch_gives_up_on_a_plateau_above_mu_only(monkeypatch):
+    model = build_kinestatic(example1(tau_lower=0.005))  # μ = 0.5
+    demands = iter([0.9, 0.8, 0.7] + [0.6] * (solve.SQUEEZE_PATIENCE + 5))
+    monkeypatch.setattr(solve, "friction_demand", lambda *a: next(demands))
+    identity = SimpleNamespace(y_from_z=lambda z: z)
+    watch = solve._SqueezeWatch(model, identity)
+    verdicts = [watch.stuck(np.array([float(k)])) for k in range(3 + solve.SQUEEZE_PATIENCE + 5)]
+    first = verdicts.index(True)
+    # falling: not stuck; flat at 0.6 > μ: stuck after SQUEEZE_PATIENCE evaluations of it
+    assert first == 3 + solve.SQUEEZE_PATIENCE  # the plateau starts at index 3
+    # a plateau below μ is no reason to give up (the target test decides there)
+    low = iter([0.45] * (solve.SQUEEZE_PATIENCE + 5))
+    monkeypatch.setattr(solve, "friction_demand", lambda *a: next(low))
+    watch = solve._SqueezeWatch(model, identity)
+    assert not any(watch.stuck(np.array([float(k)])) for k in range(solve.SQUEEZE_PATIENCE + 5))
