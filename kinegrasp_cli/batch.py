@@ -16,6 +16,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import signal
+import threading
 import time
 import traceback
 from collections.abc import Callable, Iterable
@@ -129,7 +130,7 @@ def run_restarts(spec: ProblemSpec, restarts: Iterable[int], seeds: list[np.rand
                 interrupted = True
         return done, interrupted
 
-    ctx = mp.get_context("spawn")
+    ctx = worker_context()
     pool = _pool(ctx, min(workers, len(todo)), spec)
     futures = {pool.submit(_task, i, seeds[i]): i for i in todo}
     survivors: list[int] = []
@@ -155,6 +156,20 @@ def run_restarts(spec: ProblemSpec, restarts: Iterable[int], seeds: list[np.rand
         more, interrupted = _run_serially(ctx, spec, sorted(survivors), seeds, progress)
         done += more
     return done, interrupted
+
+
+def worker_context() -> mp.context.BaseContext:
+    """How worker processes start: forked when that is safe, spawned otherwise.
+
+    A forked worker inherits the imported numpy, scipy and Pinocchio: it starts in milliseconds
+    where a spawned one spends about 0.5 s importing them (Example 1's 48 restarts take 1.7 s
+    on two workers).  Forking is safe only from a process with no other threads (a thread may
+    hold a lock the child would inherit locked), so a parent with threads (a Dask client, a
+    caller's thread pool) gets spawned workers.  Results do not depend on the choice.
+    """
+    if "fork" in mp.get_all_start_methods() and threading.active_count() == 1:
+        return mp.get_context("fork")
+    return mp.get_context("spawn")
 
 
 def _record(done: list[RestartResult], progress, r: RestartResult) -> None:

@@ -70,7 +70,6 @@ import dataclasses
 import hashlib
 import json
 import math
-import multiprocessing as mp
 import os
 import signal
 import threading
@@ -91,6 +90,7 @@ from .batch import (
     default_workers,
     rank,
     restart_seeds,
+    worker_context,
 )
 from .config import SweepSpec, dump_problem, parse_problem_text
 from .errors import KinegraspError, StoreError
@@ -212,13 +212,13 @@ class _WorkerDied(Exception):
 
 
 class _LocalPool:
-    """W spawned worker processes; a broken pool is replaced on the next submit."""
+    """W worker processes; a broken pool is replaced on the next submit."""
 
     name = "local"
 
     def __init__(self, workers: int):
         self.workers = workers
-        self._ctx = mp.get_context("spawn")
+        self._ctx = worker_context()
         self._pool: cf.ProcessPoolExecutor | None = None
 
     def _ensure(self) -> cf.ProcessPoolExecutor:
