@@ -4,8 +4,10 @@ Per problem, with one worker (in-process, BLAS pinned to one thread):
 restarts, fraction verified feasible (a "verified grasp" is a restart whose end point passes
 verification; "distinct" counts them once per grasp, as the results file stores them), median / p90 wall time per restart, verified grasps per
 CPU-second, median optimizer iterations, time of one NLP evaluation (objective, constraints and
-all Jacobians at a point, which is what SLSQP's separate callbacks share through the cache);
-then the same restarts with 2 workers (wall-clock throughput and scaling factor).
+all Jacobians at a point, which is what SLSQP's separate callbacks share through the cache),
+median and best objective of the verified grasps (the physical objective, J for joint energy:
+speed bought with worse optima shows there); then the same restarts with 2 workers
+(wall-clock throughput, pool start included, and scaling factor).
 
 A naive reference runs in the same process for comparison: the same compliant problem with
 scipy's finite-difference gradients and naive starts (uniform random joints, random palm pose
@@ -58,13 +60,13 @@ def problems(quick: bool):
 
     out = []
     ex1 = load_problem(REPO / "configs" / "example1.yaml")
-    out.append((f"example1 (τl {ex1.hand.torque_lower:g}, shipped)", ex1, 8 if quick else 48))
+    out.append((f"example1 (τl {ex1.hand.torque_lower:g}, shipped)", ex1, 8 if quick else 64))
     ex1b = dataclasses.replace(ex1, hand=dataclasses.replace(ex1.hand, torque_lower=0.005))
-    out.append(("example1 (τl 0.005)", ex1b, 8 if quick else 48))
+    out.append(("example1 (τl 0.005)", ex1b, 8 if quick else 64))
     ex2 = load_problem(REPO / "configs" / "example2.yaml")
-    out.append((f"example2 (μ {ex2.contacts.friction:g}, shipped)", ex2, 4 if quick else 16))
+    out.append((f"example2 (μ {ex2.contacts.friction:g}, shipped)", ex2, 4 if quick else 32))
     if ALLEGRO.exists():
-        out.append(("allegro 4 fingers, sphere", allegro_sphere(), 3 if quick else 8))
+        out.append(("allegro 4 fingers, sphere", allegro_sphere(), 3 if quick else 16))
     return out
 
 
@@ -81,18 +83,23 @@ def evaluation_time(model, n: int = 300) -> float:
     return (time.perf_counter() - t) / n
 
 
+def _g(x) -> str:
+    return "-" if x is None else f"{x:.4g}"
+
+
 def run_one_worker(model, restarts: int, seed: int = 0):
     seeds = restart_seeds(seed, restarts)
-    walls, iters, ok = [], [], 0
+    walls, iters, objectives = [], [], []
     c0 = time.process_time()
     for i in range(restarts):
         t = time.perf_counter()
         r = solve_restart(model, i, seeds[i])
         walls.append(time.perf_counter() - t)
         iters.append(r.iterations)
-        ok += int(r.feasible and verify_grasp(model, r.grasp).max_violation <= model.spec.solver.tolerance)
+        if r.feasible and verify_grasp(model, r.grasp).max_violation <= model.spec.solver.tolerance:
+            objectives.append(r.objective)
     cpu = time.process_time() - c0
-    return ok, cpu, np.array(walls), np.array(iters)
+    return len(objectives), cpu, np.array(walls), np.array(iters), np.array(objectives)
 
 
 def naive_reference(model, restarts: int, seed: int = 0, max_iter: int = 200):
@@ -154,13 +161,13 @@ def main() -> None:
     rows = []
     header = (f"{'problem':<30} {'restarts':>8} {'feasible':>8} {'med ms':>8} {'p90 ms':>8} "
               f"{'grasps/CPU-s':>12} {'med it':>6} {'eval µs':>8} {'2w grasps/s':>11} {'scale':>6} "
-              f"{'distinct':>8}")
+              f"{'distinct':>8} {'med obj':>9} {'best obj':>9}")
     print(header)
     with threadpool_limits(1):
         for name, spec, n in problems(args.quick):
             model = build_kinestatic(spec)
             t_eval = evaluation_time(model)
-            ok, cpu, walls, iters = run_one_worker(model, n)
+            ok, cpu, walls, iters, objectives = run_one_worker(model, n)
             rate1 = ok / cpu if cpu > 0 else 0.0
             t0 = time.perf_counter()
             b2 = run_batch(spec, restarts=n, workers=2, seed=0)
@@ -170,7 +177,10 @@ def main() -> None:
             row = {"problem": name, "restarts": n, "feasible": ok, "feasible_fraction": ok / n,
                    "median_wall_s": float(np.median(walls)), "p90_wall_s": float(np.percentile(walls, 90)),
                    "cpu_s": cpu, "grasps_per_cpu_s": rate1, "median_iterations": float(np.median(iters)),
-                   "evaluation_s": t_eval, "two_workers_wall_s": wall2,
+                   "evaluation_s": t_eval,
+                   "median_objective": float(np.median(objectives)) if ok else None,
+                   "best_objective": float(np.min(objectives)) if ok else None,
+                   "two_workers_wall_s": wall2,
                    "two_workers_feasible": ok2, "distinct_grasps": len(b2.ranked),
                    "two_workers_grasps_per_s": rate2,
                    "scaling": rate2 / rate1 if rate1 > 0 else None}
@@ -178,7 +188,8 @@ def main() -> None:
             scale = f"{row['scaling']:.2f}" if row["scaling"] else "-"
             print(f"{name:<30} {n:>8} {ok / n:>8.0%} {1e3 * row['median_wall_s']:>8.0f} "
                   f"{1e3 * row['p90_wall_s']:>8.0f} {rate1:>12.2f} {row['median_iterations']:>6.0f} "
-                  f"{1e6 * t_eval:>8.0f} {rate2:>11.2f} {scale:>6} {len(b2.ranked):>8}", flush=True)
+                  f"{1e6 * t_eval:>8.0f} {rate2:>11.2f} {scale:>6} {len(b2.ranked):>8} "
+                  f"{_g(row['median_objective']):>9} {_g(row['best_objective']):>9}", flush=True)
         naive = {}
         if args.naive > 0:
             spec = problems(True)[1][1]  # example1, τl 0.005
