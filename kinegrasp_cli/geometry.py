@@ -18,15 +18,24 @@ def skew(v: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
+# Row k is [e_k]× flattened: [v]×.ravel() = v @ _SKEW_BASIS (exact: one ±1 term per entry).
+_SKEW_BASIS = np.array([[0.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.0, 0.0],
+                        [0.0, 0.0, 1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0],
+                        [0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0]])
+
+
+def skews(V: np.ndarray) -> np.ndarray:
+    """Batched :func:`skew`: V shape (..., 3) -> shape (..., 3, 3), [v]× for every row."""
+    return (V @ _SKEW_BASIS).reshape(V.shape[:-1] + (3, 3))
+
+
 def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """a × b for shape (..., 3) arrays (broadcasting); much cheaper than np.cross on tiny inputs."""
     if a.ndim == 1 and b.ndim == 1:
         a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
         b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
         return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+    return (skews(a) @ b[..., None])[..., 0]
 
 
 def so3_exp(phi: np.ndarray) -> np.ndarray:

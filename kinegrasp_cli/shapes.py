@@ -133,9 +133,23 @@ class Surface(ABC):
 
     # -- parametric side -------------------------------------------------------------------
 
-    @abstractmethod
     def evaluate(self, gamma) -> SurfacePoint:
         """s, ∂s/∂γ, m, ∂m/∂γ at one γ, shape (a,) [rad].  Fast path: no shape checks."""
+        return _surface_point(np.array(self._values(gamma)), self.dim)
+
+    def evaluate_each(self, gammas) -> SurfacePoint:
+        """:meth:`evaluate` at a few points, stacked: gammas (k, a) -> fields (k, 3), (k, 3, a).
+
+        The same numbers as k calls of :meth:`evaluate`, cheaper for small k (the NLP's contacts)
+        than both those calls and the array code of :meth:`evaluate_many`.
+        """
+        return _surface_point(np.array([self._values(g) for g in np.asarray(gammas).tolist()]),
+                              self.dim)
+
+    @abstractmethod
+    def _values(self, gamma) -> tuple[float, ...]:
+        """The fields of :meth:`evaluate` as floats, each field flattened, concatenated:
+        s (3), ∂s/∂γ (3 a, row-major), m (3), ∂m/∂γ (3 a)."""
 
     @abstractmethod
     def evaluate_many(self, gammas) -> SurfacePoint:
@@ -271,6 +285,14 @@ class Surface(ABC):
         return np.stack([rxy * np.cos(phi), rxy * np.sin(phi), z], axis=-1)
 
 
+def _surface_point(v: np.ndarray, a: int) -> SurfacePoint:
+    """Split rows laid out as :meth:`Surface._values`, shape (..., 6 + 6 a), into the fields."""
+    lead = v.shape[:-1]
+    k = 3 + 3 * a
+    return SurfacePoint(v[..., :3], v[..., 3:k].reshape(lead + (3, a)), v[..., k:k + 3],
+                        v[..., k + 3:].reshape(lead + (3, a)))
+
+
 def _wrap_angle(x, lo: float):
     """x into [lo, lo + 2π); values already there are returned bit for bit (no mod round-off)."""
     x = np.asarray(x, dtype=float)
@@ -307,7 +329,7 @@ class Ellipse(Surface):
     def __repr__(self) -> str:
         return f"Ellipse(a={self.a!r}, b={self.b!r})"
 
-    def evaluate(self, gamma) -> SurfacePoint:
+    def _values(self, gamma) -> tuple[float, ...]:
         a, b = self.a, self.b
         c = math.cos(gamma[0])
         s = math.sin(gamma[0])
@@ -316,12 +338,10 @@ class Ellipse(Surface):
         nrm = math.sqrt(vx * vx + vy * vy)
         nx, ny = vx / nrm, vy / nrm
         proj = nx * dvx + ny * dvy
-        return SurfacePoint(
-            np.array((a * c, b * s, 0.0)),
-            np.array(((-a * s,), (b * c,), (0.0,))),
-            np.array((-nx, -ny, 0.0)),
-            np.array(((-(dvx - nx * proj) / nrm,), (-(dvy - ny * proj) / nrm,), (0.0,))),
-        )
+        return (a * c, b * s, 0.0,
+                -a * s, b * c, 0.0,
+                -nx, -ny, 0.0,
+                -(dvx - nx * proj) / nrm, -(dvy - ny * proj) / nrm, 0.0)
 
     def evaluate_many(self, gammas) -> SurfacePoint:
         t = np.asarray(gammas, dtype=float)[..., 0]
@@ -500,7 +520,7 @@ class Superquadric(Surface):
 
     # -- parametric side -------------------------------------------------------------------
 
-    def evaluate(self, gamma) -> SurfacePoint:
+    def _values(self, gamma) -> tuple[float, ...]:
         ce = math.cos(gamma[0])
         se = math.sin(gamma[0])
         co = math.cos(gamma[1])
@@ -528,16 +548,14 @@ class Superquadric(Surface):
               hxz * xo + hyz * yo + hzz * zo)
         pe = nx * he[0] + ny * he[1] + nz * he[2]
         po = nx * ho[0] + ny * ho[1] + nz * ho[2]
-        return SurfacePoint(
-            np.array((x * ir, y * ir, z * ir)),
-            np.array(((xe * ir - x * ge, xo * ir - x * go),
-                      (ye * ir - y * ge, yo * ir - y * go),
-                      (ze * ir - z * ge, zo * ir - z * go))),
-            np.array((-nx, -ny, -nz)),
-            np.array((((nx * pe - he[0]) / nrm, (nx * po - ho[0]) / nrm),
-                      ((ny * pe - he[1]) / nrm, (ny * po - ho[1]) / nrm),
-                      ((nz * pe - he[2]) / nrm, (nz * po - ho[2]) / nrm))),
-        )
+        return (x * ir, y * ir, z * ir,
+                xe * ir - x * ge, xo * ir - x * go,
+                ye * ir - y * ge, yo * ir - y * go,
+                ze * ir - z * ge, zo * ir - z * go,
+                -nx, -ny, -nz,
+                (nx * pe - he[0]) / nrm, (nx * po - ho[0]) / nrm,
+                (ny * pe - he[1]) / nrm, (ny * po - ho[1]) / nrm,
+                (nz * pe - he[2]) / nrm, (nz * po - ho[2]) / nrm)
 
     def _directions(self, gammas):
         """World ellipsoid points d(γ), shape (..., 3), and ∂d/∂γ, shape (..., 3, 2)."""
@@ -585,7 +603,7 @@ class Ellipsoid(Superquadric):
     def __repr__(self) -> str:
         return f"Ellipsoid(semi_axes={self.semi_axes.tolist()!r}, pole_axis={self.pole_axis})"
 
-    def evaluate(self, gamma) -> SurfacePoint:
+    def _values(self, gamma) -> tuple[float, ...]:
         ce = math.cos(gamma[0])
         se = math.sin(gamma[0])
         co = math.cos(gamma[1])
@@ -607,12 +625,10 @@ class Ellipsoid(Superquadric):
         mo = ((nx * po - go[0]) / nrm, (ny * po - go[1]) / nrm, (nz * po - go[2]) / nrm)
         m = (-nx, -ny, -nz)
         i0, i1, i2 = self._idx
-        return SurfacePoint(
-            np.array((s[i0], s[i1], s[i2])),
-            np.array(((de[i0], do[i0]), (de[i1], do[i1]), (de[i2], do[i2]))),
-            np.array((m[i0], m[i1], m[i2])),
-            np.array(((me[i0], mo[i0]), (me[i1], mo[i1]), (me[i2], mo[i2]))),
-        )
+        return (s[i0], s[i1], s[i2],
+                de[i0], do[i0], de[i1], do[i1], de[i2], do[i2],
+                m[i0], m[i1], m[i2],
+                me[i0], mo[i0], me[i1], mo[i1], me[i2], mo[i2])
 
     def radial(self, p) -> np.ndarray:
         return np.linalg.norm(np.asarray(p, dtype=float) / self.semi_axes, axis=-1)

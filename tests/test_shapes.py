@@ -316,6 +316,17 @@ def test_gamma_from_point_at_pole_and_origin():
 
 
 @pytest.mark.parametrize("name, k", CASES)
+def test_evaluate_each_equals_loop_of_evaluate(name, k):
+    surface = _surface(name, k)
+    gammas = np.random.default_rng(11).uniform(-4, 4, (5, surface.dim))
+    each = surface.evaluate_each(gammas)
+    assert each.s.shape == (5, 3) and each.ds.shape == (5, 3, surface.dim)
+    for i, gamma in enumerate(gammas):
+        for a, b in zip(each, surface.evaluate(gamma)):
+            np.testing.assert_array_equal(a[i], b)
+
+
+@pytest.mark.parametrize("name, k", CASES)
 def test_batched_equals_loop_of_evaluate(name, k):
     surface = _surface(name, k)
     rng = np.random.default_rng(10)
