@@ -53,6 +53,7 @@ import numpy as np
 import pinocchio as pin
 
 from .errors import HandModelError
+from .geometry import skews
 from .specs import HandSpec
 
 __all__ = ["HandKinematics", "HandModel"]
@@ -68,7 +69,6 @@ _PRISMATIC = frozenset({"JointModelPX", "JointModelPY", "JointModelPZ",
 _SUPPORTED = _REVOLUTE | _CONTINUOUS | _PRISMATIC
 _LWA = pin.LOCAL_WORLD_ALIGNED
 _CONTACT_FRAME = "kinegrasp_contact_{}"
-_frame_jacobian = pin.getFrameJacobian
 _frame_placement = pin.updateFramePlacement
 
 
@@ -308,8 +308,7 @@ class HandModel:
         a = len(act)
         self._A = np.zeros((a, m))  # d θ_pin[active] / d q
         self._A[np.arange(a), self._act_leader] = self._act_mult
-        self._A_full = np.zeros((model.nv, m))  # the same over all of Pinocchio's velocity
-        self._A_full[self._iv_act] = self._A
+        self._A_is_identity = bool(a == m and np.array_equal(self._A, np.eye(m)))  # no mimic
         # Active joints on one chain are ordered root -> tip (Pinocchio numbers parents first).
         ia = np.arange(a)
         self._upper_mask = ia[:, None] <= ia[None, :]
@@ -361,6 +360,15 @@ class HandModel:
         self._chain_ids = [x for fr in chain_frames for x in fr]
         self._chain_jids = sorted({j for jids in chain_joints for j in jids})
         self._frame_ids = contact_ids + self._chain_ids
+        # Which of Pinocchio's velocity columns move each frame (its parent joint's support): a
+        # frame's Jacobian is the joint Jacobian's columns there, moved to the frame's origin.
+        support = np.zeros((len(self._frame_ids), model.nv))
+        for i, fid in enumerate(self._frame_ids):
+            for jid in model.supports[model.frames[fid].parentJoint]:
+                if jid > 0:
+                    jm = model.joints[jid]
+                    support[i, jm.idx_v:jm.idx_v + jm.nv] = 1.0
+        self._support_act = support[:, None, self._iv_act]  # (F, 1, a)
         self._model = model
         self._data = model.createData()
         self._q_full = pin.neutral(model)  # joints on no chain stay here
@@ -433,36 +441,44 @@ class HandModel:
             qf[self._iq_cont + 1] = np.sin(tc)
         return qf
 
-    def kinematics(self, q: np.ndarray) -> HandKinematics:
+    def kinematics(self, q: np.ndarray, chains: bool = True) -> HandKinematics:
         """Contact points, normals, chain points and all their Jacobians at ``q`` (palm frame).
 
         q: ndarray of shape (m,) [rad or m], in :attr:`joint_names` order.  Not validated (this
-        is the optimizer's hot path).  One ``computeJointJacobians`` (which includes the
-        forward kinematics), then one placement and one Jacobian read per contact and chain
-        frame.  The arrays returned are new on every call.
+        is the optimizer's hot path).  chains: False leaves the chain points out (``p_HR`` and
+        ``J_HR`` then have k = 0 rows), for callers that need the contacts only.
+
+        One ``computeJointJacobians`` (which includes the forward kinematics) and one placement
+        per frame; the frame Jacobians come from the joint Jacobian ``data.J`` (world axes,
+        velocities of the point at the root's origin O): a frame at p moves with
+        ``v_p = v_O − p × ω`` over the joints that support it (what Pinocchio's
+        LOCAL_WORLD_ALIGNED frame Jacobian is, one frame per call).  The arrays returned are
+        new on every call.
         """
         model, data = self._model, self._data
         pin.computeJointJacobians(model, data, self._full_configuration(q))
-        ids = self._frame_ids
-        # updateFramePlacement per frame is cheaper than updateFramePlacements + data.oMf[f];
-        # it runs first so that getFrameJacobian sees the current frame placements.
+        ids = self._frame_ids if chains else self._contact_ids
         X = np.array([_frame_placement(model, data, f).np for f in ids])  # (F, 4, 4)
-        Jf = np.array([_frame_jacobian(model, data, f, _LWA) for f in ids])  # (F, 6, nv)
-        n = self.n_fingers
+        n, F = self.n_fingers, len(ids)
+        J0 = data.J[:, self._iv_act]  # (6, a): the active joints' columns
         if self._palm_is_root:
-            P = X[:, :3, 3]
-            R_HL = X[:n, :3, :3]
-        else:
+            P0 = X[:, :3, 3]
+            P, R_HL = P0, X[:n, :3, :3]
+        else:  # velocities in palm axes; P0: the frames' offsets from O in palm axes
             R0 = self._R_H0
-            P = X[:, :3, 3] @ R0.T + self._p_H0
-            R_HL = R0 @ X[:n, :3, :3]
-            Jf = (R0 @ Jf.reshape(-1, 3, Jf.shape[-1])).reshape(Jf.shape)
-        J = Jf @ self._A_full  # (F, 6, m)
-        Jj = Jf[:n, :, self._iv_act]
+            P0 = X[:, :3, 3] @ R0.T
+            P, R_HL = P0 + self._p_H0, R0 @ X[:n, :3, :3]
+            J0 = (R0 @ J0.reshape(2, 3, -1)).reshape(6, -1)
+        a = J0.shape[1]
+        Jj = np.empty((F, 6, a))
+        Jj[:, :3] = J0[:3] - (skews(P0).reshape(3 * F, 3) @ J0[3:]).reshape(F, 3, a)
+        Jj[:, 3:] = J0[3:]
+        Jj *= self._support_act[:F]  # zero where a joint does not support the frame
+        J = Jj.copy() if self._A_is_identity else (Jj.reshape(6 * F, a) @ self._A).reshape(F, 6, -1)
         u_HC = (R_HL @ self.contact_normals_local[:, :, None])[:, :, 0]
         return HandKinematics(
             p_HC=P[:n], R_HL=R_HL, u_HC=u_HC, J_HC=J[:n, :3], Jw_HL=J[:n, 3:],
-            p_HR=P[n:], J_HR=J[n:, :3], Jj_HC=Jj[:, :3], Jwj_HL=Jj[:, 3:])
+            p_HR=P[n:], J_HR=J[n:, :3], Jj_HC=Jj[:n, :3], Jwj_HL=Jj[:n, 3:])
 
     def contact_hessians(self, kin: HandKinematics) -> np.ndarray:
         """Second derivatives of the contact points, ``H[c, :, a, b] = d J_HC[c, :, a] / d q_b``.
@@ -474,8 +490,23 @@ class HandModel:
         ``H = Aᵀ H_pin A``.
         """
         H = _cross_pairs(kin.Jwj_HL, kin.Jj_HC)  # [.., i, j] = ω_i × J_j
-        H = np.where(self._upper_mask, H, H.swapaxes(2, 3))
-        return self._A.T @ H @ self._A
+        return self._mimic(np.where(self._upper_mask, H, H.swapaxes(2, 3)))
+
+    def contact_hessians_dot(self, kin: HandKinematics, v: np.ndarray) -> np.ndarray:
+        """``d (Σ_c J_HC[c]ᵀ v_c) / d q`` for fixed vectors v (shape (n, 3)), shape (m, m).
+
+        Equals ``Σ_c Σ_x v[c, x] H[c, x]`` with H from :meth:`contact_hessians`, without forming
+        H: ``v · (ω_i × J_j) = J_j · (v × ω_i)``.
+        """
+        a = kin.Jj_HC.shape[2]
+        P = (skews(v) @ kin.Jwj_HL).reshape(-1, a)  # v_c × ω_i, contacts stacked
+        G = P.T @ kin.Jj_HC.reshape(-1, a)  # [i, j] = Σ_c J_j · (v_c × ω_i)
+        return self._mimic(np.where(self._upper_mask, G, G.T))
+
+    def _mimic(self, H: np.ndarray) -> np.ndarray:
+        """Second derivatives over the active Pinocchio joints, shape (..., a, a), in the
+        independent joints: ``Aᵀ H A``, shape (..., m, m) (the mimic map is affine)."""
+        return H if self._A_is_identity else self._A.T @ H @ self._A
 
     def contact_angular_hessians(self, kin: HandKinematics) -> np.ndarray:
         """``Hw[c, :, a, b] = d Jw_HL[c, :, a] / d q_b``, shape (n, 3, m, m) [1/rad²].
@@ -484,7 +515,18 @@ class HandModel:
         """
         W = kin.Jwj_HL
         H = np.where(self._lower_mask, -_cross_pairs(W, W), 0.0)  # [.., i, j] = ω_j × ω_i
-        return self._A.T @ H @ self._A
+        return self._mimic(H)
+
+    def contact_angular_hessians_dot(self, kin: HandKinematics, v: np.ndarray) -> np.ndarray:
+        """``d (Σ_c Jw_HL[c]ᵀ v_c) / d q`` for fixed vectors v (shape (n, 3)), shape (m, m).
+
+        Equals ``Σ_c Σ_x v[c, x] Hw[c, x]`` with Hw from :meth:`contact_angular_hessians`:
+        ``v · (ω_j × ω_i) = ω_i · (v × ω_j)``.
+        """
+        W = kin.Jwj_HL
+        a = W.shape[2]
+        G = W.reshape(-1, a).T @ (skews(v) @ W).reshape(-1, a)  # [i, j] = Σ_c ω_i · (v_c × ω_j)
+        return self._mimic(np.where(self._lower_mask, G, 0.0))
 
     def _check_batch(self, qs: np.ndarray) -> np.ndarray:
         qs = np.asarray(qs, dtype=float)

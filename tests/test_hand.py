@@ -243,6 +243,30 @@ def test_contact_hessians_match_finite_differences(key):
         _assert_close(Hw, _fd(h, q, lambda k: k.Jw_HL), 1.0)
 
 
+@pytest.mark.parametrize("key", ["planar_2f", "sah_3f", "mimic_test", "shadow"])
+def test_contracted_hessians_equal_the_contracted_tensors(key):
+    """contact_(angular_)hessians_dot(kin, v) = Σ_c Σ_x v[c, x] H[c, x], H never formed."""
+    h = hand(key)
+    v = np.random.default_rng(5).normal(size=(h.n_fingers, 3))
+    for q in random_configurations(h, 2, seed=6):
+        kin = h.kinematics(q)
+        for dot, full in ((h.contact_hessians_dot, h.contact_hessians),
+                          (h.contact_angular_hessians_dot, h.contact_angular_hessians)):
+            expected = np.einsum("cx,cxab->ab", v, full(kin))
+            np.testing.assert_allclose(dot(kin, v), expected, rtol=0,
+                                       atol=1e-14 * max(1.0, float(np.abs(expected).max())))
+
+
+@pytest.mark.parametrize("key", ["planar_2f", "sah_3f", "mimic_test", "shadow"])
+def test_kinematics_without_chains_equal_the_full_call(key):
+    h = hand(key)
+    q = random_configurations(h, 1, seed=7)[0]
+    full, contacts = h.kinematics(q), h.kinematics(q, chains=False)
+    assert contacts.p_HR.shape == (0, 3) and contacts.J_HR.shape == (0, 3, h.m)
+    for name in ("p_HC", "R_HL", "u_HC", "J_HC", "Jw_HL", "Jj_HC", "Jwj_HL"):
+        np.testing.assert_array_equal(getattr(contacts, name), getattr(full, name))
+
+
 # ---------------------------------------------------------------------------- batch = loop
 @pytest.mark.parametrize("key", ["planar_2f", "sah_3f", "mimic_test", "shadow"])
 def test_batch_equals_loop(key):
