@@ -49,14 +49,20 @@ from .geometry import (
     cross3,
     rotation_z,
     skew,
+    skews,
     so3_exp,
     so3_left_jacobian_inverse,
     so3_log,
     so3_right_jacobian,
 )
+from .hand import HandKinematics
 from .model import Kinestatic
+from .shapes import SurfacePoint
 
 _Z = np.array([0.0, 0.0, 1.0])
+_EZ_COL = _Z[:, None]  # planar: the one rotation parameter turns about z
+_Z_CROSS = skew(_Z)  # planar tangent t = z × m
+_SIGNS = np.array([1.0, -1.0])  # the two sign-split halves of the SF cone
 
 # Smoothing of ||f_t|| in the friction cone, as a fraction of F0 (conservative).
 CONE_EPS = 1e-3
@@ -142,17 +148,38 @@ class Stage:
     demand_power: int = 0
 
 
-class _Wrenches:
-    """Accumulates Σ_c of contact wrenches on the object and the joint torques they need.
+class _Point(NamedTuple):
+    """The palm and the touching configuration at one point y: what every stage needs.
 
-    F, M: total force and moment about the object origin (world) with Jacobians dF, dM (3, nz);
-    tau: Σ_c J_c(q)ᵀ W_c (palm frame, joint space) with Jacobian dtau (m, nz).
+    R: shape (3, 3), R_WH.  Jr: shape (3, n_rot), with ``d(Rᵀ w)/d rot = [Rᵀ w]× Jr`` for w fixed
+    in the world (the right Jacobian of SO(3); planar: e_z).  B: shape (3, n_rot), ``R Jr``, with
+    ``d(R v)/d rot = −[R v]× B`` for v fixed in the palm.  t: shape (3,), the palm position [m].
+    kt: the hand's kinematics at q^t; RJt: shape (n, 3, m), ``R J_HC(q^t)``.  sp: the contacts'
+    surface points, fields shaped (n, 3) and (n, 3, a).
     """
 
-    def __init__(self, m: int, nz: int):
-        self.F, self.M = np.zeros(3), np.zeros(3)
-        self.dF, self.dM = np.zeros((3, nz)), np.zeros((3, nz))
-        self.tau, self.dtau = np.zeros(m), np.zeros((m, nz))
+    R: np.ndarray
+    Jr: np.ndarray
+    B: np.ndarray
+    t: np.ndarray
+    kt: HandKinematics
+    RJt: np.ndarray
+    sp: SurfacePoint
+
+
+def _dots(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Row-wise dot products, shape (k, 3) twice -> (k,), rounded as ``a @ b`` is."""
+    return (A[:, None, :] @ B[:, :, None])[:, 0, 0]
+
+
+def _rotate(R: np.ndarray, V: np.ndarray) -> np.ndarray:
+    """R v for every row v of V, shape (k, 3) -> (k, 3), rounded as ``R @ v`` is."""
+    return (R @ V[:, :, None])[:, :, 0]
+
+
+def _rot_jacobian(W: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """d(R v)/d rot for palm-fixed vectors v, from W = R v, shape (k, 3) -> (k, 3, n_rot)."""
+    return -(skews(W) @ B)
 
 
 class GraspNLP:
@@ -186,10 +213,10 @@ class GraspNLP:
         self.tau_lower = model.tau_lower * stage.tau_lower_scale
         self.lower_idx = self.loaded_idx[self.tau_lower[self.loaded_idx] > 0]
         self.chain_finger = np.asarray(self.hand.chain_finger, dtype=int)
-        self._chain_rows = [np.flatnonzero(self.chain_finger == c) for c in range(model.n)]
         self.alignment = model.alignment if stage.alignment is None else (stage.alignment and model.alignment)
         self._energy_unit = model.tau0**2 / float(np.min(model.stiffness))
         self._build_groups()
+        self._build_constants()
         self._cache_key: bytes | None = None
         self._cache: Evaluation | None = None
         self.n_evaluations = 0
@@ -229,6 +256,100 @@ class GraspNLP:
                 o += k
             setattr(self, "n_eq" if kind == "eq" else "n_in", o)
         self._rows = {g.name: g.rows for g in self.groups}
+
+    def _build_constants(self) -> None:
+        """Index arrays and matrices that every evaluation uses (they depend on the layout)."""
+        model, lay, stage = self.model, self.layout, self.stage
+        n, m, nz, dpos, L, F0 = model.n, model.m, lay.size, self.dpos, model.L, model.F0
+        a, fd, nr = self.surface.dim, lay.force_dim, lay.n_rot
+        self._nr = nr
+        self._blk = slice(lay.rot.start, lay.qg.stop)  # rot | q^t | q^g, contiguous
+        self._free = np.array([c for c, g in enumerate(lay.gamma) if g.stop > g.start], dtype=int)
+        self._gblock = slice(lay.qr.stop, lay.n_core)  # the free contacts' γ, one after another
+        self._fblock = slice(lay.n_core, lay.size)
+        self._gamma0 = np.array([np.zeros(a) if g is None else np.asarray(g, dtype=float)
+                                 for g in model.gamma_fixed]).reshape(n, a)
+        self._eq_sel = np.array([0, 1, 5] if self.planar else range(6))  # of (F, M)
+        self._eq_unit = np.array([F0] * 3 + [F0 * L] * 3)[self._eq_sel]
+        self._K_diag = np.diag(model.stiffness)
+        self._dtau_spring = np.zeros((m, nz))  # d(K (q^r − q^g)) / dy
+        self._dtau_spring[:, lay.qr] = self._K_diag
+        self._dtau_spring[:, lay.qg] = -self._K_diag
+        # rigid stage, over (rot | own force | own γ): d F (with friction) and d f_τ (SF)
+        self._dF_rigid = np.zeros((n, 3, nr + fd + a))
+        self._dF_rigid[:, :dpos, nr:nr + dpos] = np.eye(dpos)
+        self._dftau_rigid = np.zeros((n, nr + fd + a))
+        self._dftau_rigid[:, nr + fd - 1] = 1.0
+        self._ez = np.tile(_Z, (n, 1))
+        self._pair_idx = (np.array([c for c, _ in self.pairs], dtype=int),
+                          np.array([d for _, d in self.pairs], dtype=int))
+
+        # ---- torque bounds [15, 16] affine in τ, rows (b + S τ) / τ0: τ^u ∓ τ_j for the upper
+        # bounds, then s_j τ_j − τ^l_j for the lower ones when signs are given
+        if not stage.touch:
+            u, lo, eye = self.upper_idx, self.lower_idx, np.eye(m)
+            S = [sg * eye[j] for j in u for sg in (-1.0, 1.0)]
+            b = [model.tau_upper[j] for j in u for _ in (0, 1)]
+            if stage.signs is not None:
+                S += [float(stage.signs[j]) * eye[j] for j in lo]
+                b += [-self.tau_lower[j] for j in lo]
+            start = self._rows["torque_upper"].start
+            self._torque_affine = (slice(start, start + len(b)), np.array(S).reshape(-1, m),
+                                   np.array(b, dtype=float))
+            self._tau_lower2 = self.tau_lower[lo] ** 2
+
+        # ---- the Jacobians' entries that never change, copied into every evaluation
+        self._Jeq0 = np.zeros((self.n_eq, nz))
+        self._Jin0 = np.zeros((self.n_in, nz))
+        self._Jeq0[self._rows["reach"], lay.trans] = np.tile(np.eye(dpos), (n, 1)) / L
+        if not (stage.touch or stage.rigid):
+            self._Jeq0[self._rows["controllability"], lay.qr] = self._K_diag / model.tau0
+            self._torque_rows(np.zeros(m), self._dtau_spring, np.zeros(self.n_in), self._Jin0)
+
+        # ---- flat indices (into (rows, nz) matrices) of rows against each contact's own
+        # columns: its force variables (rigid stage only), then its γ (none at a fixed point)
+        gcols = np.zeros((n, a), dtype=int)
+        gcols[self._free] = np.array([np.arange(g.start, g.stop) for g in lay.gamma
+                                      if g.stop > g.start], dtype=int).reshape(-1, a)
+        has_g = np.zeros((n, a), dtype=bool)
+        has_g[self._free] = True
+        fcols = np.array([np.arange(f.start, f.stop) for f in lay.force]).reshape(n, fd)
+
+        def own_index(rows, owner, forces):
+            """rows shape (k, r) of the contacts ``owner`` (k,) -> (indices, valid)."""
+            cols, valid = gcols[owner], has_g[owner]
+            if forces:
+                cols = np.concatenate([fcols[owner], cols], axis=1)
+                valid = np.concatenate([np.ones((len(owner), fd), dtype=bool), valid], axis=1)
+            idx = rows[:, :, None] * nz + cols[:, None, :]
+            valid = np.broadcast_to(valid[:, None, :], idx.shape)
+            return (idx, None) if valid.all() else (idx[valid], valid.reshape(-1))
+
+        self._own: dict[str, tuple[np.ndarray, np.ndarray | None]] = {}
+        contacts = np.arange(n)
+        per_contact = {"reach": (dpos, False), "align": (1 if self.planar else 2, False),
+                       "align_cos": (1, False), "friction": (2 if model.torsion else 1, stage.rigid),
+                       "squeeze_c": (1, True)}  # name: (rows per contact, force columns?)
+        for name, (r, forces) in per_contact.items():
+            if name in self._rows:
+                rows = self._rows[name].start + np.arange(n * r).reshape(n, r)
+                self._own[name] = own_index(rows, contacts, forces)
+        rows = self._rows["nonpenetration"].start + np.arange(len(self.chain_finger))[:, None]
+        self._own["nonpenetration"] = own_index(rows, self.chain_finger, False)
+        if self.pairs:
+            rows = self._rows["separation"].start + np.arange(len(self.pairs))[:, None]
+            self._own["separation_c"] = own_index(rows, self._pair_idx[0], False)
+            self._own["separation_d"] = own_index(rows, self._pair_idx[1], False)
+        # rows that every contact's own columns enter (sums over contacts)
+        shared = {"equilibrium": self._rows.get("equilibrium"),
+                  "controllability": self._rows.get("controllability"),
+                  "squeeze": self._rows.get("squeeze")}
+        if stage.rigid:
+            shared.update(torques=slice(0, m), objective=slice(0, 1))  # of dtau (m, nz), df
+        for name, sl in shared.items():
+            if sl is not None:
+                rows = np.broadcast_to(np.arange(sl.start, sl.stop), (n, sl.stop - sl.start))
+                self._own[name] = own_index(rows, contacts, stage.rigid)
 
     # ------------------------------------------------------------------------- variable maps
     def y_from_z(self, z: np.ndarray) -> np.ndarray:
@@ -276,412 +397,385 @@ class GraspNLP:
         if key == self._cache_key:
             return self._cache
         ev = self._evaluate(self.y_from_z(z))
-        # Chain rule for the variable scaling.
-        ev = Evaluation(ev.f, ev.df * self.scale, ev.ceq, ev.Jeq * self.scale, ev.cin, ev.Jin * self.scale)
+        # Chain rule for the variable scaling (in place: _evaluate's arrays are its own).
+        for a in (ev.df, ev.Jeq, ev.Jin):
+            a *= self.scale
         self._cache_key, self._cache = key, ev
         self.n_evaluations += 1
         return ev
 
-    def _rot_derivative(self, R: np.ndarray, Jr: np.ndarray | None, v_H: np.ndarray) -> np.ndarray:
-        """d(R v_H)/d(rotation params), shape (3, n_rot) for v_H fixed in the palm frame."""
-        if self.planar:
-            w = R @ v_H
-            return np.array([[-w[1]], [w[0]], [0.0]])
-        return -R @ skew(v_H) @ Jr
-
-    def _rot_derivatives(self, R: np.ndarray, Jr: np.ndarray | None, P_H: np.ndarray) -> np.ndarray:
-        """d(R p)/d(rotation params) for many palm-frame points, (k, 3) -> (k, 3, n_rot)."""
-        if self.planar:
-            W = P_H @ R.T
-            out = np.zeros((len(P_H), 3, 1))
-            out[:, 0, 0], out[:, 1, 0] = -W[:, 1], W[:, 0]
-            return out
-        # −R [p]× Jr = −R (p × Jr[:, j]) column-wise
-        C = cross3(P_H[:, None, :], Jr.T[None, :, :])  # (k, j, 3): p × Jr[:, j]
-        return -np.einsum("ab,kjb->kaj", R, C)
-
-    def _rotT_derivative(self, R: np.ndarray, Jr: np.ndarray | None, w_W: np.ndarray) -> np.ndarray:
-        """d(R^T w_W)/d(rotation params), shape (3, n_rot) for w_W fixed in the world."""
-        v = R.T @ w_W
-        if self.planar:
-            return np.array([[v[1]], [-v[0]], [0.0]])
-        return skew(v) @ Jr
-
     def _evaluate(self, y: np.ndarray) -> Evaluation:
-        model, L, lay = self.model, self.model.L, self.layout
-        hand, n, m, dpos = self.hand, model.n, model.m, self.dpos
-        nz = lay.size
-        touch = self.stage.touch
+        lay, nz = self.layout, self.layout.size
         R = self.palm_rotation(y)
-        Jr = None if self.planar else so3_right_jacobian(y[lay.rot])
+        if self.planar:
+            Jr = B = _EZ_COL
+        else:
+            Jr = so3_right_jacobian(y[lay.rot])
+            B = R @ Jr
         t = np.zeros(3)
-        t[:dpos] = y[lay.trans]
-
-        qt = y[lay.qt]
-        kt = hand.kinematics(qt)
-        gam = self.gammas(y)
-        sps = [self.surface.evaluate(g) for g in gam]
+        t[: self.dpos] = y[lay.trans]
+        kt = self.hand.kinematics(y[lay.qt])
+        gam = self._gamma0.copy()
+        gam[self._free] = y[self._gblock].reshape(len(self._free), self.surface.dim)
+        pt = _Point(R, Jr, B, t, kt, R @ kt.J_HC, self.surface.evaluate_each(gam))
 
         ceq = np.zeros(self.n_eq)
-        Jeq = np.zeros((self.n_eq, nz))
+        Jeq = self._Jeq0.copy()
         cin = np.zeros(self.n_in)
-        Jin = np.zeros((self.n_in, nz))
+        Jin = self._Jin0.copy()
+        self._touching_rows(pt, ceq, Jeq, cin, Jin)
+        if self.stage.touch:
+            return Evaluation(0.0, np.zeros(nz), ceq, Jeq, cin, Jin)
+        if self.stage.rigid:
+            return self._rigid(y, pt, ceq, Jeq, cin, Jin)
+        return self._compliant(y, pt, ceq, Jeq, cin, Jin)
+
+    def _put_own(self, J: np.ndarray, name: str, G: np.ndarray) -> None:
+        """Write the entries of ``name``'s rows against each contact's own columns (its force
+        variables in the rigid stage, then its γ), G shape (k, r, q), into J (see
+        :meth:`_build_constants`)."""
+        idx, valid = self._own[name]
+        np.put(J, idx, G if valid is None else G.reshape(-1)[valid])
+
+    # --------------------------------------------------------------- touching configuration
+    def _touching_rows(self, pt: _Point, ceq, Jeq, cin, Jin) -> None:
+        """Reach [1], alignment [2], non-penetration [3] and separation rows (every stage)."""
+        lay, L, n, dpos = self.layout, self.model.L, self.model.n, self.dpos
+        R, B, t, kt = pt.R, pt.B, pt.t, pt.kt
+        S, DS, M, DM = pt.sp
 
         # ---- reachability [1]
-        r0 = self._rows["reach"].start
-        S = np.array([sp.s for sp in sps])
-        xt = kt.p_HC @ R.T + t
-        rows = slice(r0, r0 + n * dpos)
-        ceq[rows] = ((xt - S)[:, :dpos] / L).reshape(-1)
-        J = Jeq[rows]
-        J[:, lay.trans] = np.tile(np.eye(dpos), (n, 1)) / L
-        J[:, lay.rot] = (self._rot_derivatives(R, Jr, kt.p_HC)[:, :dpos] / L).reshape(n * dpos, -1)
-        J[:, lay.qt] = (np.matmul(R, kt.J_HC)[:, :dpos] / L).reshape(n * dpos, -1)
-        for c in range(n):
-            gs = lay.gamma[c]
-            if gs.stop > gs.start:
-                J[c * dpos:(c + 1) * dpos, gs] = -sps[c].ds[:dpos] / L
+        rows = self._rows["reach"]
+        W = kt.p_HC @ R.T
+        ceq[rows] = ((W + t - S)[:, :dpos] / L).reshape(-1)
+        J = Jeq[rows]  # (its translation columns are in the Jacobian template)
+        J[:, lay.rot] = (_rot_jacobian(W, B)[:, :dpos] / L).reshape(n * dpos, -1)
+        J[:, lay.qt] = (pt.RJt[:, :dpos] / L).reshape(n * dpos, -1)
+        self._put_own(Jeq, "reach", -DS[:, :dpos] / L)
 
-        # ---- normal alignment [2]
+        # ---- normal alignment [2]: tangent components and cosine of u = R u_HC against m
         if self.alignment:
-            ra = self._rows["align"].start
-            rc = self._rows["align_cos"].start
-            for c in range(n):
-                uH = kt.u_HC[c]
-                u = R @ uH
-                du_rot = self._rot_derivative(R, Jr, uH)
-                du_qt = R @ (-skew(uH) @ kt.Jw_HL[c])
-                mvec, dm = sps[c].m, sps[c].dm
-                gs = lay.gamma[c]
-                has_g = gs.stop > gs.start
-                if self.planar:
-                    tang = [(np.array([-mvec[1], mvec[0], 0.0]), np.vstack([-dm[1], dm[0], np.zeros(dm.shape[1])]))]
-                else:
-                    e = self.align_axes[c]
-                    v = cross3(e, mvec)
-                    nv = np.linalg.norm(v)
-                    t1 = v / nv
-                    dt1 = ((np.eye(3) - np.outer(t1, t1)) / nv) @ (skew(e) @ dm)
-                    t2 = cross3(mvec, t1)
-                    dt2 = skew(mvec) @ dt1 - skew(t1) @ dm
-                    tang = [(t1, dt1), (t2, dt2)]
-                for i, (ti, dti) in enumerate(tang):
-                    row = ra + c * len(tang) + i
-                    ceq[row] = u @ ti
-                    Jeq[row, lay.rot] = ti @ du_rot
-                    Jeq[row, lay.qt] = ti @ du_qt
-                    if has_g:
-                        Jeq[row, gs] = u @ dti
-                row = rc + c
-                cin[row] = u @ mvec
-                Jin[row, lay.rot] = mvec @ du_rot
-                Jin[row, lay.qt] = mvec @ du_qt
-                if has_g:
-                    Jin[row, gs] = u @ dm
+            rq = slice(lay.rot.start, lay.qt.stop)
+            U = _rotate(R, kt.u_HC)
+            # d u / d(rot, q^t) = −[u]× (B | R Jw_HL): both rotate the palm-fixed u_HC
+            X = np.empty((n, 3, rq.stop - rq.start))
+            X[:, :, :self._nr] = B
+            X[:, :, self._nr:] = R @ kt.Jw_HL
+            dU = -(skews(U) @ X)
+            if self.planar:  # t = z × m
+                T, dT = (M @ _Z_CROSS.T)[:, None, :], (_Z_CROSS @ DM)[:, None]
+            else:  # t1 = normalize(e × m), t2 = m × t1
+                E = self.align_axes
+                V = cross3(E, M)
+                nv = np.sqrt(_dots(V, V))[:, None]
+                T1 = V / nv
+                X1 = skews(E) @ DM
+                dT1 = (X1 - T1[:, :, None] * (T1[:, None, :] @ X1)) / nv[:, :, None]
+                T2 = cross3(M, T1)
+                dT2 = skews(M) @ dT1 - skews(T1) @ DM
+                T = np.concatenate([T1[:, None], T2[:, None]], axis=1)
+                dT = np.concatenate([dT1[:, None], dT2[:, None]], axis=1)
+            rows = self._rows["align"]
+            ceq[rows] = (T @ U[:, :, None]).reshape(-1)
+            Jeq[rows, rq] = (T @ dU).reshape(-1, dU.shape[2])
+            self._put_own(Jeq, "align", (U[:, None, None, :] @ dT)[:, :, 0])
+            rows = self._rows["align_cos"]
+            cin[rows] = _dots(U, M)
+            Jin[rows, rq] = (M[:, None, :] @ dU)[:, 0]
+            self._put_own(Jin, "align_cos", U[:, None, :] @ DM)
 
         # ---- non-penetration [3], all chain origins at once
         rows = self._rows["nonpenetration"]
         cf = self.chain_finger
-        Mk = np.array([sp.m for sp in sps])[cf]
-        P = kt.p_HR
-        r = P @ R.T + t
-        gap = S[cf] - r
-        cin[rows] = np.sum(Mk * gap, axis=1) / L
+        Mk = M[cf]
+        Wr = kt.p_HR @ R.T
+        gap = S[cf] - (Wr + t)
+        cin[rows] = (Mk * gap).sum(axis=1) / L
         Jn = Jin[rows]
         Jn[:, lay.trans] = -Mk[:, :dpos] / L
-        Jn[:, lay.rot] = -np.einsum("ki,kij->kj", Mk, self._rot_derivatives(R, Jr, P)) / L
-        Jn[:, lay.qt] = -np.einsum("ki,kij->kj", Mk @ R, kt.J_HR) / L
-        for c in range(n):
-            gs = lay.gamma[c]
-            if gs.stop > gs.start:
-                sel = self._chain_rows[c]
-                Jn[sel, gs] = (gap[sel] @ sps[c].dm + sps[c].m @ sps[c].ds) / L
+        Jn[:, lay.rot] = (cross3(Mk, Wr) @ B) / L  # −mᵀ d(R p)/d rot = (m × R p)ᵀ B
+        Jn[:, lay.qt] = -((Mk @ R)[:, None, :] @ kt.J_HR)[:, 0] / L
+        self._put_own(Jin, "nonpenetration",
+                        (gap[:, None, :] @ DM[cf] + (M[:, None, :] @ DS)[cf]) / L)
 
         # ---- finger-finger separation of the contact points (beyond the paper)
         if self.pairs:
-            r0 = self._rows["separation"].start
-            d2 = model.min_separation**2
-            for i, (c, d) in enumerate(self.pairs):
-                diff = sps[c].s - sps[d].s
-                cin[r0 + i] = (float(diff @ diff) - d2) / L**2
-                for e, sign in ((c, 2.0), (d, -2.0)):
-                    gs = lay.gamma[e]
-                    if gs.stop > gs.start:
-                        Jin[r0 + i, gs] += sign * (diff @ sps[e].ds) / L**2
+            rows = self._rows["separation"]
+            pc, pd = self._pair_idx
+            diff = S[pc] - S[pd]
+            cin[rows] = (_dots(diff, diff) - self.model.min_separation**2) / L**2
+            self._put_own(Jin, "separation_c", 2.0 * (diff[:, None, :] @ DS[pc]) / L**2)
+            self._put_own(Jin, "separation_d", -2.0 * (diff[:, None, :] @ DS[pd]) / L**2)
 
-        if touch:
-            return Evaluation(0.0, np.zeros(nz), ceq, Jeq, cin, Jin)
-        if self.stage.rigid:
-            return self._rigid(y, R, Jr, kt, sps, ceq, Jeq, cin, Jin)
+    # ---------------------------------------------------------------------- compliant stage
+    def _compliant(self, y, pt: _Point, ceq, Jeq, cin, Jin) -> Evaluation:
+        """Contact springs [5-8], equilibrium [9], friction [10], controllability [13] and
+        torque bounds [15, 16] at the grasping configuration q^g.
 
-        # ---- contact springs [5-8], equilibrium [9], friction [10], controllability [13]
+        A contact's quantities depend on the columns (rot | q^t | q^g), one contiguous block of
+        width w, and on its own γ: their Jacobians are arrays (n, ·, w + a) over both.
+        """
+        model, lay = self.model, self.layout
+        m, nr = model.m, self._nr
+        w = self._blk.stop - self._blk.start
+        qgc = slice(nr + m, w)  # q^g within the block
+        own = slice(w, None)
+        R, B, kt = pt.R, pt.B, pt.kt
+        M, DM = pt.sp.m, pt.sp.dm
         qg, qr = y[lay.qg], y[lay.qr]
-        kg = hand.kinematics(qg)
-        Hg = hand.contact_hessians(kg)  # (n, 3, m, m): d J_HC[c, :, a] / d q_b
-        Hw = hand.contact_angular_hessians(kg) if model.torsion else None
-        k_n, k_t, k_tor = model.k_contact
-        pc = model.contact_model != "PC"
-        ctrl_rows = self._rows["controllability"]
-        fr0 = self._rows["friction"].start
-        acc = _Wrenches(m, nz)
-        for c in range(n):
-            sp = sps[c]
-            mvec, dm = sp.m, sp.dm
-            gs = lay.gamma[c]
-            has_g = gs.stop > gs.start
-            dH = kg.p_HC[c] - kt.p_HC[c]
-            D = R @ dH  # Δ_W = x^g − x^t
-            dD = np.zeros((3, nz))
-            dD[:, lay.rot] = self._rot_derivative(R, Jr, dH)
-            dD[:, lay.qg] = R @ kg.J_HC[c]
-            dD[:, lay.qt] = -R @ kt.J_HC[c]
-            dn = float(mvec @ D)
-            ddn = mvec @ dD
-            if has_g:
-                ddn[gs] += D @ dm
-            # spring law [5-8]: F = k_t Δ + (k_n − k_t)(m·Δ) m  (PC: k_n (m·Δ) m)
-            kt_ = k_t if pc else 0.0
-            F = kt_ * D + (k_n - kt_) * dn * mvec
-            dF = kt_ * dD + (k_n - kt_) * np.outer(mvec, ddn)
-            if has_g:
-                dF[:, gs] += (k_n - kt_) * dn * dm
-            ftau, dftau = 0.0, None
-            if model.torsion:
-                # φ = a_H · log(R^g_HL R^t_HLᵀ) [rad], a = m_c (planar: z)
-                Q = kg.R_HL[c] @ kt.R_HL[c].T
-                psi = so3_log(Q)
-                Jli = so3_left_jacobian_inverse(psi)
-                axis = _Z if self.planar else mvec
-                aH = R.T @ axis
-                dpsi = np.zeros((3, nz))
-                dpsi[:, lay.qg] = Jli @ kg.Jw_HL[c]
-                dpsi[:, lay.qt] = -Jli @ Q @ kt.Jw_HL[c]
-                dftau = k_tor * (aH @ dpsi)
-                if not self.planar:
-                    daH = np.zeros((3, nz))
-                    daH[:, lay.rot] = self._rotT_derivative(R, Jr, mvec)
-                    if has_g:
-                        daH[:, gs] = R.T @ dm
-                    dftau += k_tor * (psi @ daH)
-                ftau = k_tor * float(aH @ psi)
-            self._add_wrench(acc, c, sp, F, dF, ftau, dftau, R, Jr, kg, Hg, Hw, lay.qg)
-            self._cone_rows(c, fr0, F, dF, k_n * dn, k_n * ddn, ftau, dftau, cin, Jin, pc)
-        self._equilibrium_rows(acc.F, acc.M, acc.dF, acc.dM, ceq, Jeq)
-        tau_c, dtau_c = acc.tau, acc.dtau
+        kg = self.hand.kinematics(qg, chains=False)
+        k_n, k_t, _ = model.k_contact
+        kt_ = k_t if model.contact_model != "PC" else 0.0
 
-        K = model.stiffness
+        # ---- spring law [5-8]: F = k_t Δ + (k_n − k_t)(m·Δ) m  (PC: k_n (m·Δ) m), Δ = x^g − x^t
+        D = _rotate(R, kg.p_HC - kt.p_HC)
+        dD = np.zeros((model.n, 3, w + DM.shape[2]))
+        dD[:, :, :nr] = _rot_jacobian(D, B)
+        dD[:, :, nr:nr + m] = -pt.RJt
+        dD[:, :, qgc] = R @ kg.J_HC
+        dn = _dots(M, D)
+        ddn = (M[:, None, :] @ dD)[:, 0]
+        ddn[:, own] = (D[:, None, :] @ DM)[:, 0]
+        F = kt_ * D + ((k_n - kt_) * dn)[:, None] * M
+        dF = kt_ * dD + (k_n - kt_) * (M[:, :, None] * ddn[:, None, :])
+        dF[:, :, own] += ((k_n - kt_) * dn)[:, None, None] * DM
+        ftau = dftau = None
+        if model.torsion:
+            ftau, dftau = self._torsion_spring(pt, kg, w)
+        Fsum, Msum, dM, tau_c, P, Hq = self._contact_wrenches(pt, kg, F, dF, ftau, dftau, own)
+
+        # ---- equilibrium [9]
+        rows = self._rows["equilibrium"]
+        unit = self._eq_unit[:, None]
+        ceq[rows] = np.concatenate([Fsum, Msum])[self._eq_sel] / self._eq_unit
+        dW = np.concatenate([dF, dM], axis=1)[:, self._eq_sel]
+        Jeq[rows, self._blk] = dW[:, :, :w].sum(axis=0) / unit
+        self._put_own(Jeq, "equilibrium", dW[:, :, own] / unit)
+
+        # ---- friction [10] on the normal force k_n (m·Δ)
+        Jc = self._cone_rows(F, k_n * dn, k_n * ddn, (F[:, None, :] @ dF)[:, 0], ftau, dftau, cin)
+        Jin[self._rows["friction"], self._blk] = Jc[:, :, :w].reshape(-1, w)
+        self._put_own(Jin, "friction", Jc[:, :, own])
+
+        # ---- controllability [13] (its q^r columns are in the Jacobian template)
+        K, tau0 = model.stiffness, model.tau0
         dq = qr - qg
         tau = K * dq
-        ceq[ctrl_rows] = (tau - tau_c) / model.tau0
-        Jc_rows = -dtau_c
-        Jc_rows[:, lay.qr] += np.diag(K)
-        Jc_rows[:, lay.qg] -= np.diag(K)
-        Jeq[ctrl_rows] = Jc_rows / model.tau0
+        rows = self._rows["controllability"]
+        ceq[rows] = (tau - tau_c) / tau0
+        X = -P[:, :, :w].sum(axis=0)
+        X[:, qgc] -= Hq
+        X[:, qgc] -= self._K_diag
+        Jeq[rows, self._blk] = X / tau0
+        self._put_own(Jeq, "controllability", -P[:, :, own] / tau0)
 
         # ---- torque limits [15, 16] on loaded joints
-        dtau = np.zeros((m, nz))
-        dtau[:, lay.qr] = np.diag(K)
-        dtau[:, lay.qg] = -np.diag(K)
-        self._torque_rows(tau, dtau, cin, Jin)
+        self._torque_rows(tau, None, cin, Jin)
 
         # ---- objective
-        df = np.zeros(nz)
+        df = np.zeros(lay.size)
         if model.spec.objective == "joint_energy":
             E = 0.5 * float(dq @ (K * dq))
             f = E / self._energy_unit
             df[lay.qr] = K * dq / self._energy_unit
             df[lay.qg] = -K * dq / self._energy_unit
         else:
-            f, df = self._stiffness_match(R, Jr, kg, Hg, sps, y)
+            f, df = self._stiffness_match(R, pt.Jr, kg, M, DM)
         return Evaluation(f, df, ceq, Jeq, cin, Jin)
 
-    # ---------------------------------------------------------------------------------------
-    def _rigid(self, y, R, Jr, kt, sps, ceq, Jeq, cin, Jin) -> Evaluation:
-        """Rigid-body statics at the touching configuration with free contact forces."""
+    def _torsion_spring(self, pt: _Point, kg, w: int):
+        """Torsional spring moments f_τ = k_τ a_H · log(R^g_HL R^t_HLᵀ) [N·m], a = m_c (planar:
+        z), shape (n,), with their Jacobians over (rot | q^t | q^g | own γ), shape (n, w + a)."""
+        m, nr, k_tor = self.model.m, self._nr, self.model.k_contact[2]
+        kt = pt.kt
+        Q = kg.R_HL @ kt.R_HL.transpose(0, 2, 1)
+        psi = np.array([so3_log(Qc) for Qc in Q])
+        Jli = np.array([so3_left_jacobian_inverse(p) for p in psi])
+        _, aH, daH, daH_g = self._torsion_axes(pt)
+        ftau = k_tor * _dots(aH, psi)
+        aT = aH[:, None, :]
+        dftau = np.zeros((len(psi), w + self.surface.dim))
+        dftau[:, nr:nr + m] = k_tor * (aT @ (-Jli @ Q @ kt.Jw_HL))[:, 0]
+        dftau[:, nr + m:w] = k_tor * (aT @ (Jli @ kg.Jw_HL))[:, 0]
+        if not self.planar:
+            dftau[:, :nr] = k_tor * (psi[:, None, :] @ daH)[:, 0]
+            dftau[:, w:] = k_tor * (psi[:, None, :] @ daH_g)[:, 0]
+        return ftau, dftau
+
+    def _torsion_axes(self, pt: _Point):
+        """The torsion axes a (m_c; planar: z) in the world and in the palm frame, a_H = Rᵀ a,
+        shape (n, 3) each, with d a_H / d rot, shape (n, 3, n_rot), and d a_H / d γ, shape
+        (n, 3, a) (both None when planar: a_H = z)."""
+        if self.planar:
+            return self._ez, self._ez, None, None
+        M = pt.sp.m
+        aH = _rotate(pt.R.T, M)
+        return M, aH, skews(aH) @ pt.Jr, pt.R.T @ pt.sp.dm
+
+    def _contact_wrenches(self, pt: _Point, kin, F, dF, ftau, dftau, own: slice):
+        """The contacts' wrench on the object and the joint torques Σ J_c(q)ᵀ W_c it needs.
+
+        F: shape (n, 3), world forces, with Jacobians dF, shape (n, 3, q), over per-contact
+        columns that begin with the rotation's and hold the contact's own γ at ``own``.
+        ftau, dftau: torsional moments about the axes a (shape (n,)) and their Jacobians
+        (n, q), or None.  kin: the hand's kinematics at the configuration q that transmits them.
+
+        Returns (Σ F_c, Σ s_c × F_c + f_τ a_c, the moments' Jacobians dM (n, 3, q), τ (m,), its
+        per-contact Jacobians at fixed q, P (n, m, q), and d τ / d q at fixed forces (m, m)).
+        """
+        R, S, DS = pt.R, pt.sp.s, pt.sp.ds
+        nr = self._nr
+        dM = skews(S) @ dF
+        dM[:, :, own] -= skews(F) @ DS
+        FH = _rotate(R.T, F)
+        dFH = R.T @ dF
+        dFH[:, :, :nr] += skews(FH) @ pt.Jr
+        P = kin.J_HC.transpose(0, 2, 1) @ dFH
+        tau = kin.J_HC.reshape(-1, self.model.m).T @ FH.reshape(-1)
+        Hq = self.hand.contact_hessians_dot(kin, FH)
+        Msum = cross3(S, F).sum(axis=0)
+        if ftau is not None:  # torsional moments f_τ a, torques Jw(q)ᵀ f_τ a_H
+            axis, aH, daH, daH_g = self._torsion_axes(pt)
+            Jw = kin.Jw_HL
+            JwTa = (aH[:, None, :] @ Jw)[:, 0]
+            Msum = Msum + ftau @ axis
+            tau = tau + ftau @ JwTa
+            dM += axis[:, :, None] * dftau[:, None, :]
+            P += JwTa[:, :, None] * dftau[:, None, :]
+            if not self.planar:
+                f3 = ftau[:, None, None]
+                dM[:, :, own] += f3 * pt.sp.dm
+                JwT = Jw.transpose(0, 2, 1)
+                P[:, :, :nr] += f3 * (JwT @ daH)
+                P[:, :, own] += f3 * (JwT @ daH_g)
+            Hq = Hq + self.hand.contact_angular_hessians_dot(kin, ftau[:, None] * aH)
+        return F.sum(axis=0), Msum, dM, tau, P, Hq
+
+    # --------------------------------------------------------------------------- rigid stage
+    def _rigid(self, y, pt: _Point, ceq, Jeq, cin, Jin) -> Evaluation:
+        """Rigid-body statics at the touching configuration with free contact forces.
+
+        A contact's force depends on its own columns (force variables, then γ); the torques
+        also on rot and q^t.  Jacobians are arrays (n, ·, n_rot + force_dim + a) over
+        (rot | own force | own γ).
+        """
         model, lay = self.model, self.layout
-        n, m, dpos, nz = model.n, model.m, self.dpos, lay.size
+        n, m, nr, fd = model.n, model.m, self._nr, lay.force_dim
         F0 = model.F0
-        Ht = self.hand.contact_hessians(kt)
-        Hw = self.hand.contact_angular_hessians(kt) if model.torsion else None
+        M, DM = pt.sp.m, pt.sp.dm
+        own_g = slice(nr + fd, None)
         pc = model.contact_model != "PC"
-        acc = _Wrenches(m, nz)
-        fr0 = self._rows["friction"].start
-        fn_total, dfn_total = 0.0, np.zeros(nz)
-        fns, dfns = [], []
-        demand = self.stage.demand_power > 0 and pc
-        f_demand, df_demand = 0.0, np.zeros(nz)
-        for c in range(n):
-            fs = lay.force[c]
-            sp = sps[c]
-            gs = lay.gamma[c]
-            F = np.zeros(3)
-            dF = np.zeros((3, nz))
-            if pc:
-                F[:dpos] = y[fs.start:fs.start + dpos]
-                dF[:dpos, fs.start:fs.start + dpos] = np.eye(dpos)
-            else:
-                # frictionless: the force is f_n m_c (first force variable)
-                F = y[fs.start] * sp.m
-                dF[:, fs.start] = sp.m
-                if gs.stop > gs.start:
-                    dF[:, gs] = y[fs.start] * sp.dm
-            fn = float(sp.m @ F)
-            dfn = sp.m @ dF
-            if gs.stop > gs.start:
-                dfn[gs] += F @ sp.dm
-            fn_total += fn
-            dfn_total += dfn
-            fns.append(fn)
-            dfns.append(dfn)
-            if demand:
-                # r = |f_t|² / (f_n² + (0.1 F0)²) (regularised: smooth for any f_n), Σ r^p
-                den = fn * fn + (0.1 * model.F0) ** 2
-                ft2 = float(F @ F) - fn * fn
-                r = ft2 / den
-                dr = (2.0 * (F @ dF) - 2.0 * fn * dfn) / den - 2.0 * ft2 * fn * dfn / den**2
-                p = self.stage.demand_power
-                f_demand += r**p
-                df_demand += p * r ** (p - 1) * dr
-            ftau, dftau = 0.0, None
-            if model.torsion:
-                ftau = float(y[fs.stop - 1])
-                dftau = np.zeros(nz)
-                dftau[fs.stop - 1] = 1.0
-            self._add_wrench(acc, c, sp, F, dF, ftau, dftau, R, Jr, kt, Ht, Hw, lay.qt)
-            self._cone_rows(c, fr0, F, dF, fn, dfn, ftau, dftau, cin, Jin, pc)
-        self._equilibrium_rows(acc.F, acc.M, acc.dF, acc.dM, ceq, Jeq)
-        tau, dtau = acc.tau, acc.dtau
+        Yf = y[self._fblock].reshape(n, fd)
+        if pc:
+            F = np.zeros((n, 3))
+            F[:, : self.dpos] = Yf[:, : self.dpos]
+            dF = self._dF_rigid
+        else:  # frictionless: the force is f_n m_c (first force variable)
+            F = Yf[:, :1] * M
+            dF = np.zeros((n, 3, nr + fd + DM.shape[2]))
+            dF[:, :, nr] = M
+            dF[:, :, own_g] = Yf[:, 0, None, None] * DM
+        fn = _dots(M, F)
+        dfn = (M[:, None, :] @ dF)[:, 0]
+        dfn[:, own_g] += (F[:, None, :] @ DM)[:, 0]
+        ftau, dftau = (Yf[:, -1], self._dftau_rigid) if model.torsion else (None, None)
+        Fsum, Msum, dM, tau, P, Hq = self._contact_wrenches(pt, pt.kt, F, dF, ftau, dftau, own_g)
+
+        rows = self._rows["equilibrium"]
+        ceq[rows] = np.concatenate([Fsum, Msum])[self._eq_sel] / self._eq_unit
+        dW = np.concatenate([dF, dM], axis=1)[:, self._eq_sel, nr:]
+        self._put_own(Jeq, "equilibrium", dW / self._eq_unit[:, None])
+        dtau = np.zeros((m, lay.size))
+        dtau[:, lay.rot] = P[:, :, :nr].sum(axis=0)
+        dtau[:, lay.qt] = Hq
+        self._put_own(dtau, "torques", P[:, :, nr:])
+
+        # ---- friction [10], squeeze
+        dFF = (F[:, None, :] @ dF)[:, 0]
+        self._put_own(Jin, "friction", self._cone_rows(F, fn, dfn, dFF, ftau, dftau, cin)[:, :, nr:])
         if "squeeze" in self._rows:
-            row = self._rows["squeeze"].start
-            cin[row] = fn_total / F0 - 0.1 * n
-            Jin[row] = dfn_total / F0
+            cin[self._rows["squeeze"].start] = fn.sum() / F0 - 0.1 * n
+            self._put_own(Jin, "squeeze", dfn[:, None, nr:] / F0)
         if "squeeze_c" in self._rows:
-            rows = self._rows["squeeze_c"]
-            cin[rows] = np.array(fns) / F0 - self.stage.squeeze
-            Jin[rows] = np.array(dfns) / F0
+            cin[self._rows["squeeze_c"]] = fn / F0 - self.stage.squeeze
+            self._put_own(Jin, "squeeze_c", dfn[:, None, nr:] / F0)
         self._torque_rows(tau, dtau, cin, Jin)
-        if demand:
-            return Evaluation(f_demand, df_demand, ceq, Jeq, cin, Jin)
+
+        df = np.zeros(lay.size)
+        if self.stage.demand_power > 0 and pc:
+            # r = |f_t|² / (f_n² + (0.1 F0)²) (regularised: smooth for any f_n), Σ r^p
+            den = fn * fn + (0.1 * F0) ** 2
+            ft2 = _dots(F, F) - fn * fn
+            r = ft2 / den
+            dr = ((2.0 * dFF - 2.0 * fn[:, None] * dfn) / den[:, None]
+                  - (2.0 * ft2 * fn)[:, None] * dfn / (den**2)[:, None])
+            p = self.stage.demand_power
+            self._put_own(df, "objective", ((p * r ** (p - 1))[:, None] * dr)[:, None, nr:])
+            return Evaluation(float((r**p).sum()), df, ceq, Jeq, cin, Jin)
         K = model.stiffness
         E = 0.5 * float(tau @ (tau / K))
         f = E / self._energy_unit
         df = (tau / K) @ dtau / self._energy_unit
         return Evaluation(f, df, ceq, Jeq, cin, Jin)
 
-    def _add_wrench(self, acc: _Wrenches, c: int, sp, F, dF, ftau, dftau, R, Jr, kin, H, Hw,
-                    qs: slice) -> None:
-        """Add contact c's force F (world, Jacobian dF) and torsional moment f_τ about its axis
-        to the equilibrium sums, and the torques J(q)ᵀ W it needs at configuration block ``qs``.
-
-        H, Hw: contact (angular) Jacobian derivatives at that configuration, shape (n, 3, m, m).
-        """
-        lay = self.layout
-        gs = lay.gamma[c]
-        has_g = gs.stop > gs.start
-        acc.F += F
-        acc.dF += dF
-        acc.M += cross3(sp.s, F)
-        acc.dM += skew(sp.s) @ dF
-        if has_g:
-            acc.dM[:, gs] -= skew(F) @ sp.ds
-        FH = R.T @ F
-        dFH = R.T @ dF
-        dFH[:, lay.rot] += self._rotT_derivative(R, Jr, F)
-        J = kin.J_HC[c]
-        acc.tau += J.T @ FH
-        acc.dtau += J.T @ dFH
-        acc.dtau[:, qs] += np.einsum("x,xab->ab", FH, H[c])
-        if not self.model.torsion:
-            return
-        # torsional moment f_τ a (a = m_c; planar: z) and its torques Jw(q)ᵀ f_τ a_H
-        axis = _Z if self.planar else sp.m
-        aH = R.T @ axis
-        daH = np.zeros((3, dF.shape[1]))
-        if not self.planar:
-            daH[:, lay.rot] = self._rotT_derivative(R, Jr, sp.m)
-            if has_g:
-                daH[:, gs] = R.T @ sp.dm
-        acc.M += ftau * axis
-        acc.dM += np.outer(axis, dftau)
-        if has_g and not self.planar:
-            acc.dM[:, gs] += ftau * sp.dm
-        Jw = kin.Jw_HL[c]
-        acc.tau += ftau * (Jw.T @ aH)
-        acc.dtau += np.outer(Jw.T @ aH, dftau) + ftau * (Jw.T @ daH)
-        acc.dtau[:, qs] += ftau * np.einsum("x,xab->ab", aH, Hw[c])
-
-    def _cone_rows(self, c, fr0, F, dF, fn, dfn, ftau, dftau, cin, Jin, pc) -> None:
-        """Friction cone [10] rows of contact c for a world force F with normal part fn."""
+    def _cone_rows(self, F, fn, dfn, dFF, ftau, dftau, cin) -> np.ndarray:
+        """Friction cone [10] rows for world forces F, shape (n, 3), with normal parts fn and
+        torsional moments ftau, shape (n,): writes the values into cin and returns the rows'
+        Jacobians, shape (n, rows per contact, q), from those of f_n, |F|²/2 and f_τ over the
+        same q columns, dfn, dFF, dftau, shape (n, q) each."""
         model = self.model
-        F0 = model.F0
-        row = fr0 + c * (2 if model.torsion else 1)
-        if not pc:
-            cin[row] = fn / F0
-            Jin[row] = dfn / F0
-            return
-        ft2 = max(float(F @ F) - fn * fn, 0.0)
-        dft2 = 2.0 * (F @ dF) - 2.0 * fn * dfn
-        sq = math.sqrt(ft2 + (CONE_EPS * F0) ** 2)
-        if model.torsion:
-            for i, sgn in enumerate((1.0, -1.0)):
-                cin[row + i] = (fn - sq / model.mu - sgn * ftau / model.nu) / F0
-                Jin[row + i] = (dfn - 0.5 * dft2 / (sq * model.mu) - sgn * dftau / model.nu) / F0
-        else:
-            cin[row] = (model.mu * fn - sq) / F0
-            Jin[row] = (model.mu * dfn - 0.5 * dft2 / sq) / F0
-
-    def _equilibrium_rows(self, Fsum, Msum, dFsum, dMsum, ceq, Jeq) -> None:
-        F0, L = self.model.F0, self.model.L
-        rows = self._rows["equilibrium"]
-        if self.planar:
-            ceq[rows] = np.array([Fsum[0] / F0, Fsum[1] / F0, Msum[2] / (F0 * L)])
-            Jeq[rows] = np.vstack([dFsum[0] / F0, dFsum[1] / F0, dMsum[2] / (F0 * L)])
-        else:
-            ceq[rows] = np.concatenate([Fsum / F0, Msum / (F0 * L)])
-            Jeq[rows] = np.vstack([dFsum / F0, dMsum / (F0 * L)])
+        F0, mu, nu = model.F0, model.mu, model.nu
+        rows = self._rows["friction"]
+        if model.contact_model == "PC":
+            cin[rows] = fn / F0
+            return dfn[:, None, :] / F0
+        ft2 = np.maximum(_dots(F, F) - fn * fn, 0.0)
+        sq = np.sqrt(ft2 + (CONE_EPS * F0) ** 2)
+        dft2 = 2.0 * dFF - 2.0 * fn[:, None] * dfn
+        if model.torsion:  # two sign-split halves of ||f_t||/μ + |f_τ|/ν ≤ f_n
+            cin[rows] = (((fn - sq / mu)[:, None] - _SIGNS * ftau[:, None] / nu) / F0).reshape(-1)
+            rest = dfn - 0.5 * dft2 / (sq * mu)[:, None]
+            return (rest[:, None, :] - _SIGNS[:, None] * dftau[:, None, :] / nu) / F0
+        cin[rows] = (mu * fn - sq) / F0
+        return ((mu * dfn - 0.5 * dft2 / sq[:, None]) / F0)[:, None, :]
 
     def _torque_rows(self, tau, dtau, cin, Jin) -> None:
-        """Torque bounds [15, 16] on loaded joints, for torques tau with Jacobian dtau."""
-        model = self.model
-        tau0 = model.tau0
-        u = self.upper_idx
-        if len(u):
-            ru = self._rows["torque_upper"].start
-            up, dn = slice(ru, ru + 2 * len(u), 2), slice(ru + 1, ru + 2 * len(u), 2)
-            cin[up] = (model.tau_upper[u] - tau[u]) / tau0
-            Jin[up] = -dtau[u] / tau0
-            cin[dn] = (model.tau_upper[u] + tau[u]) / tau0
-            Jin[dn] = dtau[u] / tau0
+        """Torque bounds [15, 16] on loaded joints, for torques tau, shape (m,), with Jacobian
+        dtau, shape (m, nz).  dtau None: the spring torques K (q^r − q^g), whose rows that do
+        not depend on τ are in the Jacobian template already."""
+        tau0 = self.model.tau0
+        rows, S, b = self._torque_affine
+        cin[rows] = (b + S @ tau) / tau0
+        if dtau is not None:
+            Jin[rows] = (S @ dtau) / tau0
         lo = self.lower_idx
-        if len(lo):
+        if len(lo) and self.stage.signs is None:
             rows = self._rows["torque_lower"]
-            if self.stage.signs is not None:
-                sg = np.asarray(self.stage.signs, dtype=float)[lo]
-                cin[rows] = (sg * tau[lo] - self.tau_lower[lo]) / tau0
-                Jin[rows] = (sg / tau0)[:, None] * dtau[lo]
-            else:
-                cin[rows] = (tau[lo] ** 2 - self.tau_lower[lo] ** 2) / tau0**2
-                Jin[rows] = (2.0 * tau[lo] / tau0**2)[:, None] * dtau[lo]
+            cin[rows] = (tau[lo] ** 2 - self._tau_lower2) / tau0**2
+            dtau = self._dtau_spring if dtau is None else dtau
+            Jin[rows] = (2.0 * tau[lo] / tau0**2)[:, None] * dtau[lo]
 
     # ---------------------------------------------------------------------------------------
-    def _stiffness_match(self, R, Jr, kg, Hg, sps, y):
+    def _stiffness_match(self, R, Jr, kg, M, DM):
         """||K_q − J^T K' J||_F at q^g (paper eq. 22), in units of min(K_q); with its gradient.
 
         J stacks the world contact-point Jacobians; K'_c = k_t I + (k_n − k_t) m mᵀ (PCWF) or
         k_n m mᵀ (PC) is the contact stiffness in world coordinates.  Since Jᵀ K' J is
         invariant to the palm rotation, it is computed in the palm frame with m_H = R^T m.
+        M, DM: the contacts' inward normals (n, 3) and their derivatives (n, 3, a).
         """
         model, lay = self.model, self.layout
         m, nz = model.m, lay.size
         k_n, k_t, _ = model.k_contact
         pc = model.contact_model != "PC"
+        Hg = self.hand.contact_hessians(kg)  # (n, 3, m, m): d J_HC[c, :, a] / d q_b
         A = np.diag(model.stiffness).astype(float)
         dA = np.zeros((m, m, nz))
         for c in range(model.n):
-            mW, dmW = sps[c].m, sps[c].dm
+            mW, dmW = M[c], DM[c]
             mH = R.T @ mW
             dmH = np.zeros((3, nz))
-            dmH[:, lay.rot] = self._rotT_derivative(R, Jr, mW)
+            dmH[:, lay.rot] = skew(mH) @ Jr
             gs = lay.gamma[c]
             if gs.stop > gs.start:
                 dmH[:, gs] = R.T @ dmW
