@@ -313,6 +313,9 @@ class HandModel:
         ia = np.arange(a)
         self._upper_mask = ia[:, None] <= ia[None, :]
         self._lower_mask = ia[:, None] >= ia[None, :]
+        # H[i, j] = G[min(i, j), max(i, j)] as one flat take: an upper triangle made symmetric
+        self._sym_take = np.minimum.outer(ia, ia) * a + np.maximum.outer(ia, ia)
+        self._lower_float = self._lower_mask.astype(float)
 
         # ---- limits, followers folded into their leader
         lower, upper = np.full(m, -np.inf), np.full(m, np.inf)
@@ -501,7 +504,7 @@ class HandModel:
         a = kin.Jj_HC.shape[2]
         P = (skews(v) @ kin.Jwj_HL).reshape(-1, a)  # v_c × ω_i, contacts stacked
         G = P.T @ kin.Jj_HC.reshape(-1, a)  # [i, j] = Σ_c J_j · (v_c × ω_i)
-        return self._mimic(np.where(self._upper_mask, G, G.T))
+        return self._mimic(G.reshape(-1)[self._sym_take])
 
     def _mimic(self, H: np.ndarray) -> np.ndarray:
         """Second derivatives over the active Pinocchio joints, shape (..., a, a), in the
@@ -526,7 +529,7 @@ class HandModel:
         W = kin.Jwj_HL
         a = W.shape[2]
         G = W.reshape(-1, a).T @ (skews(v) @ W).reshape(-1, a)  # [i, j] = Σ_c ω_i · (v_c × ω_j)
-        return self._mimic(np.where(self._lower_mask, G, 0.0))
+        return self._mimic(G * self._lower_float)
 
     def _check_batch(self, qs: np.ndarray) -> np.ndarray:
         qs = np.asarray(qs, dtype=float)

@@ -269,7 +269,8 @@ class GraspNLP:
         self._fblock = slice(lay.n_core, lay.size)
         self._gamma0 = np.array([np.zeros(a) if g is None else np.asarray(g, dtype=float)
                                  for g in model.gamma_fixed]).reshape(n, a)
-        self._eq_sel = np.array([0, 1, 5] if self.planar else range(6))  # of (F, M)
+        # rows of (F, M) in the equilibrium group (planar: F_x, F_y, M_z)
+        self._eq_sel = np.array([0, 1, 5]) if self.planar else slice(None)
         self._eq_unit = np.array([F0] * 3 + [F0 * L] * 3)[self._eq_sel]
         self._K_diag = np.diag(model.stiffness)
         self._dtau_spring = np.zeros((m, nz))  # d(K (q^r − q^g)) / dy
@@ -536,9 +537,11 @@ class GraspNLP:
         dn = _dots(M, D)
         ddn = (M[:, None, :] @ dD)[:, 0]
         ddn[:, own] = (D[:, None, :] @ DM)[:, 0]
-        F = kt_ * D + ((k_n - kt_) * dn)[:, None] * M
-        dF = kt_ * dD + (k_n - kt_) * (M[:, :, None] * ddn[:, None, :])
-        dF[:, :, own] += ((k_n - kt_) * dn)[:, None, None] * DM
+        F, dF = kt_ * D, kt_ * dD
+        if k_n != kt_:  # (equal stiffnesses: the normal terms are exact zeros)
+            F += ((k_n - kt_) * dn)[:, None] * M
+            dF += (k_n - kt_) * (M[:, :, None] * ddn[:, None, :])
+            dF[:, :, own] += ((k_n - kt_) * dn)[:, None, None] * DM
         ftau = dftau = None
         if model.torsion:
             ftau, dftau = self._torsion_spring(pt, kg, w)
@@ -625,7 +628,8 @@ class GraspNLP:
         """
         R, S, DS = pt.R, pt.sp.s, pt.sp.ds
         nr = self._nr
-        dM = skews(S) @ dF
+        SkS = skews(S)
+        dM = SkS @ dF
         dM[:, :, own] -= skews(F) @ DS
         FH = _rotate(R.T, F)
         dFH = R.T @ dF
@@ -633,7 +637,7 @@ class GraspNLP:
         P = kin.J_HC.transpose(0, 2, 1) @ dFH
         tau = kin.J_HC.reshape(-1, self.model.m).T @ FH.reshape(-1)
         Hq = self.hand.contact_hessians_dot(kin, FH)
-        Msum = cross3(S, F).sum(axis=0)
+        Msum = (SkS @ F[:, :, None]).sum(axis=0)[:, 0]  # Σ s_c × F_c
         if ftau is not None:  # torsional moments f_τ a, torques Jw(q)ᵀ f_τ a_H
             axis, aH, daH, daH_g = self._torsion_axes(pt)
             Jw = kin.Jw_HL
