@@ -416,8 +416,11 @@ class GraspNLP:
         t = np.zeros(3)
         t[: self.dpos] = y[lay.trans]
         kt = self.hand.kinematics(y[lay.qt])
-        gam = self._gamma0.copy()
-        gam[self._free] = y[self._gblock].reshape(len(self._free), self.surface.dim)
+        if len(self._free) == self.model.n:
+            gam = y[self._gblock].reshape(len(self._free), self.surface.dim)
+        else:
+            gam = self._gamma0.copy()
+            gam[self._free] = y[self._gblock].reshape(len(self._free), self.surface.dim)
         pt = _Point(R, Jr, B, t, kt, R @ kt.J_HC, self.surface.evaluate_each(gam))
 
         ceq = np.zeros(self.n_eq)
@@ -445,12 +448,16 @@ class GraspNLP:
         R, B, t, kt = pt.R, pt.B, pt.t, pt.kt
         S, DS, M, DM = pt.sp
 
+        # palm-fixed contact and chain points in the world (less t) and d(R p)/d rot
+        Wall = np.concatenate([kt.p_HC, kt.p_HR]) @ R.T
+        Dall = _rot_jacobian(Wall, B)
+        W, Wr = Wall[:n], Wall[n:]
+
         # ---- reachability [1]
         rows = self._rows["reach"]
-        W = kt.p_HC @ R.T
         ceq[rows] = ((W + t - S)[:, :dpos] / L).reshape(-1)
         J = Jeq[rows]  # (its translation columns are in the Jacobian template)
-        J[:, lay.rot] = (_rot_jacobian(W, B)[:, :dpos] / L).reshape(n * dpos, -1)
+        J[:, lay.rot] = (Dall[:n, :dpos] / L).reshape(n * dpos, -1)
         J[:, lay.qt] = (pt.RJt[:, :dpos] / L).reshape(n * dpos, -1)
         self._put_own(Jeq, "reach", -DS[:, :dpos] / L)
 
@@ -489,12 +496,11 @@ class GraspNLP:
         rows = self._rows["nonpenetration"]
         cf = self.chain_finger
         Mk = M[cf]
-        Wr = kt.p_HR @ R.T
         gap = S[cf] - (Wr + t)
         cin[rows] = (Mk * gap).sum(axis=1) / L
         Jn = Jin[rows]
         Jn[:, lay.trans] = -Mk[:, :dpos] / L
-        Jn[:, lay.rot] = (cross3(Mk, Wr) @ B) / L  # −mᵀ d(R p)/d rot = (m × R p)ᵀ B
+        Jn[:, lay.rot] = -(Mk[:, None, :] @ Dall[n:])[:, 0] / L
         Jn[:, lay.qt] = -((Mk @ R)[:, None, :] @ kt.J_HR)[:, 0] / L
         self._put_own(Jin, "nonpenetration",
                         (gap[:, None, :] @ DM[cf] + (M[:, None, :] @ DS)[cf]) / L)
@@ -578,10 +584,10 @@ class GraspNLP:
         # ---- objective
         df = np.zeros(lay.size)
         if model.spec.objective == "joint_energy":
-            E = 0.5 * float(dq @ (K * dq))
+            E = 0.5 * float(dq @ tau)
             f = E / self._energy_unit
-            df[lay.qr] = K * dq / self._energy_unit
-            df[lay.qg] = -K * dq / self._energy_unit
+            df[lay.qr] = tau / self._energy_unit
+            df[lay.qg] = -df[lay.qr]
         else:
             f, df = self._stiffness_match(R, pt.Jr, kg, M, DM)
         return Evaluation(f, df, ceq, Jeq, cin, Jin)
@@ -735,13 +741,13 @@ class GraspNLP:
             return dfn[:, None, :] / F0
         ft2 = np.maximum(_dots(F, F) - fn * fn, 0.0)
         sq = np.sqrt(ft2 + (CONE_EPS * F0) ** 2)
-        dft2 = 2.0 * dFF - 2.0 * fn[:, None] * dfn
+        dft2_half = dFF - fn[:, None] * dfn  # ½ d|f_t|² (the factors 2 are exact)
         if model.torsion:  # two sign-split halves of ||f_t||/μ + |f_τ|/ν ≤ f_n
             cin[rows] = (((fn - sq / mu)[:, None] - _SIGNS * ftau[:, None] / nu) / F0).reshape(-1)
-            rest = dfn - 0.5 * dft2 / (sq * mu)[:, None]
+            rest = dfn - dft2_half / (sq * mu)[:, None]
             return (rest[:, None, :] - _SIGNS[:, None] * dftau[:, None, :] / nu) / F0
         cin[rows] = (mu * fn - sq) / F0
-        return ((mu * dfn - 0.5 * dft2 / sq[:, None]) / F0)[:, None, :]
+        return ((mu * dfn - dft2_half / sq[:, None]) / F0)[:, None, :]
 
     def _torque_rows(self, tau, dtau, cin, Jin) -> None:
         """Torque bounds [15, 16] on loaded joints, for torques tau, shape (m,), with Jacobian
@@ -756,8 +762,8 @@ class GraspNLP:
         if len(lo) and self.stage.signs is None:
             rows = self._rows["torque_lower"]
             cin[rows] = (tau[lo] ** 2 - self._tau_lower2) / tau0**2
-            dtau = self._dtau_spring if dtau is None else dtau
-            Jin[rows] = (2.0 * tau[lo] / tau0**2)[:, None] * dtau[lo]
+            dtau_lo = self._dtau_spring[lo] if dtau is None else dtau[lo]
+            Jin[rows] = (2.0 * tau[lo] / tau0**2)[:, None] * dtau_lo
 
     # ---------------------------------------------------------------------------------------
     def _stiffness_match(self, R, Jr, kg, M, DM):
