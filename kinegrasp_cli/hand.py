@@ -69,7 +69,11 @@ _PRISMATIC = frozenset({"JointModelPX", "JointModelPY", "JointModelPZ",
 _SUPPORTED = _REVOLUTE | _CONTINUOUS | _PRISMATIC
 _LWA = pin.LOCAL_WORLD_ALIGNED
 _CONTACT_FRAME = "kinegrasp_contact_{}"
+_frame_jacobian = pin.getFrameJacobian
 _frame_placement = pin.updateFramePlacement
+# Up to this many frames, one getFrameJacobian per frame is cheaper than the batched route
+# through data.J (~0.75 µs per frame against ~6 µs for any number).
+_FRAME_JACOBIAN_CALLS = 8
 
 
 class HandKinematics(NamedTuple):
@@ -452,32 +456,35 @@ class HandModel:
         ``J_HR`` then have k = 0 rows), for callers that need the contacts only.
 
         One ``computeJointJacobians`` (which includes the forward kinematics) and one placement
-        per frame; the frame Jacobians come from the joint Jacobian ``data.J`` (world axes,
-        velocities of the point at the root's origin O): a frame at p moves with
-        ``v_p = v_O − p × ω`` over the joints that support it (what Pinocchio's
-        LOCAL_WORLD_ALIGNED frame Jacobian is, one frame per call).  The arrays returned are
-        new on every call.
+        per frame.  With many frames the frame Jacobians come from the joint Jacobian ``data.J``
+        (world axes, velocities of the point at the root's origin O): a frame at p moves with
+        ``v_p = v_O − p × ω`` over the joints that support it, which is Pinocchio's
+        LOCAL_WORLD_ALIGNED frame Jacobian (asked for directly, one call per frame, with few
+        frames).  The arrays returned are new on every call.
         """
         model, data = self._model, self._data
         pin.computeJointJacobians(model, data, self._full_configuration(q))
         ids = self._frame_ids if chains else self._contact_ids
         X = np.array([_frame_placement(model, data, f).np for f in ids])  # (F, 4, 4)
         n, F = self.n_fingers, len(ids)
-        J0 = data.J[:, self._iv_act]  # (6, a): the active joints' columns
-        if self._palm_is_root:
-            P0 = X[:, :3, 3]
-            P, R_HL = P0, X[:n, :3, :3]
-        else:  # velocities in palm axes; P0: the frames' offsets from O in palm axes
-            R0 = self._R_H0
-            P0 = X[:, :3, 3] @ R0.T
-            P, R_HL = P0 + self._p_H0, R0 @ X[:n, :3, :3]
-            J0 = (R0 @ J0.reshape(2, 3, -1)).reshape(6, -1)
-        a = J0.shape[1]
-        Jj = np.empty((F, 6, a))
-        Jj[:, :3] = J0[:3] - (skews(P0).reshape(3 * F, 3) @ J0[3:]).reshape(F, 3, a)
-        Jj[:, 3:] = J0[3:]
-        Jj *= self._support_act[:F]  # zero where a joint does not support the frame
-        J = Jj.copy() if self._A_is_identity else (Jj.reshape(6 * F, a) @ self._A).reshape(F, 6, -1)
+        P, R_HL = X[:, :3, 3], X[:n, :3, :3]
+        if F <= _FRAME_JACOBIAN_CALLS:  # Pinocchio's, one call per frame
+            Jj = np.array([_frame_jacobian(model, data, f, _LWA) for f in ids])[:, :, self._iv_act]
+            if not self._palm_is_root:
+                Jj = (self._R_H0 @ Jj.reshape(-1, 3, Jj.shape[2])).reshape(Jj.shape)
+        else:  # the same from data.J for all frames at once
+            J0 = data.J[:, self._iv_act]  # (6, a): the active joints' columns
+            if not self._palm_is_root:  # velocities in palm axes
+                J0 = (self._R_H0 @ J0.reshape(2, 3, -1)).reshape(6, -1)
+            P0 = P if self._palm_is_root else P @ self._R_H0.T  # offsets from O, palm axes
+            a = J0.shape[1]
+            Jj = np.empty((F, 6, a))
+            Jj[:, :3] = J0[:3] - (skews(P0).reshape(3 * F, 3) @ J0[3:]).reshape(F, 3, a)
+            Jj[:, 3:] = J0[3:]
+            Jj *= self._support_act[:F]  # zero where a joint does not support the frame
+        if not self._palm_is_root:
+            P, R_HL = P @ self._R_H0.T + self._p_H0, self._R_H0 @ R_HL
+        J = Jj.copy() if self._A_is_identity else (Jj.reshape(-1, Jj.shape[2]) @ self._A).reshape(F, 6, -1)
         u_HC = (R_HL @ self.contact_normals_local[:, :, None])[:, :, 0]
         return HandKinematics(
             p_HC=P[:n], R_HL=R_HL, u_HC=u_HC, J_HC=J[:n, :3], Jw_HL=J[:n, 3:],

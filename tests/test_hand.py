@@ -259,12 +259,13 @@ def test_contracted_hessians_equal_the_contracted_tensors(key):
 
 @pytest.mark.parametrize("key", ["planar_2f", "sah_3f", "mimic_test", "shadow"])
 def test_kinematics_without_chains_equal_the_full_call(key):
+    """Also: Pinocchio's frame Jacobians (few frames) equal those built from data.J (many)."""
     h = hand(key)
     q = random_configurations(h, 1, seed=7)[0]
     full, contacts = h.kinematics(q), h.kinematics(q, chains=False)
     assert contacts.p_HR.shape == (0, 3) and contacts.J_HR.shape == (0, 3, h.m)
     for name in ("p_HC", "R_HL", "u_HC", "J_HC", "Jw_HL", "Jj_HC", "Jwj_HL"):
-        np.testing.assert_array_equal(getattr(contacts, name), getattr(full, name))
+        np.testing.assert_allclose(getattr(contacts, name), getattr(full, name), rtol=0, atol=1e-15)
 
 
 # ---------------------------------------------------------------------------- batch = loop
