@@ -282,6 +282,7 @@ class GraspNLP:
         self._dftau_rigid = np.zeros((n, nr + fd + a))
         self._dftau_rigid[:, nr + fd - 1] = 1.0
         self._ez = np.tile(_Z, (n, 1))
+        self._zeros_own = np.zeros((n, 3, a))  # d Δ / d γ: Δ = x^g − x^t does not depend on γ
         self._pair_idx = (np.array([c for c, _ in self.pairs], dtype=int),
                           np.array([d for _, d in self.pairs], dtype=int))
 
@@ -298,6 +299,7 @@ class GraspNLP:
             self._torque_affine = (slice(start, start + len(b)), np.array(S).reshape(-1, m),
                                    np.array(b, dtype=float))
             self._tau_lower2 = self.tau_lower[lo] ** 2
+            self._dtau_spring_lo = self._dtau_spring[lo]
 
         # ---- the Jacobians' entries that never change, copied into every evaluation
         self._Jeq0 = np.zeros((self.n_eq, nz))
@@ -536,10 +538,7 @@ class GraspNLP:
 
         # ---- spring law [5-8]: F = k_t Δ + (k_n − k_t)(m·Δ) m  (PC: k_n (m·Δ) m), Δ = x^g − x^t
         D = _rotate(R, kg.p_HC - kt.p_HC)
-        dD = np.zeros((model.n, 3, w + DM.shape[2]))
-        dD[:, :, :nr] = _rot_jacobian(D, B)
-        dD[:, :, nr:nr + m] = -pt.RJt
-        dD[:, :, qgc] = R @ kg.J_HC
+        dD = np.concatenate([_rot_jacobian(D, B), -pt.RJt, R @ kg.J_HC, self._zeros_own], axis=2)
         dn = _dots(M, D)
         ddn = (M[:, None, :] @ dD)[:, 0]
         ddn[:, own] = (D[:, None, :] @ DM)[:, 0]
@@ -762,7 +761,7 @@ class GraspNLP:
         if len(lo) and self.stage.signs is None:
             rows = self._rows["torque_lower"]
             cin[rows] = (tau[lo] ** 2 - self._tau_lower2) / tau0**2
-            dtau_lo = self._dtau_spring[lo] if dtau is None else dtau[lo]
+            dtau_lo = self._dtau_spring_lo if dtau is None else dtau[lo]
             Jin[rows] = (2.0 * tau[lo] / tau0**2)[:, None] * dtau_lo
 
     # ---------------------------------------------------------------------------------------
