@@ -38,26 +38,35 @@ def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return (skews(a) @ b[..., None])[..., 0]
 
 
+def _rodrigues(x: float, y: float, z: float, a: float, b: float) -> np.ndarray:
+    """I + a K + b K² for K = [(x, y, z)]×, from scalars (K² = v vᵀ − |v|² I): shape (3, 3)."""
+    xy, xz, yz = x * y, x * z, y * z
+    xx, yy, zz = x * x, y * y, z * z
+    return np.array([[1.0 - b * (yy + zz), b * xy - a * z, b * xz + a * y],
+                     [b * xy + a * z, 1.0 - b * (xx + zz), b * yz - a * x],
+                     [b * xz - a * y, b * yz + a * x, 1.0 - b * (xx + yy)]])
+
+
 def so3_exp(phi: np.ndarray) -> np.ndarray:
     """Rodrigues' formula: the rotation matrix of rotation vector ``phi``, shape (3,) -> (3, 3)."""
-    theta2 = float(phi @ phi)
-    K = skew(phi)
+    x, y, z = (float(v) for v in phi)
+    theta2 = x * x + y * y + z * z
     if theta2 < 1e-16:
-        return np.eye(3) + K + 0.5 * K @ K
+        return _rodrigues(x, y, z, 1.0, 0.5)
     theta = math.sqrt(theta2)
-    return np.eye(3) + (math.sin(theta) / theta) * K + ((1.0 - math.cos(theta)) / theta2) * K @ K
+    return _rodrigues(x, y, z, math.sin(theta) / theta, (1.0 - math.cos(theta)) / theta2)
 
 
 def so3_right_jacobian(phi: np.ndarray) -> np.ndarray:
     """Right Jacobian J_r of SO(3): exp(phi + dphi) ≈ exp(phi) exp(J_r(phi) dphi).  (3,) -> (3, 3)."""
-    theta2 = float(phi @ phi)
-    K = skew(phi)
+    x, y, z = (float(v) for v in phi)
+    theta2 = x * x + y * y + z * z
     if theta2 < 1e-12:
-        return np.eye(3) - 0.5 * K + (1.0 / 6.0) * K @ K
+        return _rodrigues(x, y, z, -0.5, 1.0 / 6.0)
     theta = math.sqrt(theta2)
     a = (1.0 - math.cos(theta)) / theta2
     b = (theta - math.sin(theta)) / (theta2 * theta)
-    return np.eye(3) - a * K + b * K @ K
+    return _rodrigues(x, y, z, -a, b)
 
 
 def so3_log(R: np.ndarray) -> np.ndarray:
@@ -78,13 +87,13 @@ def so3_log(R: np.ndarray) -> np.ndarray:
 
 def so3_left_jacobian_inverse(phi: np.ndarray) -> np.ndarray:
     """J_l^{-1}(phi): d log(exp(eps) R) / d eps at eps = 0 for phi = log(R).  (3,) -> (3, 3)."""
-    theta2 = float(phi @ phi)
-    K = skew(phi)
+    x, y, z = (float(v) for v in phi)
+    theta2 = x * x + y * y + z * z
     if theta2 < 1e-12:
-        return np.eye(3) - 0.5 * K + (1.0 / 12.0) * K @ K
+        return _rodrigues(x, y, z, -0.5, 1.0 / 12.0)
     theta = math.sqrt(theta2)
     c = (1.0 / theta2) - (1.0 + math.cos(theta)) / (2.0 * theta * math.sin(theta))
-    return np.eye(3) - 0.5 * K + c * K @ K
+    return _rodrigues(x, y, z, -0.5, c)
 
 
 def rotation_z(theta: float) -> np.ndarray:

@@ -46,7 +46,6 @@ from typing import NamedTuple
 import numpy as np
 
 from .geometry import (
-    cross3,
     rotation_z,
     skew,
     skews,
@@ -282,6 +281,7 @@ class GraspNLP:
         self._dftau_rigid = np.zeros((n, nr + fd + a))
         self._dftau_rigid[:, nr + fd - 1] = 1.0
         self._ez = np.tile(_Z, (n, 1))
+        self._align_skews = skews(self.align_axes)  # [e]× of the tangent-basis axes
         self._zeros_own = np.zeros((n, 3, a))  # d Δ / d γ: Δ = x^g − x^t does not depend on γ
         self._pair_idx = (np.array([c for c, _ in self.pairs], dtype=int),
                           np.array([d for _, d in self.pairs], dtype=int))
@@ -475,14 +475,14 @@ class GraspNLP:
             if self.planar:  # t = z × m
                 T, dT = (M @ _Z_CROSS.T)[:, None, :], (_Z_CROSS @ DM)[:, None]
             else:  # t1 = normalize(e × m), t2 = m × t1
-                E = self.align_axes
-                V = cross3(E, M)
+                SkE, SkM = self._align_skews, skews(M)
+                V = (SkE @ M[:, :, None])[:, :, 0]
                 nv = np.sqrt(_dots(V, V))[:, None]
                 T1 = V / nv
-                X1 = skews(E) @ DM
+                X1 = SkE @ DM
                 dT1 = (X1 - T1[:, :, None] * (T1[:, None, :] @ X1)) / nv[:, :, None]
-                T2 = cross3(M, T1)
-                dT2 = skews(M) @ dT1 - skews(T1) @ DM
+                T2 = (SkM @ T1[:, :, None])[:, :, 0]
+                dT2 = SkM @ dT1 - skews(T1) @ DM
                 T = np.concatenate([T1[:, None], T2[:, None]], axis=1)
                 dT = np.concatenate([dT1[:, None], dT2[:, None]], axis=1)
             rows = self._rows["align"]
