@@ -153,8 +153,9 @@ class _Point(NamedTuple):
     R: shape (3, 3), R_WH.  Jr: shape (3, n_rot), with ``d(Rᵀ w)/d rot = [Rᵀ w]× Jr`` for w fixed
     in the world (the right Jacobian of SO(3); planar: e_z).  B: shape (3, n_rot), ``R Jr``, with
     ``d(R v)/d rot = −[R v]× B`` for v fixed in the palm.  t: shape (3,), the palm position [m].
-    kt: the hand's kinematics at q^t; RJt: shape (n, 3, m), ``R J_HC(q^t)``.  sp: the contacts'
-    surface points, fields shaped (n, 3) and (n, 3, a).
+    kt: the hand's kinematics at q^t.  W: shape (n + k, 3), ``R p`` for the contact points, then
+    the chain points, with dW: shape (n + k, 3, n_rot + m), their Jacobians over (rot | q^t).
+    sp: the contacts' surface points, fields shaped (n, 3) and (n, 3, a).
     """
 
     R: np.ndarray
@@ -162,7 +163,8 @@ class _Point(NamedTuple):
     B: np.ndarray
     t: np.ndarray
     kt: HandKinematics
-    RJt: np.ndarray
+    W: np.ndarray
+    dW: np.ndarray
     sp: SurfacePoint
 
 
@@ -408,6 +410,7 @@ class GraspNLP:
         return ev
 
     def _evaluate(self, y: np.ndarray) -> Evaluation:
+        """Objective, constraints and Jacobians at the unscaled point y (fresh arrays)."""
         lay, nz = self.layout, self.layout.size
         R = self.palm_rotation(y)
         if self.planar:
@@ -423,7 +426,9 @@ class GraspNLP:
         else:
             gam = self._gamma0.copy()
             gam[self._free] = y[self._gblock].reshape(len(self._free), self.surface.dim)
-        pt = _Point(R, Jr, B, t, kt, R @ kt.J_HC, self.surface.evaluate_each(gam))
+        W = np.concatenate([kt.p_HC, kt.p_HR]) @ R.T
+        dW = np.concatenate([_rot_jacobian(W, B), R @ np.concatenate([kt.J_HC, kt.J_HR])], axis=2)
+        pt = _Point(R, Jr, B, t, kt, W, dW, self.surface.evaluate_each(gam))
 
         ceq = np.zeros(self.n_eq)
         Jeq = self._Jeq0.copy()
@@ -450,22 +455,17 @@ class GraspNLP:
         R, B, t, kt = pt.R, pt.B, pt.t, pt.kt
         S, DS, M, DM = pt.sp
 
-        # palm-fixed contact and chain points in the world (less t) and d(R p)/d rot
-        Wall = np.concatenate([kt.p_HC, kt.p_HR]) @ R.T
-        Dall = _rot_jacobian(Wall, B)
-        W, Wr = Wall[:n], Wall[n:]
+        rq = slice(lay.rot.start, lay.qt.stop)
+        W, Wr = pt.W[:n], pt.W[n:]
 
-        # ---- reachability [1]
+        # ---- reachability [1] (its translation columns are in the Jacobian template)
         rows = self._rows["reach"]
         ceq[rows] = ((W + t - S)[:, :dpos] / L).reshape(-1)
-        J = Jeq[rows]  # (its translation columns are in the Jacobian template)
-        J[:, lay.rot] = (Dall[:n, :dpos] / L).reshape(n * dpos, -1)
-        J[:, lay.qt] = (pt.RJt[:, :dpos] / L).reshape(n * dpos, -1)
+        Jeq[rows, rq] = (pt.dW[:n, :dpos] / L).reshape(n * dpos, -1)
         self._put_own(Jeq, "reach", -DS[:, :dpos] / L)
 
         # ---- normal alignment [2]: tangent components and cosine of u = R u_HC against m
         if self.alignment:
-            rq = slice(lay.rot.start, lay.qt.stop)
             U = _rotate(R, kt.u_HC)
             # d u / d(rot, q^t) = −[u]× (B | R Jw_HL): both rotate the palm-fixed u_HC
             X = np.empty((n, 3, rq.stop - rq.start))
@@ -502,8 +502,7 @@ class GraspNLP:
         cin[rows] = (Mk * gap).sum(axis=1) / L
         Jn = Jin[rows]
         Jn[:, lay.trans] = -Mk[:, :dpos] / L
-        Jn[:, lay.rot] = -(Mk[:, None, :] @ Dall[n:])[:, 0] / L
-        Jn[:, lay.qt] = -((Mk @ R)[:, None, :] @ kt.J_HR)[:, 0] / L
+        Jn[:, rq] = -(Mk[:, None, :] @ pt.dW[n:])[:, 0] / L
         self._put_own(Jin, "nonpenetration",
                         (gap[:, None, :] @ DM[cf] + (M[:, None, :] @ DS)[cf]) / L)
 
@@ -538,7 +537,8 @@ class GraspNLP:
 
         # ---- spring law [5-8]: F = k_t Δ + (k_n − k_t)(m·Δ) m  (PC: k_n (m·Δ) m), Δ = x^g − x^t
         D = _rotate(R, kg.p_HC - kt.p_HC)
-        dD = np.concatenate([_rot_jacobian(D, B), -pt.RJt, R @ kg.J_HC, self._zeros_own], axis=2)
+        dD = np.concatenate([_rot_jacobian(D, B), -pt.dW[:model.n, :, nr:], R @ kg.J_HC,
+                             self._zeros_own], axis=2)
         dn = _dots(M, D)
         ddn = (M[:, None, :] @ dD)[:, 0]
         ddn[:, own] = (D[:, None, :] @ DM)[:, 0]
