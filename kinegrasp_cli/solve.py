@@ -110,8 +110,11 @@ DEMAND_POWER = 4
 SQUEEZE_TARGET = 0.9
 SQUEEZE_PROGRESS = 0.01
 SQUEEZE_PATIENCE = 100
-# Placements tried per restart until one leads to a touching configuration.
-TOUCH_ATTEMPTS = 3
+# Placements tried per restart until one leads to a touching configuration (the last one goes
+# on regardless: later stages sometimes repair it).  Example 1, 64 restarts: 73% verified
+# with 3, 89% with 5, at the same verified grasps per CPU-second; a retried squeeze did not
+# pay on Example 2 (as many grasps for twice the time).
+TOUCH_ATTEMPTS = 5
 # With normal alignment: share of placements that pinch across a principal object axis.
 AXIS_PINCH = 0.5
 # Function evaluations of the feasibility polish after each optimizer run.
@@ -875,6 +878,28 @@ def _stage(nlp: GraspNLP, z: np.ndarray, free: np.ndarray, method: str, max_iter
     return _Run(z, run.status, run.message, max(run.iterations, 0))
 
 
+def _squeeze(model: Kinestatic, place: Placement, y: np.ndarray, free: np.ndarray, max_iter: int,
+             tol: float, deadline: float):
+    """Stage 3 from the touching configuration ``y``: returns (run, its NLP, the friction
+    demand at its end (NaN without an equilibrium), why it failed or None)."""
+    # Friction is not bounded here (μ is loosened) so that the demand is measured even when it
+    # exceeds μ: that is the diagnosis of a problem short of friction.
+    loose = dataclasses.replace(model, mu=max(2.0 * model.mu, 1.0))
+    sq = GraspNLP(loose, place.R0, place.align_axes,
+                  Stage(rigid=True, tau_lower_scale=0.0, squeeze=1.0, demand_power=DEMAND_POWER))
+    y = set_forces(sq, y, initial_forces(model, sq, y))
+    watch = _SqueezeWatch(model, sq)
+    run = _stage(sq, sq.z_from_y(y), free, "slsqp", max_iter, tol, deadline,
+                 good_enough=watch.reached, hopeless=watch.stuck)
+    worst, value = sq.worst_violation(run.z)
+    if value > RIGID_ABORT:
+        return run, sq, float("nan"), f"no squeezing equilibrium reached ({worst} {value:.2g})"
+    demand = friction_demand(model, sq, sq.y_from_z(run.z))
+    if model.contact_model != "PC" and demand > 1.05 * model.mu:
+        return run, sq, demand, f"this contact geometry needs friction {demand:.3g} > μ = {model.mu:g}"
+    return run, sq, demand, None
+
+
 def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence) -> RestartResult:
     """Run one restart end to end; never raises for a numerical failure (it is a status)."""
     t_start = time.monotonic()
@@ -887,7 +912,7 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
     final = None
     demand = float("nan")
     try:
-        for attempt in range(TOUCH_ATTEMPTS):
+        for _ in range(TOUCH_ATTEMPTS):
             # A touching configuration is cheap next to what follows: if the placement does not
             # lead to one, draw another (same restart, same random stream: still deterministic).
             place = initial_placement(model, rng)
@@ -911,27 +936,11 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
             if touch.worst_violation(run.z)[1] <= 1e-6:
                 break
         free_rigid = np.concatenate([free_touch, *[idx[f] for f in lay.force]])
-        # Squeeze: slide the contacts to where a squeeze balances with the least friction
-        # (every contact pushing, no torque bounds yet).
-        # Friction is not bounded here (μ is loosened) so that the demand is measured even
-        # when it exceeds μ: that is the diagnosis of a problem short of friction.
-        loose = dataclasses.replace(model, mu=max(2.0 * model.mu, 1.0))
-        sq = GraspNLP(loose, place.R0, place.align_axes,
-                      Stage(rigid=True, tau_lower_scale=0.0, squeeze=1.0,
-                            demand_power=DEMAND_POWER))
-        y = set_forces(sq, y, initial_forces(model, sq, y))
-        watch = _SqueezeWatch(model, sq)
-        run = _stage(sq, sq.z_from_y(y), free_rigid, "slsqp", max_iter, tol, deadline,
-                     good_enough=watch.reached, hopeless=watch.stuck)
+        run, sq, demand, failure = _squeeze(model, place, y, free_rigid, max_iter, tol, deadline)
         iterations += run.iterations
         y = sq.y_from_z(run.z)
-        worst, value = sq.worst_violation(run.z)
-        if value > RIGID_ABORT:
-            raise _Abort(f"no squeezing equilibrium reached ({worst} {value:.2g})", run)
-        demand = friction_demand(model, sq, y)
-        if model.contact_model != "PC" and demand > 1.05 * model.mu:
-            raise _Abort(f"this contact geometry needs friction {demand:.3g} > μ = "
-                         f"{model.mu:g}", run)
+        if failure is not None:
+            raise _Abort(failure, run)
         signs, F = torque_signs_and_forces(model, sq, y)
         y = set_forces(sq, y, F)
         rigid = GraspNLP(model, place.R0, place.align_axes, Stage(rigid=True, signs=signs))
