@@ -774,7 +774,8 @@ def friction_demand(model: Kinestatic, nlp: GraspNLP, y: np.ndarray) -> float:
     mW = model.surface.normals(np.stack([np.asarray(g, dtype=float) for g in nlp.gammas(y)]))
     fn = np.sum(F * mW, axis=1)
     ft = np.linalg.norm(F - fn[:, None] * mW, axis=1)
-    return float(np.max(ft / np.maximum(fn, 1e-300)))
+    with np.errstate(over="ignore"):  # a contact that does not push needs infinite friction
+        return float(np.max(ft / np.maximum(fn, 1e-300)))
 
 
 def torque_signs_and_forces(model: Kinestatic, nlp: GraspNLP, y: np.ndarray):
