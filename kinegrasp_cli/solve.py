@@ -121,10 +121,13 @@ AXIS_PINCH = 0.5
 POLISH_NFEV = 30
 # Stall test of the optimizer (stages without a target): the best iterate feasible to
 # STALL_VIOLATION (scaled) has improved by less than STALL_RTOL (relative) over the last
-# STALL_ITERATIONS iterations.  The optimizer then stops and that best iterate is the result.
+# STALL_ITERATIONS iterations, and the current iterate is feasible or its objective is not
+# STALL_LOWER (relative) below that best.  The optimizer then stops and that best iterate is
+# the result.
 STALL_ITERATIONS = 30
 STALL_RTOL = 1e-6
 STALL_VIOLATION = 1e-6
+STALL_LOWER = 1e-3
 LONG_POLISH_NFEV = 200
 # Largest scaled residual at which phase 1 counts a point as feasible and stops.
 PHASE1_ATOL = 1e-11
@@ -249,11 +252,16 @@ def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_
         # for hundreds of iterations after it has found its optimum.
         ev = full(x)
         history.append(ev.f)
-        if violation(ev) <= STALL_VIOLATION and ev.f < best["f"]:
+        feasible = violation(ev) <= STALL_VIOLATION
+        if feasible and ev.f < best["f"]:
             if ev.f < best["f"] - STALL_RTOL * max(abs(best["f"]), 1e-12) or best["x"] is None:
                 best["improved"] = len(history)
             best["f"], best["x"] = ev.f, x
-        if (good_enough is None and best["x"] is not None
+        # An infeasible iterate well below the best feasible objective is on its way somewhere
+        # better (Example 2's compliant stage: stopping there lost its best optima, 0.15 J ->
+        # 0.20 J); one at about the same objective is creeping (Example 1).
+        heading_lower = not feasible and ev.f < best["f"] - STALL_LOWER * abs(best["f"])
+        if (good_enough is None and best["x"] is not None and not heading_lower
                 and len(history) - best["improved"] >= STALL_ITERATIONS):
             raise _Stalled(best["x"])
 
