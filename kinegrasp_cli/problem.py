@@ -514,7 +514,7 @@ class GraspNLP:
         Jn[:, lay.trans] = -Mk[:, :dpos] / L
         Jn[:, rq] = -(Mk[:, None, :] @ pt.dW[n:])[:, 0] / L
         self._put_own(Jin, "nonpenetration",
-                        (gap[:, None, :] @ DM[cf] + (M[:, None, :] @ DS)[cf]) / L)
+                      (gap[:, None, :] @ DM[cf] + (M[:, None, :] @ DS)[cf]) / L)
 
         # ---- finger-finger separation of the contact points (beyond the paper)
         if self.pairs:
