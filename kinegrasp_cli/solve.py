@@ -324,8 +324,7 @@ def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_
 
 
 def _phase1(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, deadline: float,
-            max_nfev: int = 200, groups: tuple[str, ...] | None = None,
-            newton_start: float = 0.0) -> tuple[np.ndarray, int]:
+            max_nfev: int = 200, groups: tuple[str, ...] | None = None) -> tuple[np.ndarray, int]:
     """Phase-1 feasibility: least squares on the constraint violations over ``free``.
 
     Residuals are the equality residuals and the hinge ``min(c, 0)`` of the inequalities
@@ -359,8 +358,7 @@ def _phase1(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, deadline: float,
                           np.where(active, e.Jin[np.ix_(rows_in, free)], 0.0)])
 
     try:
-        x, feasible = _newton_projection(residual, jacobian, np.clip(z0[free], lo, hi), lo, hi,
-                                         newton_start or NEWTON_START)
+        x, feasible = _newton_projection(residual, jacobian, np.clip(z0[free], lo, hi), lo, hi)
         if feasible:
             return ev.z(x), nlp.n_evaluations - n0
 
