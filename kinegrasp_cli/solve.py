@@ -11,17 +11,20 @@ kinegrasp does the same for every restart (:func:`solve_restart`):
    with alignment and non-penetration [1-4].
 3. **Squeeze**: rigid statics at q^t with free contact forces, every contact pushing, no torque
    bounds and friction unbounded; the objective is the friction demand Σ (|f_t|/f_n)^(2p), so
-   the contacts slide to where a squeeze balances with the least friction.  A restart whose
-   contacts need more than μ stops here, and says so (that is the diagnosis of a problem short
-   of friction).
+   the contacts slide to where a squeeze balances with the least friction (until the demand
+   is below 0.9 μ, or has settled above μ: :class:`_SqueezeWatch`).  A restart whose contacts
+   need more than μ stops here, and says so (that is the diagnosis of a problem short of
+   friction).
 4. **Torque signs**: each loaded joint's torque sign under the squeeze forces fixes the lower
    bound [16] as the linear ``s_j τ_j ≥ τ^l`` from now on (the smooth ``τ² ≥ τ^l²`` has no
    gradient at τ = 0).
 5. **Rigid statics** with the torque bounds (feasibility: phase 1 only).
 6. **Compliant seed** (:func:`compliant_seed`): contact springs inverted, finger IK for q^g,
    q^r = q^g + K_q⁻¹ Jᵀ W.
-7. **Full problem**: phase 1, the optimizer (SLSQP or trust-constr) on the objective, a
-   feasibility polish, and a longer polish if still short.
+7. **Full problem**: phase 1, the optimizer (SLSQP or trust-constr) on the objective (SLSQP
+   stops at a stall of its best feasible iterate and returns it), a feasibility polish, and a
+   longer polish if still short.  Every phase 1 tries a few Gauss-Newton steps first
+   (:func:`_newton_projection`) when it starts near feasibility.
 8. **Verification** from scratch (:mod:`kinegrasp_cli.verify`): only a verified point is
    feasible, whatever the optimizer said.
 
