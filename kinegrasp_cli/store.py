@@ -60,8 +60,10 @@ FORMAT = "kinegrasp-results"
 FORMAT_VERSION = 1
 INDEX_FORMAT = "kinegrasp-sweep-index"
 
-_RESERVED_ATTRS = ("format", "format_version", "kinegrasp_version", "created", "problem_sha256",
-                   "seed_entropy", "command")
+# Root attributes of every kinegrasp file, and those a results file adds: callers' extra
+# attributes may not shadow them.
+_HEADER_ATTRS = ("format", "format_version", "kinegrasp_version", "created")
+_RESERVED_ATTRS = (*_HEADER_ATTRS, "problem_sha256", "seed_entropy", "command")
 _STR = h5py.string_dtype(encoding="utf-8")
 
 
@@ -254,6 +256,25 @@ def _now_utc() -> str:
 # Results files
 
 
+def _check_extra_attrs(attrs: Mapping, reserved) -> None:
+    clash = sorted(set(attrs) & set(reserved))
+    if clash:
+        raise ValueError(f"attrs may not set the format's own attributes: {', '.join(clash)}")
+
+
+def _write_header(f: h5py.File, fmt: str, own: Mapping, extra: Mapping) -> None:
+    """Root attributes every kinegrasp file has, then the format's ``own`` and the caller's
+    ``extra`` ones (already checked not to clash)."""
+    f.attrs["format"] = fmt
+    f.attrs["format_version"] = np.int64(FORMAT_VERSION)
+    f.attrs["kinegrasp_version"] = __version__
+    f.attrs["created"] = _now_utc()
+    for key, value in own.items():
+        f.attrs[key] = value
+    for key, value in extra.items():
+        f.attrs[key] = _attr_value(value)
+
+
 def write_results(
     path: str | Path,
     *,
@@ -278,19 +299,13 @@ def write_results(
         (``message``: str).  attrs: extra root attributes (must not shadow the format's own).
     Raises :class:`StoreError` if the file cannot be written; an existing file is then kept.
     """
-    clash = sorted(set(attrs) & set(_RESERVED_ATTRS))
-    if clash:
-        raise ValueError(f"attrs may not set the format's own attributes: {', '.join(clash)}")
+    _check_extra_attrs(attrs, _RESERVED_ATTRS)
     with _atomic_h5(path) as f:
-        f.attrs["format"] = FORMAT
-        f.attrs["format_version"] = np.int64(FORMAT_VERSION)
-        f.attrs["kinegrasp_version"] = __version__
-        f.attrs["created"] = _now_utc()
-        f.attrs["problem_sha256"] = hashlib.sha256(problem_yaml.encode("utf-8")).hexdigest()
-        f.attrs["seed_entropy"] = _seed_attr(seed_entropy)
-        f.attrs["command"] = command
-        for key, value in attrs.items():
-            f.attrs[key] = _attr_value(value)
+        _write_header(f, FORMAT, {
+            "problem_sha256": hashlib.sha256(problem_yaml.encode("utf-8")).hexdigest(),
+            "seed_entropy": _seed_attr(seed_entropy),
+            "command": command,
+        }, attrs)
 
         problem = f.create_group("problem")
         _write_array(problem, "yaml", problem_yaml)
@@ -403,16 +418,9 @@ def write_index(path: str | Path, columns: Mapping[str, np.ndarray],
         raise ValueError(f"index columns must be arrays of equal length, got {lengths}")
     if any("/" in name for name in columns):
         raise ValueError("index column names may not contain '/'")
-    clash = sorted(set(attrs) & {"format", "format_version", "kinegrasp_version", "created"})
-    if clash:
-        raise ValueError(f"attrs may not set the format's own attributes: {', '.join(clash)}")
+    _check_extra_attrs(attrs, _HEADER_ATTRS)
     with _atomic_h5(path) as f:
-        f.attrs["format"] = INDEX_FORMAT
-        f.attrs["format_version"] = np.int64(FORMAT_VERSION)
-        f.attrs["kinegrasp_version"] = __version__
-        f.attrs["created"] = _now_utc()
-        for key, value in attrs.items():
-            f.attrs[key] = _attr_value(value)
+        _write_header(f, INDEX_FORMAT, {}, attrs)
         group = f.create_group("columns", track_order=True)
         group.attrs["order"] = _attr_value(list(columns)) if columns else \
             np.array([], dtype=_STR)
