@@ -23,11 +23,10 @@ from kinegrasp_cli.config import (
 from kinegrasp_cli.errors import ConfigError
 from kinegrasp_cli.specs import ProblemSpec, RegionSpec
 
-from helpers import planar_problem_data
+from helpers import HANDS, REPO, planar_problem_data
 
-REPO = Path(__file__).resolve().parents[1]
 CONFIGS = REPO / "configs"
-PLANAR_URDF = REPO / "hands" / "planar_2f.urdf"
+PLANAR_URDF = HANDS / "planar_2f.urdf"
 JOINTS = ("right_proximal_joint", "right_distal_joint", "left_proximal_joint",
           "left_distal_joint")
 
@@ -70,7 +69,7 @@ def test_example1_parses_to_the_paper_values(name, tau_lower):
     spec = load_problem(CONFIGS / name)
     assert spec.planar and spec.object.type == "ellipse"
     assert spec.object.semi_axes == (0.008, 0.007)
-    assert spec.hand.urdf == str((REPO / "hands" / "planar_2f.urdf").resolve())
+    assert spec.hand.urdf == str(PLANAR_URDF.resolve())
     assert [f.link for f in spec.hand.fingers] == ["right_distal", "left_distal"]
     assert spec.hand.fingers[0].contact_point == (0.0, 0.01, 0.0)
     assert spec.hand.stiffness == 0.01
