@@ -904,7 +904,7 @@ def _squeeze(model: Kinestatic, place: Placement, y: np.ndarray, free: np.ndarra
     worst, value = sq.worst_violation(run.z)
     if value > RIGID_ABORT:
         return run, sq, float("nan"), f"no squeezing equilibrium reached ({worst} {value:.2g})"
-    demand = friction_demand(model, sq, sq.y_from_z(run.z))
+    demand = watch.demand(run.z)
     if model.contact_model != "PC" and demand > 1.05 * model.mu:
         return run, sq, demand, f"this contact geometry needs friction {demand:.3g} > μ = {model.mu:g}"
     return run, sq, demand, None
