@@ -45,7 +45,8 @@ from typing import NamedTuple
 import numpy as np
 from scipy.optimize import Bounds, NonlinearConstraint, least_squares, minimize
 
-from .geometry import least_aligned_axis, rotation_aligning, rotation_z, skew, so3_exp
+from .geometry import least_aligned_axis, rotation_aligning, rotation_z, skew, skews, so3_exp
+from .lsq import box_levenberg_marquardt
 from .model import Kinestatic
 from .problem import GraspNLP, Layout, Stage
 from .verify import Grasp, Verification, verify_grasp
@@ -120,6 +121,12 @@ SQUEEZE_PATIENCE = 100
 TOUCH_ATTEMPTS = 5
 # With normal alignment: share of placements that pinch across a principal object axis.
 AXIS_PINCH = 0.5
+# The placement's hand shape (:func:`facing_shape`): evaluations per try, and the relative
+# cost reduction below which a try has converged.
+FACING_NFEV = 60
+FACING_FTOL = 1e-8
+# Evaluations of the compliant seed's finger IK.
+IK_NFEV = 30
 # Function evaluations of the feasibility polish after each optimizer run.
 POLISH_NFEV = 30
 # Stall test of the optimizer (stages without a target): the best iterate feasible to
@@ -639,40 +646,35 @@ def facing_shape(model: Kinestatic, rng: np.random.Generator, A: int, B: tuple[i
     sep = model.min_separation
     pairs = [(c, d) for i, c in enumerate(B) for d in B[i + 1:]] if sep > 0 else []
 
-    def res(q):
-        k = hand.kinematics(q)
+    def fun(q):
+        """Residuals and their Jacobian, shape (p,) and (p, m), from one kinematics call."""
+        k = hand.kinematics(q, chains=False)
         uA, pA = k.u_HC[A], k.p_HC[A]
-        out = [k.u_HC[c] + uA for c in B]
-        out.append(np.array([scale * ((k.p_HC[c] - pA) @ uA - span) for c in B]))
-        if pairs:  # the other fingers' tips at least min_separation apart (hinge)
-            out.append(np.array([scale * min(np.linalg.norm(k.p_HC[c] - k.p_HC[d]) - sep, 0.0)
-                                 for c, d in pairs]))
-        return np.concatenate(out)
-
-    def jac(q):
-        k = hand.kinematics(q)
-        uA, pA = k.u_HC[A], k.p_HC[A]
-        du = -np.einsum("cij,cjm->cim", np.array([skew(u) for u in k.u_HC]), k.Jw_HL)  # (n,3,m)
+        du = -(skews(k.u_HC) @ k.Jw_HL)  # (n, 3, m)
+        r = [k.u_HC[c] + uA for c in B]
         rows = [du[c] + du[A] for c in B]
+        r.append(np.array([scale * ((k.p_HC[c] - pA) @ uA - span) for c in B]))
         rows.append(np.array([scale * ((k.J_HC[c] - k.J_HC[A]).T @ uA + du[A].T @ (k.p_HC[c] - pA))
                               for c in B]))
-        if pairs:
-            hinge = []
+        if pairs:  # the other fingers' tips at least min_separation apart (hinge)
+            hinge, dhinge = [], []
             for c, d in pairs:
                 diff = k.p_HC[c] - k.p_HC[d]
                 dist = float(np.linalg.norm(diff))
-                active = dist < sep and dist > 0
-                hinge.append(scale * (diff / dist) @ (k.J_HC[c] - k.J_HC[d]) if active
-                             else np.zeros(model.m))
-            rows.append(np.array(hinge))
-        return np.vstack(rows)
+                active = 0.0 < dist < sep
+                hinge.append(scale * (dist - sep) if active else 0.0)
+                dhinge.append(scale * (diff / dist) @ (k.J_HC[c] - k.J_HC[d]) if active
+                              else np.zeros(model.m))
+            r.append(np.array(hinge))
+            rows.append(np.array(dhinge))
+        return np.concatenate(r), np.vstack(rows)
 
     best = None
     for _ in range(tries):
-        x0 = np.clip(rng.uniform(lo_f, hi_f), lo_f + 1e-9, hi_f - 1e-9)
-        sol = least_squares(res, x0, jac=jac, bounds=(lo_f, hi_f), max_nfev=60)
-        if best is None or sol.cost < best.cost:
-            best = sol
+        fit = box_levenberg_marquardt(fun, rng.uniform(lo_f, hi_f), lo_f, hi_f,
+                                      max_nfev=FACING_NFEV, ftol=FACING_FTOL)
+        if best is None or fit.cost < best.cost:
+            best = fit
         if best.cost < 1e-4:
             break
     return np.clip(best.x, lo, hi)
@@ -828,18 +830,10 @@ def compliant_seed(model: Kinestatic, nlp: GraspNLP, y: np.ndarray, F: np.ndarra
         fn = float(F[c] @ mW[c])
         ft = F[c] - fn * mW[c]
         D[c] = (fn / k_n) * mW[c] + (ft / k_t if pc and k_t > 0 else 0.0)
-    target = kt.p_HC + D @ R  # palm frame: p^t + R^T Δ
-    qg = qt.copy()
-    lo, hi = hand.lower, hand.upper
-    for _ in range(20):
-        k = hand.kinematics(qg)
-        err = (target - k.p_HC).reshape(-1)
-        if float(np.max(np.abs(err))) < 1e-9 * L:
-            break
-        J = k.J_HC.reshape(3 * n, m)
-        dq = np.linalg.solve(J.T @ J + 1e-6 * L * L * np.eye(m), J.T @ err)
-        qg = np.clip(qg + dq, lo, hi)
-    kg = hand.kinematics(qg)
+    # Where they are out of the finger's reach (Example 1: the springs want 9 mm on fingers
+    # 25 mm long), the nearest reachable point; phase 1 repairs the rest.
+    qg = fingertip_ik(hand, qt, kt.p_HC + D @ R, L)  # palm frame: p^t + R^T Δ
+    kg = hand.kinematics(qg, chains=False)
     tau = np.zeros(m)
     for c in range(n):
         Dw = R @ (kg.p_HC[c] - kt.p_HC[c])
@@ -850,6 +844,22 @@ def compliant_seed(model: Kinestatic, nlp: GraspNLP, y: np.ndarray, F: np.ndarra
     y[lay.qg] = qg
     y[lay.qr] = qg + tau / model.stiffness
     return y
+
+
+def fingertip_ik(hand, q0: np.ndarray, target: np.ndarray, L: float) -> np.ndarray:
+    """Joint configuration whose contact points are nearest ``target`` (n, 3, palm frame) [m],
+    within the joint limits, from ``q0`` (m,), shape (m,).
+
+    Box Levenberg-Marquardt (:mod:`kinegrasp_cli.lsq`), to 1e-9 L.  (Its predecessor, undamped
+    Gauss-Newton steps, settled into a two-cycle 4-6 mm from Example 1's targets.)
+    """
+
+    def fun(q):
+        k = hand.kinematics(q, chains=False)
+        return (k.p_HC - target).reshape(-1), k.J_HC.reshape(-1, q.size)
+
+    return box_levenberg_marquardt(fun, q0, hand.lower, hand.upper, max_nfev=IK_NFEV,
+                                   cost_tol=0.5 * (1e-9 * L) ** 2).x
 
 
 def seed_forces(model: Kinestatic, nlp: GraspNLP, y: np.ndarray) -> np.ndarray:

@@ -143,3 +143,65 @@ def test_squeeze_watch_gives_up_on_a_plateau_above_mu_only(monkeypatch):
     monkeypatch.setattr(solve, "friction_demand", lambda *a: next(low))
     watch = solve._SqueezeWatch(model, identity)
     assert not any(watch.stuck(np.array([float(k)])) for k in range(solve.SQUEEZE_PATIENCE + 5))
+
+
+# ------------------------------------------------------------------------- inner fits
+def test_fingertip_ik_reaches_a_far_reachable_target():
+    """Regression: the compliant seed's IK (undamped Gauss-Newton steps) settled into a
+    two-cycle millimetres from targets like this one, on Example 1's two-link fingers."""
+    model = build_kinestatic(example1())
+    hand = model.hand
+    q_star = np.array([0.9, -0.5, 0.7, -0.3])
+    q0 = np.array([0.2, -0.03, 0.07, 0.09])
+    target = hand.kinematics(q_star).p_HC
+    q = solve.fingertip_ik(hand, q0, target, model.L)
+    err = np.abs(hand.kinematics(q).p_HC - target).max()
+    assert err <= 1e-9 * model.L
+    assert np.all((hand.lower <= q) & (q <= hand.upper))
+
+
+def test_fingertip_ik_of_an_unreachable_target_is_a_least_squares_point():
+    model = build_kinestatic(example1())
+    hand = model.hand
+    q0 = np.array([0.2, -0.03, 0.07, 0.09])
+    k0 = hand.kinematics(q0)
+    target = k0.p_HC * 3.0  # three times as far from the palm: out of reach
+    q = solve.fingertip_ik(hand, q0, target, model.L)
+    k = hand.kinematics(q)
+    err = (k.p_HC - target).reshape(-1)
+    assert err @ err < ((k0.p_HC - target).reshape(-1) ** 2).sum()
+    # stationary within the joint limits: no free joint has a descent direction left
+    g = k.J_HC.reshape(err.size, -1).T @ err
+    at_lo, at_hi = q <= hand.lower + 1e-12, q >= hand.upper - 1e-12
+    inner = ~(at_lo | at_hi)
+    assert np.all(np.abs(g[inner]) <= 1e-3 * np.abs(g).max())
+    assert np.all(g[at_lo] >= 0.0) and np.all(g[at_hi] <= 0.0)
+
+
+@pytest.mark.parametrize("problem", ["example1", "example2"])
+def test_facing_shape_fits_as_well_as_scipy_from_the_same_starts(problem):
+    """The placement's hand shape (one box Levenberg-Marquardt fit per try) against scipy's
+    trust-region least squares of the same facing conditions from the same 20 starts: as good
+    a best fit, and a median no more than 2% worse (they end in the same basins mostly)."""
+    from scipy.optimize import least_squares
+
+    import helpers
+
+    model = build_kinestatic(getattr(helpers, problem)())
+    hand, L, span = model.hand, model.L, 1.5 * model.L
+    B = tuple(range(1, model.n))
+
+    def residual(q):  # finger 0's pad against the others' (solve.facing_shape)
+        k = hand.kinematics(q)
+        return np.concatenate([*(k.u_HC[c] + k.u_HC[0] for c in B),
+                               [((k.p_HC[c] - k.p_HC[0]) @ k.u_HC[0] - span) / L for c in B]])
+
+    lo, hi = hand.lower, hand.upper
+    ours, scipys = [], []
+    for seed in range(20):
+        q = solve.facing_shape(model, np.random.default_rng(seed), 0, B, span, tries=1)
+        ours.append(0.5 * float(residual(q) @ residual(q)))
+        x0 = np.random.default_rng(seed).uniform(lo, hi)  # the start facing_shape drew
+        scipys.append(least_squares(residual, x0, bounds=(lo, hi)).cost)
+    assert min(ours) <= min(scipys) + 1e-9
+    assert np.median(ours) <= 1.02 * np.median(scipys) + 1e-9
