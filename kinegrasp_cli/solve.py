@@ -114,10 +114,12 @@ DEMAND_POWER = 4
 SQUEEZE_TARGET = 0.9
 SQUEEZE_PROGRESS = 0.01
 SQUEEZE_PATIENCE = 100
-# Placements tried per restart until one leads to a touching configuration (the last one goes
-# on regardless: later stages sometimes repair it).  Example 1, 64 restarts: 73% verified
-# with 3, 89% with 5, at the same verified grasps per CPU-second; a retried squeeze did not
-# pay on Example 2 (as many grasps for twice the time).
+# Placements tried per restart until one leads to a touching configuration (if none does, the
+# closest goes on: later stages often repair it; on Allegro, whose fixed sites never all touch,
+# they always do).  Example 1, 64 restarts: 73% verified with 3, 89% with 5, at the same
+# verified grasps per CPU-second; Allegro, 32 restarts: 84%, 91% and 88% with 3, 5 and 8, at
+# 0.82, 0.88 and 0.67 grasps per CPU-second.  A retried squeeze did not pay on Example 2 (as
+# many grasps for twice the time).
 TOUCH_ATTEMPTS = 5
 # With normal alignment: share of placements that pinch across a principal object axis.
 AXIS_PINCH = 0.5
@@ -932,7 +934,8 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
     final = None
     demand = float("nan")
     try:
-        for _ in range(TOUCH_ATTEMPTS):
+        best_touch = None
+        for _attempt in range(TOUCH_ATTEMPTS):
             # A touching configuration is cheap next to what follows: if the placement does not
             # lead to one, draw another (same restart, same random stream: still deterministic).
             place = initial_placement(model, rng)
@@ -953,8 +956,15 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
                            groups=("reach",))
             run = _stage(touch, z, free_reach, method, max_iter, tol, deadline, optimise=False)
             y = touch.y_from_z(run.z)
-            if touch.worst_violation(run.z)[1] <= 1e-6:
+            violation = touch.worst_violation(run.z)[1]
+            if violation <= 1e-6:
                 break
+            if best_touch is None or violation < best_touch[0]:
+                best_touch = (violation, place, y, touch)
+        else:
+            # none touched: go on from the closest (Allegro, 32 restarts: 91% verified, where
+            # going on from the last attempt gave 56%)
+            _, place, y, touch = best_touch
         free_rigid = np.concatenate([free_touch, *[idx[f] for f in lay.force]])
         run, sq, demand, failure = _squeeze(model, place, y, free_rigid, max_iter, tol, deadline)
         iterations += run.iterations

@@ -7,7 +7,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from helpers import example1
+from helpers import ALLEGRO, allegro_sphere, example1
 
 from kinegrasp_cli import solve
 from kinegrasp_cli.batch import restart_seeds
@@ -205,3 +205,31 @@ def test_facing_shape_fits_as_well_as_scipy_from_the_same_starts(problem):
         scipys.append(least_squares(residual, x0, bounds=(lo, hi)).cost)
     assert min(ours) <= min(scipys) + 1e-9
     assert np.median(ours) <= 1.02 * np.median(scipys) + 1e-9
+
+
+@pytest.mark.skipif(not ALLEGRO.exists(), reason="../shared/hands not available")
+def test_a_restart_whose_placements_never_touch_goes_on_from_the_closest(monkeypatch):
+    """Regression: the restart went on from its last placement (Allegro: 56% of 32 restarts
+    verified; from the closest, 91%).  Allegro's fixed sites never all touch."""
+    model = build_kinestatic(allegro_sphere())
+    touches, squeezed = [], {}
+    stage = solve._stage
+
+    def recording_stage(nlp, z, free, *args, **kwargs):
+        run = stage(nlp, z, free, *args, **kwargs)
+        if nlp.stage.touch:
+            touches.append((nlp.worst_violation(run.z)[1], nlp.y_from_z(run.z)))
+        return run
+
+    def squeeze(model, place, y, *args, **kwargs):
+        squeezed["y"] = y
+        raise solve._Timeout  # the rest of the restart is not under test
+
+    monkeypatch.setattr(solve, "_stage", recording_stage)
+    monkeypatch.setattr(solve, "_squeeze", squeeze)
+    solve.solve_restart(model, 1, restart_seeds(0, 2)[1])
+    assert len(touches) == solve.TOUCH_ATTEMPTS
+    violations = [v for v, _ in touches]
+    assert min(violations) > 1e-6
+    assert int(np.argmin(violations)) != len(violations) - 1  # (this restart's is not its last)
+    np.testing.assert_array_equal(squeezed["y"], min(touches, key=lambda t: t[0])[1])
