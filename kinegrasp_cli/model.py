@@ -36,6 +36,8 @@ class Kinestatic:
     k_contact: (k_n, k_t, k_torsion) [N/m, N/m, N·m/rad] (unused entries 0).
     gamma_fixed: per contact, the fixed surface parameters (a_c = 0) or None.
     gamma_bounds: per contact, shape (a, 2) bounds of its surface parameters.
+    chain_points: indices of the hand's chain points that non-penetration [3] constrains
+        (:func:`distinct_chain_points`).
     """
 
     spec: ProblemSpec
@@ -57,6 +59,7 @@ class Kinestatic:
     table: SurfaceTable
     opposition: np.ndarray
     min_separation: float = 0.0
+    chain_points: np.ndarray | None = None
 
     @property
     def planar(self) -> bool:
@@ -146,7 +149,43 @@ def build_kinestatic(spec: ProblemSpec, hand: HandModel | None = None) -> Kinest
         table=SurfaceTable.build(surface),
         opposition=opposition_weights(hand),
         min_separation=float(c.min_separation),
+        chain_points=distinct_chain_points(hand, float(spec.object.size)),
     )
+
+
+def distinct_chain_points(hand: HandModel, L: float, samples: int = 3) -> np.ndarray:
+    """Indices of the chain points whose non-penetration rows [3] are not implied by others,
+    shape (k',) int, in chain order.
+
+    A chain point that coincides with its finger's contact point (a contact at a link origin:
+    Allegro's ``*_tip`` links) has the row ``m·(s − x^t) = 0`` whenever the finger reaches
+    [1]; one that coincides with an earlier point of the same chain (SAH: two joints at one
+    origin) repeats that point's row.  Both are dropped: such rows are always active together
+    with the ones they repeat, and a Jacobian with dependent active rows made SLSQP's steps
+    wander (Allegro: hundreds of iterations at scaled violations above 1).  Coincidence is
+    judged at the neutral configuration and ``samples − 1`` random ones (to 1e-9 L).
+    """
+    rng = np.random.default_rng(0)
+    lo = np.where(np.isfinite(hand.lower), hand.lower, -np.pi)
+    hi = np.where(np.isfinite(hand.upper), hand.upper, np.pi)
+    qs = [np.clip(hand.neutral(), hand.lower, hand.upper)]
+    qs += [rng.uniform(lo, hi) for _ in range(samples - 1)]
+    kins = [hand.kinematics(q) for q in qs]
+    chains = np.stack([k.p_HR for k in kins])  # (samples, k, 3)
+    contacts = np.stack([k.p_HC for k in kins])  # (samples, n, 3)
+    finger = np.asarray(hand.chain_finger, dtype=int)
+
+    def coincide(a: np.ndarray, b: np.ndarray) -> bool:  # two (samples, 3) tracks
+        return bool(np.all(np.linalg.norm(a - b, axis=1) <= 1e-9 * L))
+
+    keep: list[int] = []
+    for i, c in enumerate(finger):
+        if coincide(chains[:, i], contacts[:, c]):
+            continue
+        if any(finger[j] == c and coincide(chains[:, i], chains[:, j]) for j in keep):
+            continue
+        keep.append(i)
+    return np.array(keep, dtype=int)
 
 
 def opposition_weights(hand: HandModel) -> np.ndarray:

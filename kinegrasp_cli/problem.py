@@ -25,7 +25,8 @@ align              eq    u^t_c · t_i(γ_c)  (tangent components of the pad norm
 equilibrium        eq    Σ_c F_c / F0,  Σ_c (s_c × F_c + f_τ m_c) / (F0 L)            [9]
 controllability    eq    (K_q (q^r − q^g) − Σ_c J_c(q^g)^T W_c) / τ0                  [13]
 align_cos          ineq  u^t_c · m_c ≥ 0                                             [2]
-nonpenetration     ineq  m_c · (s_c − r_i) / L ≥ 0 for every chain origin r_i         [3]
+nonpenetration     ineq  m_c · (s_c − r_i) / L ≥ 0 for every chain origin r_i (but those  [3]
+                         that repeat another's row: model.distinct_chain_points)
 separation         ineq  (|s_c − s_d|² − d_min²) / L² ≥ 0 per finger pair (optional, not in the paper)
 friction           ineq  (μ f_n − sqrt(|f_t|² + (ε F0)²)) / F0 ≥ 0 (PCWF; SF: two
                          sign-split halves of ||f_t||/μ + |f_τ|/ν ≤ f_n; PC: f_n ≥ 0) [10]
@@ -213,7 +214,10 @@ class GraspNLP:
         self.upper_idx = self.loaded_idx[np.isfinite(model.tau_upper[self.loaded_idx])]
         self.tau_lower = model.tau_lower * stage.tau_lower_scale
         self.lower_idx = self.loaded_idx[self.tau_lower[self.loaded_idx] > 0]
-        self.chain_finger = np.asarray(self.hand.chain_finger, dtype=int)
+        chains = model.chain_points
+        self._chains = (np.arange(self.hand.k) if chains is None else np.asarray(chains, dtype=int))
+        self._all_chains = self._chains.size == self.hand.k
+        self.chain_finger = np.asarray(self.hand.chain_finger, dtype=int)[self._chains]
         self.alignment = model.alignment if stage.alignment is None else (stage.alignment and model.alignment)
         self._energy_unit = model.tau0**2 / float(np.min(model.stiffness))
         self._build_groups()
@@ -436,8 +440,10 @@ class GraspNLP:
         else:
             gam = self._gamma0.copy()
             gam[self._free] = y[self._gblock].reshape(len(self._free), self.surface.dim)
-        W = np.concatenate([kt.p_HC, kt.p_HR]) @ R.T
-        dW = np.concatenate([_rot_jacobian(W, B), R @ np.concatenate([kt.J_HC, kt.J_HR])], axis=2)
+        p_HR, J_HR = (kt.p_HR, kt.J_HR) if self._all_chains else (kt.p_HR[self._chains],
+                                                                  kt.J_HR[self._chains])
+        W = np.concatenate([kt.p_HC, p_HR]) @ R.T
+        dW = np.concatenate([_rot_jacobian(W, B), R @ np.concatenate([kt.J_HC, J_HR])], axis=2)
         pt = _Point(R, Jr, B, t, kt, W, dW, self.surface.evaluate_each(gam))
 
         ceq = np.zeros(self.n_eq)
