@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from helpers import example1, example2
+from helpers import ALLEGRO, allegro_sphere, example1, example2
 
 from kinegrasp_cli.model import build_kinestatic
 from kinegrasp_cli.problem import GraspNLP, Stage
@@ -89,3 +89,36 @@ def test_reference_bounds_are_those_the_torque_limits_imply():
         cin = nlp.evaluate(nlp.z_from_y(edge)).cin[rows]
         # rows alternate τ^u − τ and τ^u + τ; the one for this side is active
         np.testing.assert_allclose(cin[side::2], 0.0, atol=1e-12)
+
+
+# ------------------------------------------------------------- non-penetration points
+def test_non_penetration_skips_chain_points_that_repeat_a_row():
+    """SAH: each finger has two joints at one origin (proximal abduction and flexion); only the
+    first of the pair is constrained."""
+    model = build_kinestatic(example2())
+    hand = model.hand
+    keep = set(model.chain_points.tolist())
+    dropped = sorted(set(range(hand.k)) - keep)
+    assert dropped == [2, 6, 10]
+    rng = np.random.default_rng(5)
+    for _ in range(3):
+        k = hand.kinematics(rng.uniform(hand.lower, hand.upper))
+        for i in dropped:  # coincides with the previous point of its own finger
+            assert hand.chain_finger[i - 1] == hand.chain_finger[i]
+            np.testing.assert_allclose(k.p_HR[i], k.p_HR[i - 1], atol=1e-12)
+    model_, place, y = _random_point(example2(), 0)
+    nlp = GraspNLP(model_, place.R0, place.align_axes, Stage())
+    rows = nlp._rows["nonpenetration"]
+    assert rows.stop - rows.start == len(keep)
+
+
+@pytest.mark.skipif(not ALLEGRO.exists(), reason="../shared/hands not available")
+def test_non_penetration_skips_a_chain_point_at_the_contact():
+    """Allegro: the contact is the origin of each ``*_tip`` link, the last chain point, whose row
+    m·(s − x^t) is zero whenever the finger reaches."""
+    model = build_kinestatic(allegro_sphere())
+    hand = model.hand
+    last = [int(np.flatnonzero(hand.chain_finger == c)[-1]) for c in range(hand.n_fingers)]
+    assert sorted(set(range(hand.k)) - set(model.chain_points.tolist())) == last
+    k = hand.kinematics(hand.neutral())
+    np.testing.assert_allclose(k.p_HR[last], k.p_HC, atol=1e-12)
