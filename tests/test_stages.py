@@ -233,3 +233,79 @@ def test_a_restart_whose_placements_never_touch_goes_on_from_the_closest(monkeyp
     assert min(violations) > 1e-6
     assert int(np.argmin(violations)) != len(violations) - 1  # (this restart's is not its last)
     np.testing.assert_array_equal(squeezed["y"], min(touches, key=lambda t: t[0])[1])
+
+
+# --------------------------------------------------------------- least-energy forces
+def _energy_forces_calls(spec, restarts, monkeypatch):
+    """(model, nlp, y, signs, F in, F out) of every least_energy_forces call in the restarts
+    ``restarts`` (indices, seed 0)."""
+    model = build_kinestatic(spec)
+    calls = []
+    inner = solve.least_energy_forces
+
+    def recording(model_, nlp, y, signs, F):
+        out = inner(model_, nlp, y, signs, F)
+        calls.append((nlp, y, signs, F, out))
+        return out
+
+    monkeypatch.setattr(solve, "least_energy_forces", recording)
+    seeds = restart_seeds(0, max(restarts) + 1)
+    for i in restarts:
+        solve.solve_restart(model, i, seeds[i])
+    return model, calls
+
+
+def _statics(model, nlp, y, F):
+    """(net force [N], net moment [N·m], torques τ (m,) [N·m], friction demand per contact)."""
+    R = nlp.palm_rotation(y)
+    kt = model.hand.kinematics(y[nlp.layout.qt])
+    gam = np.stack([np.asarray(g, dtype=float) for g in nlp.gammas(y)])
+    S, M = model.surface.points(gam), model.surface.normals(gam)
+    tau = sum(kt.J_HC[c].T @ (R.T @ F[c]) for c in range(model.n))
+    fn = np.sum(F * M, axis=1)
+    ft = np.linalg.norm(F - fn[:, None] * M, axis=1)
+    return F.sum(axis=0), np.cross(S, F).sum(axis=0), tau, ft / fn
+
+
+@pytest.mark.parametrize("which, options, restarts", [
+    ("example1", {}, range(4)),
+    ("example2", {"friction": 0.45}, (9, 10)),  # two that reach the forces (most stop short)
+])
+def test_least_energy_forces_meet_their_bounds_with_less_energy(which, options, restarts,
+                                                                 monkeypatch):
+    import helpers
+
+    model, calls = _energy_forces_calls(getattr(helpers, which)(**options), restarts, monkeypatch)
+    changed = [c for c in calls if not np.array_equal(c[3], c[4])]
+    assert changed, "no restart reached the forces, or none improved"
+    for nlp, y, signs, F_in, F in changed:
+        net_f, net_m, tau, demand = _statics(model, nlp, y, F)
+        assert np.abs(net_f).max() <= 1e-8 * model.F0
+        assert np.abs(net_m).max() <= 1e-8 * model.F0 * model.L
+        assert np.all(demand <= solve.ENERGY_FRICTION * model.mu * (1 + 1e-6) + 1e-3)
+        lo = model.loaded & (model.tau_lower > 0)
+        s = np.asarray(signs)
+        assert np.all(s[lo] * tau[lo] >= solve.ENERGY_LOWER * model.tau_lower[lo] * (1 - 1e-6))
+        up = model.loaded & np.isfinite(model.tau_upper)
+        assert np.all(np.abs(tau[up]) <= solve.ENERGY_UPPER * model.tau_upper[up] * (1 + 1e-6))
+        tau_in = _statics(model, nlp, y, F_in)[2]
+        energy = lambda t: 0.5 * float(t @ (t / model.stiffness))  # noqa: E731
+        assert energy(tau) < energy(tau_in)
+
+
+def test_least_energy_forces_of_two_planar_contacts_are_the_least_squeeze(monkeypatch):
+    """Two contacts in the plane balance only with opposite forces along the line through
+    them; the least energy is then the smallest squeeze that meets a lower torque bound."""
+    model, calls = _energy_forces_calls(example1(), range(4), monkeypatch)
+    changed = [c for c in calls if not np.array_equal(c[3], c[4])]
+    assert changed
+    for nlp, y, signs, _, F in changed:
+        gam = np.stack([np.asarray(g, dtype=float) for g in nlp.gammas(y)])
+        S = model.surface.points(gam)
+        d = (S[1] - S[0]) / np.linalg.norm(S[1] - S[0])
+        np.testing.assert_allclose(F[0], -F[1], atol=1e-8 * model.F0)
+        assert np.linalg.norm(np.cross(F[0], d)) <= 1e-6 * np.linalg.norm(F[0])
+        tau = _statics(model, nlp, y, F)[2]
+        lo = model.loaded & (model.tau_lower > 0)
+        slack = np.asarray(signs)[lo] * tau[lo] - solve.ENERGY_LOWER * model.tau_lower[lo]
+        assert abs(slack.min()) <= 1e-6 * model.tau0
