@@ -831,8 +831,9 @@ def least_energy_forces(model: Kinestatic, nlp: GraspNLP, y: np.ndarray, signs, 
     the forces ``F`` of :func:`torque_signs_and_forces`; F is returned when that fails (the
     bounds cannot all be met at this geometry: the rigid stage then moves it).  PCWF only
     (other contact models: F).  The compliant stage starts from these forces: its seed's
-    energy halves (Examples 1 and 2), and Example 2's optima improve (64 restarts: median
-    0.30 J against 0.42 J, the share that stalled near 0.7 J gone).
+    energy halves (Examples 1 and 2).  Example 2, 64 restarts, seeds 0, 1, 2: as many
+    verified, median optima 0.297, 0.296, 0.301 J against 0.416, 0.302, 0.301 J, 5-12% less
+    CPU time.
     """
     if model.contact_model != "PCWF":
         return F
