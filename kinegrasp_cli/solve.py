@@ -166,6 +166,10 @@ class _Stalled(_Feasible):
     """The optimizer is feasible and its objective has stopped improving, at ``x``."""
 
 
+class _Close(_Feasible):
+    """Phase 1's trust region came within HANDOVER of feasibility at ``x``."""
+
+
 class _Hopeless(_Feasible):
     """A stage's target is out of reach (its ``hopeless`` test holds) at ``x``."""
 
@@ -374,19 +378,35 @@ def _phase1(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, deadline: float,
         if feasible:
             return ev.z(x), nlp.n_evaluations - n0
 
+        handover = [HANDOVER]
+
         def res(x):
             r = residual(x)
-            if float(np.max(np.abs(r), initial=0.0)) <= PHASE1_ATOL:
+            size = float(np.max(np.abs(r), initial=0.0))
+            if size <= PHASE1_ATOL:
                 # feasible to working precision: stop here (least_squares' own tolerances are
                 # relative and would keep iterating on a residual of 1e-15)
                 raise _Feasible(x.copy())
+            if size <= handover[0]:
+                raise _Close(x.copy())
             return r
 
         # least_squares needs a strictly interior start
         span = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
-        x = np.clip(x, lo + 1e-9 * span, hi - 1e-9 * span)
-        x = least_squares(res, x, jac=jacobian, bounds=(lo, hi), method="trf",
-                          max_nfev=max_nfev, xtol=1e-12, ftol=PHASE1_FTOL, gtol=1e-12).x
+        for _ in range(2):
+            x = np.clip(x, lo + 1e-9 * span, hi - 1e-9 * span)
+            try:
+                x = least_squares(res, x, jac=jacobian, bounds=(lo, hi), method="trf",
+                                  max_nfev=max_nfev, xtol=1e-12, ftol=PHASE1_FTOL, gtol=1e-12).x
+                break
+            except _Close as close:
+                # near feasibility the trust region converges linearly (a factor of about 4
+                # per two evaluations on Example 1); Newton steps finish in two or three
+                x, feasible = _newton_projection(residual, jacobian, close.x, lo, hi,
+                                                 start=HANDOVER)
+                if feasible:
+                    return ev.z(x), nlp.n_evaluations - n0
+                handover[0] = 0.0  # Newton did not finish: the trust region goes on alone
     except _Feasible as done:
         x = done.x
     except _Timeout:
@@ -394,6 +414,9 @@ def _phase1(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, deadline: float,
     return ev.z(x), nlp.n_evaluations - n0
 
 
+# Phase 1 hands over from the trust region to Newton projection once the largest residual is
+# below this.
+HANDOVER = 1e-3
 # Newton projection: tried from a start whose largest residual is below NEWTON_START; at most
 # NEWTON_STEPS steps, each halved at most NEWTON_HALVINGS times until the residual decreases.
 NEWTON_START = 1e-2

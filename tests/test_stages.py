@@ -90,6 +90,31 @@ def test_phase1_from_a_feasible_point_costs_one_evaluation(monkeypatch):
     np.testing.assert_array_equal(z2, z)
 
 
+@pytest.mark.parametrize("newton_finishes", [True, False])
+def test_phase1_hands_over_to_newton_near_feasibility(newton_finishes, monkeypatch):
+    """From Example 1's compliant seed (residual about 0.4, beyond Newton's start) the trust
+    region runs until the residual is below HANDOVER, Newton steps finish; when they do not,
+    the trust region goes on alone, to the same tolerance."""
+    _, nlp, z0 = _full_stage_point(monkeypatch)
+    core = np.arange(nlp.layout.n_core)
+    assert nlp.worst_violation(z0)[1] > solve.NEWTON_START
+    starts = []
+    newton = solve._newton_projection
+
+    def spy(residual, jacobian, x, lo, hi, start=solve.NEWTON_START):
+        starts.append((start, float(np.max(np.abs(residual(x))))))
+        if start == solve.HANDOVER and not newton_finishes:
+            return x, False
+        return newton(residual, jacobian, x, lo, hi, start)
+
+    monkeypatch.setattr(solve, "_newton_projection", spy)
+    z, n = _phase1(nlp, z0, core, deadline=math.inf)
+    assert nlp.worst_violation(z)[1] <= PHASE1_ATOL
+    assert [s for s, _ in starts] == [solve.NEWTON_START, solve.HANDOVER]
+    assert starts[1][1] <= solve.HANDOVER
+    assert n <= 200
+
+
 class _ScaledObjective:
     """The same NLP with its objective multiplied by ``factor``."""
 
