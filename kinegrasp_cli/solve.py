@@ -135,8 +135,11 @@ POLISH_NFEV = 30
 # STALL_VIOLATION (scaled) has improved by less than STALL_RTOL (relative) over the last
 # STALL_ITERATIONS iterations, and the current iterate is feasible or its objective is not
 # STALL_LOWER (relative) below that best.  The optimizer then stops and that best iterate is
-# the result.
-STALL_ITERATIONS = 30
+# the result.  Seed 0: with 10 iterations instead of 30, Example 1 (64 restarts), Example 2
+# (64) and Allegro (32) end at the same optima (median and best to 4 digits), Example 1 in
+# 20 instead of 38 iterations per restart (its SLSQP finds its optimum within about ten, then
+# creeps along at a violation near 1e-2); 5 gave no more.
+STALL_ITERATIONS = 10
 STALL_RTOL = 1e-6
 STALL_VIOLATION = 1e-6
 STALL_LOWER = 1e-3
