@@ -6,7 +6,8 @@ kinegrasp does the same for every restart (:func:`solve_restart`):
 1. **Placement** (:func:`initial_placement`): an opposing finger and two opposing surface
    sites; the palm spans them from outside the object (with normal alignment, the hand is first
    shaped so that the pads face each other, :func:`facing_shape`).  Up to ``TOUCH_ATTEMPTS``
-   placements are drawn until one leads to a touching configuration.
+   placements are drawn until one leads to a touching configuration (if none does, the
+   closest goes on).
 2. **Touch**: least squares (phase 1) of reachability, fingers first with the palm held, then
    with alignment and non-penetration [1-4].
 3. **Squeeze**: rigid statics at q^t with free contact forces, every contact pushing, no torque
@@ -17,14 +18,16 @@ kinegrasp does the same for every restart (:func:`solve_restart`):
    friction).
 4. **Torque signs**: each loaded joint's torque sign under the squeeze forces fixes the lower
    bound [16] as the linear ``s_j τ_j ≥ τ^l`` from now on (the smooth ``τ² ≥ τ^l²`` has no
-   gradient at τ = 0).
+   gradient at τ = 0); then the least-energy balancing forces at that geometry
+   (:func:`least_energy_forces`).
 5. **Rigid statics** with the torque bounds (feasibility: phase 1 only).
 6. **Compliant seed** (:func:`compliant_seed`): contact springs inverted, finger IK for q^g,
    q^r = q^g + K_q⁻¹ Jᵀ W.
 7. **Full problem**: phase 1, the optimizer (SLSQP or trust-constr) on the objective (SLSQP
    stops at a stall of its best feasible iterate and returns it), a feasibility polish, and a
    longer polish if still short.  Every phase 1 tries a few Gauss-Newton steps first
-   (:func:`_newton_projection`) when it starts near feasibility.
+   (:func:`_newton_projection`) when it starts near feasibility, and hands over to them
+   from the trust region once it gets there.
 8. **Verification** from scratch (:mod:`kinegrasp_cli.verify`): only a verified point is
    feasible, whatever the optimizer said.
 
