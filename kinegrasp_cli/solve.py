@@ -813,7 +813,10 @@ def forces_of(nlp: GraspNLP, y: np.ndarray) -> np.ndarray:
 def friction_demand(model: Kinestatic, nlp: GraspNLP, y: np.ndarray) -> float:
     """max_c |f_t| / f_n of the rigid stage's forces in ``y``: the friction the grasp needs."""
     F = forces_of(nlp, y)
-    mW = model.surface.normals(np.stack([np.asarray(g, dtype=float) for g in nlp.gammas(y)]))
+    # (the squeeze asks at every evaluation: the few-point path, not the batched array code,
+    # which cost 11% of Example 2's time here)
+    mW = model.surface.evaluate_each(np.stack([np.asarray(g, dtype=float)
+                                               for g in nlp.gammas(y)])).m
     fn = np.sum(F * mW, axis=1)
     ft = np.linalg.norm(F - fn[:, None] * mW, axis=1)
     with np.errstate(over="ignore"):  # a contact that does not push needs infinite friction
