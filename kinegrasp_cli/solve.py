@@ -115,6 +115,11 @@ DEMAND_POWER = 4
 # when its best demand is above μ and has not fallen by SQUEEZE_PROGRESS (relative) in
 # SQUEEZE_PATIENCE objective evaluations (:class:`_SqueezeWatch`).
 SQUEEZE_TARGET = 0.9
+# The squeeze starts with its weakest contact pushing at SQUEEZE_START · F0 (its floor is F0).
+# Example 2, 64 restarts, seeds 0-3: 95 of 256 verified (1.1: 100, 3 on seeds 0-1: 53 of
+# 128), against 68 of 256 from initial_forces' own scale; Example 1 55 of 64 (57), Allegro 32
+# of 32 (32).
+SQUEEZE_START = 1.5
 SQUEEZE_PROGRESS = 0.01
 SQUEEZE_PATIENCE = 100
 # Placements tried per restart until one leads to a touching configuration (if none does, the
@@ -1021,7 +1026,14 @@ def _squeeze(model: Kinestatic, place: Placement, y: np.ndarray, free: np.ndarra
     loose = dataclasses.replace(model, mu=max(2.0 * model.mu, 1.0))
     sq = GraspNLP(loose, place.R0, place.align_axes,
                   Stage(rigid=True, tau_lower_scale=0.0, squeeze=1.0, demand_power=DEMAND_POWER))
-    y = set_forces(sq, y, initial_forces(model, sq, y))
+    # Start at a squeeze just above the stage's floor f_n ≥ F0, not at initial_forces' scale
+    # (made for the torque bounds, which this stage does not have): the equilibrium residual
+    # grows with the forces, and from Example 2's (about 30 in natural units) phase 1 moved the
+    # contacts far.  (initial_forces' normal forces are positive.)
+    F = initial_forces(model, sq, y)
+    gam = np.stack([np.asarray(g, dtype=float) for g in sq.gammas(y)])
+    fn = np.sum(F * model.surface.evaluate_each(gam).m, axis=1)
+    y = set_forces(sq, y, F * (SQUEEZE_START * model.F0 / float(np.min(fn))))
     watch = _SqueezeWatch(model, sq)
     run = _stage(sq, sq.z_from_y(y), free, "slsqp", max_iter, tol, deadline,
                  good_enough=watch.reached, hopeless=watch.stuck)

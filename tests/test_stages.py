@@ -135,11 +135,18 @@ def test_slsqp_runs_do_not_depend_on_the_objective_unit(monkeypatch):
     _, nlp, z0 = _full_stage_point(monkeypatch)
     core = np.arange(nlp.layout.n_core)
     z0, _ = _phase1(nlp, z0, core, deadline=math.inf)
+    # the first iterates agree to rounding (later, SLSQP's creeping phase amplifies rounding:
+    # a full run may stop a few iterations apart, a few 1e-3 further along)
+    short = [_minimize(_ScaledObjective(nlp, k), z0, core, "slsqp", 6, 1e-6, math.inf)
+             for k in (1.0, 1e3)]
+    assert short[0].iterations == short[1].iterations == 6
+    np.testing.assert_allclose(short[0].z, short[1].z, rtol=0, atol=1e-9)
+    # and the results are equally good
     runs = [_minimize(_ScaledObjective(nlp, k), z0, core, "slsqp", 200, 1e-6, math.inf)
             for k in (1.0, 1e3)]
-    # (the same iterates up to rounding: the stopping test may fire one iteration apart)
-    assert runs[0].iterations > 0 and abs(runs[0].iterations - runs[1].iterations) <= 2
-    np.testing.assert_allclose(runs[0].z, runs[1].z, rtol=0, atol=1e-7)
+    f = [nlp.evaluate(r.z).f for r in runs]
+    assert runs[0].iterations > 6
+    np.testing.assert_allclose(f[0], f[1], rtol=1e-4)
 
 
 def test_minimize_returns_a_feasible_point_no_worse_than_its_feasible_start(monkeypatch):
@@ -334,3 +341,30 @@ def test_least_energy_forces_of_two_planar_contacts_are_the_least_squeeze(monkey
         lo = model.loaded & (model.tau_lower > 0)
         slack = np.asarray(signs)[lo] * tau[lo] - solve.ENERGY_LOWER * model.tau_lower[lo]
         assert abs(slack.min()) <= 1e-6 * model.tau0
+
+
+def test_the_squeeze_starts_just_above_its_floor(monkeypatch):
+    """Regression: the squeeze started at initial_forces' scale, made for torque bounds it does
+    not have (Example 2: an equilibrium residual near 30, and a phase 1 that moved the contacts
+    far; 68 of 256 restarts verified against 95)."""
+    import helpers
+
+    model = build_kinestatic(helpers.example2(friction=0.45))
+    starts = []
+    stage = solve._stage
+
+    def spy(nlp, z, *args, **kwargs):
+        if nlp.stage.squeeze > 0:
+            starts.append((nlp, z.copy()))
+        return stage(nlp, z, *args, **kwargs)
+
+    monkeypatch.setattr(solve, "_stage", spy)
+    solve.solve_restart(model, 0, restart_seeds(0, 1)[0])
+    assert len(starts) == 1
+    nlp, z = starts[0]
+    y = nlp.y_from_z(z)
+    F = solve.forces_of(nlp, y)
+    gam = np.stack([np.asarray(g, dtype=float) for g in nlp.gammas(y)])
+    fn = np.sum(F * model.surface.normals(gam), axis=1)
+    np.testing.assert_allclose(fn.min(), solve.SQUEEZE_START * model.F0, rtol=1e-12)
+    assert np.all(fn > 0)
