@@ -8,8 +8,8 @@ kinegrasp does the same for every restart (:func:`solve_restart`):
    shaped so that the pads face each other, :func:`facing_shape`).  Up to ``TOUCH_ATTEMPTS``
    placements are drawn until one leads to a touching configuration (if none does, the
    closest goes on).
-2. **Touch**: least squares (phase 1) of reachability, fingers first with the palm held, then
-   with alignment and non-penetration [1-4].
+2. **Touch**: least squares (phase 1) of reachability, alignment and non-penetration [1-4],
+   palm and fingers at once.
 3. **Squeeze**: rigid statics at q^t with free contact forces, every contact pushing, no torque
    bounds and friction unbounded; the objective is the friction demand Σ (|f_t|/f_n)^(2p), so
    the contacts slide to where a squeeze balances with the least friction (until the demand
@@ -351,7 +351,7 @@ def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_
 
 
 def _phase1(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, deadline: float,
-            max_nfev: int = 200, groups: tuple[str, ...] | None = None) -> tuple[np.ndarray, int]:
+            max_nfev: int = 200) -> tuple[np.ndarray, int]:
     """Phase-1 feasibility: least squares on the constraint violations over ``free``.
 
     Residuals are the equality residuals and the hinge ``min(c, 0)`` of the inequalities
@@ -359,16 +359,8 @@ def _phase1(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, deadline: float,
     close to feasibility goes to :func:`_newton_projection` (a few minimum-norm Gauss-Newton
     steps); whatever that leaves goes to scipy's trust-region reflective least squares, which
     makes steady progress from far away where SLSQP's line search tends to give up.  Returns
-    the point and the number of evaluations.  ``groups``: only these constraint groups (all
-    when None).
+    the point and the number of evaluations.
     """
-    rows_eq = np.arange(nlp.n_eq)
-    rows_in = np.arange(nlp.n_in)
-    if groups is not None:
-        rows_eq = np.concatenate([np.arange(nlp.n_eq)[g.rows] for g in nlp.groups
-                                  if g.kind == "eq" and g.name in groups] or [np.zeros(0, int)])
-        rows_in = np.concatenate([np.arange(nlp.n_in)[g.rows] for g in nlp.groups
-                                  if g.kind == "ineq" and g.name in groups] or [np.zeros(0, int)])
     ev = _Subset(nlp, z0, free, deadline)
     lo, hi = nlp.bounds()
     lo, hi = lo[free], hi[free]
@@ -376,13 +368,12 @@ def _phase1(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, deadline: float,
 
     def residual(x):
         e = ev(x)
-        return np.concatenate([e.ceq[rows_eq], np.minimum(e.cin[rows_in], 0.0)])
+        return np.concatenate([e.ceq, np.minimum(e.cin, 0.0)])
 
     def jacobian(x):
         e = ev(x)
-        active = (e.cin[rows_in] < 0.0)[:, None]
-        return np.vstack([e.Jeq[np.ix_(rows_eq, free)],
-                          np.where(active, e.Jin[np.ix_(rows_in, free)], 0.0)])
+        active = (e.cin < 0.0)[:, None]
+        return np.vstack([e.Jeq[:, free], np.where(active, e.Jin[:, free], 0.0)])
 
     try:
         x, feasible = _newton_projection(residual, jacobian, np.clip(z0[free], lo, hi), lo, hi)
@@ -1074,11 +1065,12 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
             # the fingers: the sites are free then.
             free_reach = free_touch if model.alignment else np.concatenate([idx[lay.pose],
                                                                             idx[lay.qt]])
-            # Fingers first (palm held): closing the fingers from outside the object onto the
-            # sites; moving the palm at once lets least squares push the hand through it.
-            z, _ = _phase1(touch, touch.z_from_y(place.y0), idx[lay.qt], deadline,
-                           groups=("reach",))
-            run = _stage(touch, z, free_reach, method, max_iter, tol, deadline, optimise=False)
+            # Palm and fingers at once.  (A fit of the fingers alone first, with the palm held,
+            # used to precede this: without it Example 1 verifies 59 of 64 restarts instead of
+            # 55 at 20.6 instead of 14.8 grasps per CPU-s, Example 2 94 of 256 instead of 95
+            # (seeds 0-3), Allegro 32 of 32 either way.)
+            run = _stage(touch, touch.z_from_y(place.y0), free_reach, method, max_iter, tol,
+                         deadline, optimise=False)
             y = touch.y_from_z(run.z)
             violation = touch.worst_violation(run.z)[1]
             if violation <= 1e-6:

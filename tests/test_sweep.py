@@ -137,7 +137,9 @@ def test_point_files_equal_kinegrasp_solve_of_the_point(swept, tmp_path):
             assert cols["best_objective"][i] == b.solutions["objective"][0]
         else:
             assert math.isnan(cols["mean_normal_force"][i])
-        assert cols["feasible"][i] == len(outcome.batch.ranked)
+        # verified restarts (the ranked grasps are the distinct ones among them)
+        assert cols["feasible"][i] == sum(r.feasible for r in outcome.batch.results)
+        assert cols["feasible"][i] >= len(outcome.batch.ranked)
 
 
 @pytest.mark.slow
