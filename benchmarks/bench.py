@@ -64,7 +64,9 @@ def problems(quick: bool):
     ex1b = dataclasses.replace(ex1, hand=dataclasses.replace(ex1.hand, torque_lower=0.005))
     out.append(("example1 (τl 0.005)", ex1b, 8 if quick else 64))
     ex2 = load_problem(REPO / "configs" / "example2.yaml")
-    out.append((f"example2 (μ {ex2.contacts.friction:g}, shipped)", ex2, 4 if quick else 32))
+    # (64: the shipped file's restarts.  With 32 the two-worker run ends on one long restart
+    # while the other worker idles: 1.65× where 64 give 1.9×.)
+    out.append((f"example2 (μ {ex2.contacts.friction:g}, shipped)", ex2, 4 if quick else 64))
     if ALLEGRO.exists():
         out.append(("allegro 4 fingers, sphere", allegro_sphere(), 3 if quick else 16))
     return out

@@ -291,7 +291,8 @@ def format_solve_summary(outcome, top: int = 10) -> str:
     statuses = ", ".join(f"{name} {sum(1 for r in rs if r.status.name.lower() == name)}"
                          for name in sorted({r.status.name.lower() for r in rs}))
     lines = [
-        f"{model.spec.name}: {len(rs)} restarts ({batch.workers} workers, {batch.wall_time:.1f} s), "
+        f"{model.spec.name}: {len(rs)} restarts ({batch.workers} worker"
+        f"{'s' if batch.workers != 1 else ''}, {batch.wall_time:.1f} s), "
         f"{n_feasible} verified feasible ({100.0 * n_feasible / max(len(rs), 1):.0f}%) = "
         f"{n_ok} distinct grasps, median "
         f"{1e3 * float(np.median(times)):.0f} ms per restart",

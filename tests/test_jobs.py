@@ -30,6 +30,7 @@ def test_example1_solve_then_check(tmp_path):
     out = tmp_path / "ex1.h5"
     r = _solve("example1.yaml", out, 6)
     assert r.exit_code == 0, r.output
+    assert "6 restarts (1 worker, " in r.output
     res = read_results(out)
     assert res.n_solutions >= 2
     assert np.all(res.solutions["max_violation"] <= 1e-6)
