@@ -149,7 +149,12 @@ POLISH_NFEV = 30
 # creeps along at a violation near 1e-2); 5 gave no more.
 STALL_ITERATIONS = 10
 STALL_RTOL = 1e-6
-STALL_VIOLATION = 1e-6
+# A best iterate within 1e-4 is polished to feasibility by the phase 1 that follows.  With
+# 1e-6 Allegro's SLSQP rarely had one (its iterates creep at 1e-5 .. 1e-2) and ran to the
+# iteration limit: 1e-4 gives 1.60-1.62 instead of 1.21 grasps per CPU-s (seeds 0, 1; 63 of
+# 64 verified against 64, the same optima to 1%), and the same grasps on Examples 1 and 2
+# (seeds 0-3).  1e-3 changed Example 2's (23 of 64 verified instead of 27, seed 0).
+STALL_VIOLATION = 1e-4
 STALL_LOWER = 1e-3
 LONG_POLISH_NFEV = 200
 # Largest scaled residual at which phase 1 counts a point as feasible and stops.
