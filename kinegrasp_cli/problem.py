@@ -386,6 +386,20 @@ class GraspNLP:
             out.append(fixed if fixed is not None else y[self.layout.gamma[c]])
         return out
 
+    def gamma_array(self, y: np.ndarray) -> np.ndarray:
+        """The contacts' surface parameters at y, fixed ones included, shape (n, a)."""
+        free = y[self._gblock].reshape(len(self._free), self.surface.dim)
+        if len(self._free) == self.model.n:
+            return free
+        gam = self._gamma0.copy()
+        gam[self._free] = free
+        return gam
+
+    def surface_points(self, y: np.ndarray) -> SurfacePoint:
+        """The contacts' surface points at y (s, m and their derivatives; fields shaped
+        (n, 3) and (n, 3, a)), computed as every evaluation computes them."""
+        return self.surface.evaluate_each(self.gamma_array(y))
+
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Bounds on z: joint limits on q^t, q^g [4, 14], region bounds on γ.
 
@@ -435,16 +449,11 @@ class GraspNLP:
         t = np.zeros(3)
         t[: self.dpos] = y[lay.trans]
         kt = self.hand.kinematics(y[lay.qt])
-        if len(self._free) == self.model.n:
-            gam = y[self._gblock].reshape(len(self._free), self.surface.dim)
-        else:
-            gam = self._gamma0.copy()
-            gam[self._free] = y[self._gblock].reshape(len(self._free), self.surface.dim)
         p_HR, J_HR = (kt.p_HR, kt.J_HR) if self._all_chains else (kt.p_HR[self._chains],
                                                                   kt.J_HR[self._chains])
         W = np.concatenate([kt.p_HC, p_HR]) @ R.T
         dW = np.concatenate([_rot_jacobian(W, B), R @ np.concatenate([kt.J_HC, J_HR])], axis=2)
-        pt = _Point(R, Jr, B, t, kt, W, dW, self.surface.evaluate_each(gam))
+        pt = _Point(R, Jr, B, t, kt, W, dW, self.surface_points(y))
 
         ceq = np.zeros(self.n_eq)
         Jeq = self._Jeq0.copy()

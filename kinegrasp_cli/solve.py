@@ -385,7 +385,7 @@ def _phase1(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, deadline: float,
         if feasible:
             return ev.z(x), nlp.n_evaluations - n0
 
-        handover = [HANDOVER]
+        handover = HANDOVER
 
         def res(x):
             r = residual(x)
@@ -394,7 +394,7 @@ def _phase1(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, deadline: float,
                 # feasible to working precision: stop here (least_squares' own tolerances are
                 # relative and would keep iterating on a residual of 1e-15)
                 raise _Feasible(x.copy())
-            if size <= handover[0]:
+            if size <= handover:
                 raise _Close(x.copy())
             return r
 
@@ -413,7 +413,7 @@ def _phase1(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, deadline: float,
                                                  start=HANDOVER)
                 if feasible:
                     return ev.z(x), nlp.n_evaluations - n0
-                handover[0] = 0.0  # Newton did not finish: the trust region goes on alone
+                handover = 0.0  # Newton did not finish: the trust region goes on alone
     except _Feasible as done:
         x = done.x
     except _Timeout:
@@ -491,7 +491,7 @@ class _SqueezeWatch:
     def demand(self, z: np.ndarray) -> float:
         key = z.tobytes()
         if key != self._key:
-            self._key, self._demand = key, friction_demand(self.model, self.nlp, self.nlp.y_from_z(z))
+            self._key, self._demand = key, friction_demand(self.nlp, self.nlp.y_from_z(z))
         return self._demand
 
     def reached(self, z: np.ndarray) -> bool:
@@ -811,13 +811,12 @@ def forces_of(nlp: GraspNLP, y: np.ndarray) -> np.ndarray:
     return F
 
 
-def friction_demand(model: Kinestatic, nlp: GraspNLP, y: np.ndarray) -> float:
+def friction_demand(nlp: GraspNLP, y: np.ndarray) -> float:
     """max_c |f_t| / f_n of the rigid stage's forces in ``y``: the friction the grasp needs."""
     F = forces_of(nlp, y)
-    # (the squeeze asks at every evaluation: the few-point path, not the batched array code,
-    # which cost 11% of Example 2's time here)
-    mW = model.surface.evaluate_each(np.stack([np.asarray(g, dtype=float)
-                                               for g in nlp.gammas(y)])).m
+    # (the squeeze asks at every evaluation: the NLP's few-point path, not the batched array
+    # code of surface.normals, which cost 11% of Example 2's time here)
+    mW = nlp.surface_points(y).m
     fn = np.sum(F * mW, axis=1)
     ft = np.linalg.norm(F - fn[:, None] * mW, axis=1)
     with np.errstate(over="ignore"):  # a contact that does not push needs infinite friction
@@ -1027,8 +1026,7 @@ def _squeeze(model: Kinestatic, place: Placement, y: np.ndarray, free: np.ndarra
     # grows with the forces, and from Example 2's (about 30 in natural units) phase 1 moved the
     # contacts far.  (initial_forces' normal forces are positive.)
     F = initial_forces(model, sq, y)
-    gam = np.stack([np.asarray(g, dtype=float) for g in sq.gammas(y)])
-    fn = np.sum(F * model.surface.evaluate_each(gam).m, axis=1)
+    fn = np.sum(F * sq.surface_points(y).m, axis=1)
     y = set_forces(sq, y, F * (SQUEEZE_START * model.F0 / float(np.min(fn))))
     watch = _SqueezeWatch(model, sq)
     run = _stage(sq, sq.z_from_y(y), free, "slsqp", max_iter, tol, deadline,
