@@ -28,8 +28,10 @@ test-fast: $(STAMP)
 	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q -m "not slow"
 
 ## Throughput figures (not tests): prints a table and writes benchmarks/out/bench.json.
+## BENCH_ARGS="--repeat 5" reports the medians of five runs.
+BENCH_ARGS ?=
 bench: $(STAMP)
-	$(BIN)/python benchmarks/bench.py --out benchmarks/out/bench.json
+	$(BIN)/python benchmarks/bench.py --out benchmarks/out/bench.json $(BENCH_ARGS)
 
 lint: $(STAMP)
 	$(BIN)/ruff check kinegrasp_cli tests benchmarks

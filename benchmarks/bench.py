@@ -9,6 +9,11 @@ median and best objective of the verified grasps (the physical objective, J for 
 speed bought with worse optima shows there); then the same restarts with 2 workers
 (wall-clock throughput, pool start included, and scaling factor).
 
+``--repeat N`` runs every measurement N times and reports the medians of the timings (the
+scaling is the ratio of the median throughputs); the counts and objectives, which do not depend
+on timing, come from the first run, and the JSON records whether every run agreed on them and
+each run's timings.  (This machine's speed varies by up to 2× from run to run.)
+
 A naive reference runs in the same process for comparison: the same compliant problem with
 scipy's finite-difference gradients and naive starts (uniform random joints, random palm pose
 near the object, random surface parameters), SLSQP, verified the same way.
@@ -19,6 +24,7 @@ from __future__ import annotations
 import argparse
 import datetime as dt
 import json
+import multiprocessing as mp
 import os
 import platform
 import sys
@@ -83,6 +89,32 @@ def evaluation_time(model, n: int = 300) -> float:
     for k in range(n):
         nlp.evaluate(z + dz[k])
     return (time.perf_counter() - t) / n
+
+
+def _evaluation_loop(job) -> float:
+    """Seconds for ``n`` NLP evaluations of ``spec`` (model built first, not timed)."""
+    spec, n = job
+    _limit_threads()
+    return evaluation_time(build_kinestatic(spec), n) * n
+
+
+def hardware_scaling(spec, n: int = 2000, rounds: int = 3) -> list[float]:
+    """What two cores give this workload without any batch machinery: per round, the time of
+    ``n`` NLP evaluations in one process against two processes doing ``n`` each side by side,
+    as the ratio of their throughputs (2 on two free cores).  Returns one ratio per round."""
+    ctx = mp.get_context("fork")
+    out = []
+    with ctx.Pool(2) as pool:
+        for _ in range(rounds):
+            one = pool.apply(_evaluation_loop, ((spec, n),))
+            both = pool.map(_evaluation_loop, [(spec, n)] * 2, chunksize=1)
+            out.append(2.0 * one / max(both))
+    return out
+
+
+def _limit_threads() -> None:
+    os.environ["OMP_NUM_THREADS"] = os.environ["OPENBLAS_NUM_THREADS"] = "1"
+    threadpool_limits(1)
 
 
 def _g(x) -> str:
@@ -150,7 +182,11 @@ def main() -> None:
     ap.add_argument("--out", default=str(REPO / "benchmarks" / "out" / "bench.json"))
     ap.add_argument("--quick", action="store_true", help="few restarts (smoke test of the script)")
     ap.add_argument("--naive", type=int, default=8, help="restarts of the naive FD reference")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="runs of every measurement; timings reported as their medians")
     args = ap.parse_args()
+    if args.repeat < 1:
+        ap.error(f"--repeat: expected a positive integer, found {args.repeat}")
 
     info = {"date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"), "cpu": cpu_name(),
             "cores": os.cpu_count(), "python": platform.python_version(),
@@ -159,7 +195,14 @@ def main() -> None:
     import scipy
 
     info.update(scipy=scipy.__version__, pinocchio=pinocchio.__version__)
-    print(f"kinegrasp bench — {info['date']} — {info['cpu']} ({info['cores']} cores)")
+    info["repeat"] = args.repeat
+    runs = "" if args.repeat == 1 else f" — timings: medians of {args.repeat} runs"
+    print(f"kinegrasp bench — {info['date']} — {info['cpu']} ({info['cores']} cores){runs}")
+    probe = problems(True)[0][1]  # example1 as shipped
+    hw = hardware_scaling(probe)
+    info["two_process_scaling"] = hw
+    print(f"hardware: 2 processes evaluating Example 1's NLP side by side run "
+          f"{np.median(hw):.2f}× one (rounds: {', '.join(f'{x:.2f}' for x in hw)})")
     rows = []
     header = (f"{'problem':<30} {'restarts':>8} {'feasible':>8} {'med ms':>8} {'p90 ms':>8} "
               f"{'grasps/CPU-s':>12} {'med it':>6} {'eval µs':>8} {'2w grasps/s':>11} {'scale':>6} "
@@ -168,38 +211,59 @@ def main() -> None:
     with threadpool_limits(1):
         for name, spec, n in problems(args.quick):
             model = build_kinestatic(spec)
-            t_eval = evaluation_time(model)
-            ok, cpu, walls, iters, objectives = run_one_worker(model, n)
-            rate1 = ok / cpu if cpu > 0 else 0.0
-            t0 = time.perf_counter()
-            b2 = run_batch(spec, restarts=n, workers=2, seed=0)
-            wall2 = time.perf_counter() - t0
-            ok2 = sum(r.feasible for r in b2.results)
-            rate2 = ok2 / wall2
+            timings, outcomes = [], []
+            for _ in range(args.repeat):
+                t_eval = evaluation_time(model)
+                ok, cpu, walls, iters, objectives = run_one_worker(model, n)
+                t0 = time.perf_counter()
+                b2 = run_batch(spec, restarts=n, workers=2, seed=0)
+                wall2 = time.perf_counter() - t0
+                ok2 = sum(r.feasible for r in b2.results)
+                timings.append({"evaluation_s": t_eval, "cpu_s": cpu,
+                                "grasps_per_cpu_s": ok / cpu if cpu > 0 else 0.0,
+                                "median_wall_s": float(np.median(walls)),
+                                "p90_wall_s": float(np.percentile(walls, 90)),
+                                "two_workers_wall_s": wall2,
+                                "two_workers_grasps_per_s": ok2 / wall2})
+                outcomes.append((ok, ok2, len(b2.ranked), iters.tolist(), objectives.tolist()))
+            ok, ok2, distinct, iters, objectives = outcomes[0]
+            med = {k: float(np.median([t[k] for t in timings])) for k in timings[0]}
+            rate1, rate2 = med["grasps_per_cpu_s"], med["two_workers_grasps_per_s"]
+            t_eval = med["evaluation_s"]
             row = {"problem": name, "restarts": n, "feasible": ok, "feasible_fraction": ok / n,
-                   "median_wall_s": float(np.median(walls)), "p90_wall_s": float(np.percentile(walls, 90)),
-                   "cpu_s": cpu, "grasps_per_cpu_s": rate1, "median_iterations": float(np.median(iters)),
-                   "evaluation_s": t_eval,
+                   "median_wall_s": med["median_wall_s"], "p90_wall_s": med["p90_wall_s"],
+                   "cpu_s": med["cpu_s"], "grasps_per_cpu_s": rate1,
+                   "median_iterations": float(np.median(iters)), "evaluation_s": t_eval,
                    "median_objective": float(np.median(objectives)) if ok else None,
                    "best_objective": float(np.min(objectives)) if ok else None,
-                   "two_workers_wall_s": wall2,
-                   "two_workers_feasible": ok2, "distinct_grasps": len(b2.ranked),
+                   "two_workers_wall_s": med["two_workers_wall_s"],
+                   "two_workers_feasible": ok2, "distinct_grasps": distinct,
                    "two_workers_grasps_per_s": rate2,
-                   "scaling": rate2 / rate1 if rate1 > 0 else None}
+                   "scaling": rate2 / rate1 if rate1 > 0 else None,
+                   "runs_agree": all(o == outcomes[0] for o in outcomes), "runs": timings}
             rows.append(row)
             scale = f"{row['scaling']:.2f}" if row["scaling"] else "-"
+            if args.repeat > 1:
+                spread = [t["grasps_per_cpu_s"] for t in timings]
+                agree = "" if row["runs_agree"] else "; the runs' counts or objectives DIFFER"
+                print(f"  ({name}: grasps/CPU-s {min(spread):.2f}–{max(spread):.2f} over "
+                      f"{args.repeat} runs{agree})")
             print(f"{name:<30} {n:>8} {ok / n:>8.0%} {1e3 * row['median_wall_s']:>8.0f} "
                   f"{1e3 * row['p90_wall_s']:>8.0f} {rate1:>12.2f} {row['median_iterations']:>6.0f} "
-                  f"{1e6 * t_eval:>8.0f} {rate2:>11.2f} {scale:>6} {len(b2.ranked):>8} "
+                  f"{1e6 * t_eval:>8.0f} {rate2:>11.2f} {scale:>6} {distinct:>8} "
                   f"{_g(row['median_objective']):>9} {_g(row['best_objective']):>9}", flush=True)
         naive = {}
         if args.naive > 0:
             spec = problems(True)[1][1]  # example1, τl 0.005
             model = build_kinestatic(spec)
-            ok, cpu = naive_reference(model, args.naive)
+            naive_runs = [naive_reference(model, args.naive) for _ in range(args.repeat)]
+            ok = naive_runs[0][0]
+            cpu = float(np.median([c for _, c in naive_runs]))
             fast = next(r for r in rows if r["problem"].startswith("example1 (τl 0.005"))
             naive = {"problem": "example1 (τl 0.005)", "restarts": args.naive, "feasible": ok,
                      "cpu_s": cpu, "grasps_per_cpu_s": ok / cpu,
+                     "runs_agree": all(o == ok for o, _ in naive_runs),
+                     "runs_cpu_s": [c for _, c in naive_runs],
                      "speedup": (fast["grasps_per_cpu_s"] / (ok / cpu)) if ok else None}
             sp = f"{naive['speedup']:.0f}×" if naive["speedup"] else "∞ (naive found none)"
             print(f"naive FD SLSQP reference (example1 τl 0.005): {ok}/{args.naive} feasible in "
