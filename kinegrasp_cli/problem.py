@@ -32,9 +32,11 @@ friction           ineq  (μ f_n − sqrt(|f_t|² + (ε F0)²)) / F0 ≥ 0 (PCWF
                          sign-split halves of ||f_t||/μ + |f_τ|/ν ≤ f_n; PC: f_n ≥ 0) [10]
 torque_upper       ineq  (τ^u ∓ τ_j) / τ0 ≥ 0                                         [15]
 torque_lower       ineq  (τ_j² − (τ^l_j)²) / τ0² ≥ 0                                   [16]
+touch_limits       ineq  q^t − q_lo ≥ 0, q_hi − q^t ≥ 0 (finite limits; only with
+                         Stage.touch_offset, where q^t is not a variable)          [4]
 =================  ====  ==================================================================
 
-Joint limits [4, 14] are variable bounds.  The smoothed friction cone is *conservative*: it
+Joint limits [4, 14] are variable bounds (but for q^t with Stage.touch_offset).  The smoothed friction cone is *conservative*: it
 implies the exact cone, so verification with the exact form can only be easier.
 """
 
@@ -137,6 +139,11 @@ class Stage:
     demand_power: rigid stage only: when p > 0 the objective is the friction demand
         ``Σ_c (|f_t| / f_n)^(2p)`` instead of the joint energy (how much friction the contact
         geometry needs to balance a squeeze).
+    touch_offset: compliant stage only: when s > 0, the optimizer's variables for q^t are the
+        offsets ``x_t = (q^t − q^g) / s`` from the grasping configuration (in units of s rad
+        or m), so that a step in q^g carries q^t along and holds the contact deflections,
+        which the stiff contact springs turn into large forces; q^t's joint limits [4] become
+        the rows ``touch_limits``.  The same problem, conditioned for a stiff refinement.
     """
 
     touch: bool = False
@@ -146,6 +153,7 @@ class Stage:
     signs: tuple[float, ...] | None = None
     squeeze: float = 0.0
     demand_power: int = 0
+    touch_offset: float = 0.0
 
 
 class _Point(NamedTuple):
@@ -219,6 +227,11 @@ class GraspNLP:
         self._all_chains = self._chains.size == self.hand.k
         self.chain_finger = np.asarray(self.hand.chain_finger, dtype=int)[self._chains]
         self.alignment = model.alignment if stage.alignment is None else (stage.alignment and model.alignment)
+        # Stage.touch_offset: q^t = q^g + s x_t (0: q^t is a variable itself)
+        self.offset = stage.touch_offset if not (stage.touch or stage.rigid) else 0.0
+        lo, hi = self.hand.lower, self.hand.upper
+        self._limit_lo = np.flatnonzero(np.isfinite(lo)) if self.offset else np.zeros(0, int)
+        self._limit_hi = np.flatnonzero(np.isfinite(hi)) if self.offset else np.zeros(0, int)
         self._energy_unit = model.tau0**2 / float(np.min(model.stiffness))
         self._build_groups()
         self._build_constants()
@@ -253,6 +266,8 @@ class GraspNLP:
             ineq.append(("friction", n_cone))
             ineq.append(("torque_upper", 2 * len(self.upper_idx)))
             ineq.append(("torque_lower", len(self.lower_idx)))
+            if self.offset:
+                ineq.append(("touch_limits", len(self._limit_lo) + len(self._limit_hi)))
         self.groups: list[Group] = []
         for kind, lst in (("eq", eq), ("ineq", ineq)):
             o = 0
@@ -314,6 +329,10 @@ class GraspNLP:
         if not (stage.touch or stage.rigid):
             self._Jeq0[self._rows["controllability"], lay.qr] = self._K_diag / model.tau0
             self._torque_rows(np.zeros(m), self._dtau_spring, np.zeros(self.n_in), self._Jin0)
+        if self.offset:  # d(q^t − q_lo)/dq^t = 1, d(q_hi − q^t)/dq^t = −1
+            rows = self._rows["touch_limits"].start + np.arange(len(self._limit_lo) + len(self._limit_hi))
+            cols = lay.qt.start + np.concatenate([self._limit_lo, self._limit_hi])
+            self._Jin0[rows, cols] = np.repeat([1.0, -1.0], [len(self._limit_lo), len(self._limit_hi)])
 
         # ---- flat indices (into (rows, nz) matrices) of rows against each contact's own
         # columns: its force variables (rigid stage only), then its γ (none at a fixed point)
@@ -362,9 +381,15 @@ class GraspNLP:
 
     # ------------------------------------------------------------------------- variable maps
     def y_from_z(self, z: np.ndarray) -> np.ndarray:
-        return z * self.scale
+        y = z * self.scale
+        if self.offset:  # q^t = q^g + s x_t
+            y[self.layout.qt] = self.offset * y[self.layout.qt] + y[self.layout.qg]
+        return y
 
     def z_from_y(self, y: np.ndarray) -> np.ndarray:
+        if self.offset:
+            y = y.copy()
+            y[self.layout.qt] = (y[self.layout.qt] - y[self.layout.qg]) / self.offset
         return y / self.scale
 
     def palm_rotation(self, y: np.ndarray) -> np.ndarray:
@@ -422,6 +447,9 @@ class GraspNLP:
             if sl.stop > sl.start:
                 b = self.model.gamma_bounds[c]
                 lo[sl], hi[sl] = b[:, 0], b[:, 1]
+        if self.offset:  # x_t: the offsets the joint ranges allow (the limits are rows)
+            span = self.hand.upper - self.hand.lower
+            lo[L.qt], hi[L.qt] = -span / self.offset, span / self.offset
         return lo / self.scale, hi / self.scale
 
     # ------------------------------------------------------------------------------ evaluate
@@ -430,8 +458,12 @@ class GraspNLP:
         if key == self._cache_key:
             return self._cache
         ev = self._evaluate(self.y_from_z(z))
-        # Chain rule for the variable scaling (in place: _evaluate's arrays are its own).
+        # Chain rule for the variable map (in place: _evaluate's arrays are its own).
+        qt, qg = self.layout.qt, self.layout.qg
         for a in (ev.df, ev.Jeq, ev.Jin):
+            if self.offset:  # q^t = q^g + s x_t
+                a[..., qg] += a[..., qt]
+                a[..., qt] *= self.offset
             a *= self.scale
         self._cache_key, self._cache = key, ev
         self.n_evaluations += 1
@@ -604,6 +636,13 @@ class GraspNLP:
 
         # ---- torque limits [15, 16] on loaded joints
         self._torque_rows(tau, None, cin, Jin)
+
+        # ---- q^t's joint limits [4] when q^t is not a variable (Jacobian in the template)
+        if self.offset:
+            qt = y[lay.qt]
+            cin[self._rows["touch_limits"]] = np.concatenate(
+                [qt[self._limit_lo] - self.hand.lower[self._limit_lo],
+                 self.hand.upper[self._limit_hi] - qt[self._limit_hi]])
 
         # ---- objective
         df = np.zeros(lay.size)

@@ -25,7 +25,9 @@ kinegrasp does the same for every restart (:func:`solve_restart`):
    q^r = q^g + K_q⁻¹ Jᵀ W.
 7. **Full problem**: phase 1, the optimizer (SLSQP or trust-constr) on the objective (SLSQP
    stops at a stall of its best feasible iterate and returns it), a feasibility polish, and a
-   longer polish if still short.  Every phase 1 tries a few Gauss-Newton steps first
+   longer polish if still short.  When the contacts are stiff and the objective barely moves
+   in the first iterations, the optimizer works on q^t relative to q^g instead
+   (:func:`_compliant_stage`).  Every phase 1 tries a few Gauss-Newton steps first
    (:func:`_newton_projection`) when it starts near feasibility, and hands over to them
    from the trust region once it gets there.
 8. **Verification** from scratch (:mod:`kinegrasp_cli.verify`): only a verified point is
@@ -186,6 +188,15 @@ class _Close(_Feasible):
     """Phase 1's trust region came within HANDOVER of feasibility at ``x``."""
 
 
+class _Pilot(_Feasible):
+    """A pilot run ended after its iterations at ``x``; ``drop``: its objective's last value
+    over its first."""
+
+    def __init__(self, x: np.ndarray, drop: float):
+        super().__init__(x)
+        self.drop = drop
+
+
 class _Hopeless(_Feasible):
     """A stage's target is out of reach (its ``hopeless`` test holds) at ``x``."""
 
@@ -203,6 +214,7 @@ class _Run(NamedTuple):
     status: Status
     message: str
     iterations: int
+    drop: float = math.nan  # pilot runs: the objective's last value over its first
 
 
 class _Subset:
@@ -226,7 +238,8 @@ class _Subset:
 def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_iter: int,
               tol: float, deadline: float,
               good_enough: Callable[[np.ndarray], bool] | None = None,
-              hopeless: Callable[[np.ndarray], bool] | None = None) -> _Run:
+              hopeless: Callable[[np.ndarray], bool] | None = None,
+              pilot: int = 0) -> _Run:
     """Solve ``nlp`` over the variables ``free`` (index array), the rest fixed at ``z0``.
 
     good_enough: optional test of a full point z; the solve stops at the first objective
@@ -234,6 +247,8 @@ def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_
     Such a stage has no stall stop: its way to the target may leave the feasible set for long.
     hopeless: optional test, at every objective evaluation, that the target is out of reach;
     the solve then stops with status INFEASIBLE at that point.
+    pilot: when > 0, stop after that many iterations; the run's ``drop`` is then the
+    objective at the last iterate over that at the first.
     """
     full = _Subset(nlp, z0, free, deadline)
     lo, hi = nlp.bounds()
@@ -268,6 +283,7 @@ def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_
         return full(x).Jin[:, free]
 
     last = {"x": x0}
+    drop = math.nan
     history: list[float] = []
     # The best feasible iterate (to STALL_VIOLATION): its objective, point and iteration, and
     # the iteration of the last improvement by more than STALL_RTOL.
@@ -284,6 +300,8 @@ def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_
         # for hundreds of iterations after it has found its optimum.
         ev = full(x)
         history.append(ev.f)
+        if pilot and len(history) >= pilot:
+            raise _Pilot(x, history[-1] / history[0] if history[0] != 0.0 else 1.0)
         feasible = violation(ev) <= STALL_VIOLATION
         if feasible and ev.f < best["f"]:
             if ev.f < best["f"] - STALL_RTOL * max(abs(best["f"]), 1e-12) or best["x"] is None:
@@ -345,6 +363,9 @@ def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_
         iterations = len(history)
     except _Hopeless as stop:
         x, status, message, iterations = stop.x, Status.INFEASIBLE, "target out of reach", len(history)
+    except _Pilot as stop:
+        x, status, message, iterations = stop.x, Status.CONVERGED, "pilot run", len(history)
+        drop = stop.drop
     except _Feasible as done:
         x, status, message, iterations = done.x, Status.CONVERGED, "target reached", 0
     except _Timeout:
@@ -352,7 +373,7 @@ def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_
     if not np.all(np.isfinite(x)):
         x, status = last["x"], Status.NUMERICAL_FAILURE
         message = "non-finite iterate; " + message
-    return _Run(full.z(x), status, message, iterations)
+    return _Run(full.z(x), status, message, iterations, drop)
 
 
 def _phase1(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, deadline: float,
@@ -1005,11 +1026,67 @@ def _stage(nlp: GraspNLP, z: np.ndarray, free: np.ndarray, method: str, max_iter
     z, nfev = _phase1(nlp, z, free, deadline)
     if not optimise:
         return _Run(z, Status.CONVERGED, "phase-1 feasibility", nfev)
+    return _optimise(nlp, z, free, method, max_iter, tol, deadline, good_enough, hopeless)
+
+
+def _optimise(nlp: GraspNLP, z: np.ndarray, free: np.ndarray, method: str, max_iter: int,
+              tol: float, deadline: float,
+              good_enough: Callable[[np.ndarray], bool] | None = None,
+              hopeless: Callable[[np.ndarray], bool] | None = None) -> _Run:
+    """The optimizer from z (after phase 1), then the feasibility polish (see :func:`_stage`)."""
     run = _minimize(nlp, z, free, method, max_iter, tol, deadline, good_enough, hopeless)
     if run.status == Status.TIMEOUT:
         return run
     z, _ = _phase1(nlp, run.z, free, deadline, max_nfev=POLISH_NFEV)
     return _Run(z, run.status, run.message, max(run.iterations, 0))
+
+
+# The compliant stage on q^t relative to q^g (Stage.touch_offset) when the contacts are stiff
+# (the seed's median |q^g − q^t| below STIFF_CONTACTS times its median |q^r − q^g| over the
+# loaded joints) and a PILOT_ITERATIONS-iteration pilot of the usual formulation leaves the
+# objective above PILOT_DROP of its first iterate (the seed's forces are about right: what is
+# left is a refinement that the stiff springs make creep).  On the same restarts (seed 0;
+# paired ratio: geometric mean of the objective ratios): Allegro (32) 1.44 → 3.12 grasps per
+# CPU-s, 32 instead of 31 verified, paired 0.95; seed 1: 1.38 → 2.35, 31 instead of 32, 0.97.
+# Example 2 (64, seeds 0-3; stiff, but its objectives fall 6-30× in five iterations): as many
+# verified, paired 1.00 / 1.04 / 1.00 / 1.00, 3% more CPU; Example 1 (soft contacts: ratio
+# 0.23) unchanged.  Alone, the relative formulation made Example 2's optima 26% worse and
+# Example 1 1.7× slower (README, "Tried").
+STIFF_CONTACTS = 0.1
+PILOT_ITERATIONS = 5
+PILOT_DROP = 0.3
+TOUCH_OFFSET = 0.01
+
+
+def _compliant_stage(model: Kinestatic, place: Placement, full: GraspNLP, y: np.ndarray,
+                     free: np.ndarray, method: str, max_iter: int, tol: float,
+                     deadline: float) -> _Run:
+    """Stage 7 from the compliant seed ``y``: returns the run, its ``z`` in ``full``'s variables.
+
+    With stiff contacts, a pilot of a few iterations decides between ``full``'s formulation
+    and the one on q^t relative to q^g (see STIFF_CONTACTS).  Both start from the seed's
+    phase-1 point, so a restart that stays with ``full`` ends exactly as it would without the
+    pilot (it only costs the pilot's iterations).
+    """
+    lay, loaded = full.layout, model.loaded
+    deflection = float(np.median(np.abs(y[lay.qg] - y[lay.qt])[loaded])) if loaded.any() else 0.0
+    reference = float(np.median(np.abs(y[lay.qr] - y[lay.qg])[loaded])) if loaded.any() else 0.0
+    if method != "slsqp" or not deflection < STIFF_CONTACTS * reference:
+        return _stage(full, full.z_from_y(y), free, method, max_iter, tol, deadline)
+    z, _ = _phase1(full, full.z_from_y(y), free, deadline)
+    pilot = _minimize(full, z, free, method, PILOT_ITERATIONS, tol, deadline,
+                      pilot=PILOT_ITERATIONS)
+    if pilot.status == Status.TIMEOUT:
+        return pilot
+    done = max(pilot.iterations, 0)
+    if not pilot.drop > PILOT_DROP:  # the objective is falling fast: the usual formulation
+        run = _optimise(full, z, free, method, max_iter, tol, deadline)
+        return run._replace(iterations=run.iterations + done)
+    rel = GraspNLP(model, place.R0, place.align_axes,
+                   dataclasses.replace(full.stage, touch_offset=TOUCH_OFFSET))
+    run = _stage(rel, rel.z_from_y(full.y_from_z(z)), free, method, max(max_iter - done, 1), tol,
+                 deadline)
+    return run._replace(z=full.z_from_y(rel.y_from_z(run.z)), iterations=run.iterations + done)
 
 
 def _squeeze(model: Kinestatic, place: Placement, y: np.ndarray, free: np.ndarray, max_iter: int,
@@ -1108,7 +1185,8 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
         if run.status != Status.TIMEOUT:
             y = compliant_seed(model, rigid, y, forces_of(rigid, y))
             full = GraspNLP(model, place.R0, place.align_axes, Stage(signs=signs))
-            run = _stage(full, full.z_from_y(y), idx[: lay.n_core], method, max_iter, tol, deadline)
+            run = _compliant_stage(model, place, full, y, idx[: lay.n_core], method, max_iter, tol,
+                                   deadline)
             iterations += run.iterations
             y = full.y_from_z(run.z)
             if 1e-9 < full.worst_violation(run.z)[1] < 1e-1 and run.status != Status.TIMEOUT:

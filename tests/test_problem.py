@@ -66,9 +66,41 @@ def test_jacobians_match_finite_differences(name, make, seed):
     signs = tuple(np.where(np.arange(model.m) % 2 == 0, 1.0, -1.0))
     for stage in (Stage(touch=True), Stage(rigid=True), Stage(), Stage(tau_lower_scale=0.0),
                   Stage(rigid=True, tau_lower_scale=0.0, squeeze=1.0, demand_power=3),
-                  Stage(rigid=True, signs=signs), Stage(signs=signs)):
+                  Stage(rigid=True, signs=signs), Stage(signs=signs),
+                  Stage(signs=signs, touch_offset=0.01), Stage(touch_offset=0.3)):
         nlp = GraspNLP(model, place.R0, place.align_axes, stage)
         _fd_check(nlp, nlp.z_from_y(y))
+
+
+@pytest.mark.parametrize("make", [example1, example2], ids=["ex1", "ex2"])
+def test_touch_offset_is_the_same_problem_in_other_variables(make):
+    # q^t = q^g + s x_t: the same point gives the same objective and rows (q^t's joint limits
+    # become the rows touch_limits), and the variable maps invert each other
+    model, place, y = _random_point(make(), 3)
+    plain = GraspNLP(model, place.R0, place.align_axes, Stage())
+    rel = GraspNLP(model, place.R0, place.align_axes, Stage(touch_offset=0.01))
+    lay = rel.layout
+    np.testing.assert_allclose(rel.y_from_z(rel.z_from_y(y)), y, rtol=0, atol=1e-15)
+    z = rel.z_from_y(y)
+    np.testing.assert_allclose(z[lay.qt], (y[lay.qt] - y[lay.qg]) / 0.01, rtol=1e-12)
+    a, b = plain.evaluate(plain.z_from_y(y)), rel.evaluate(z)  # (q^t round-trips to 1 ulp)
+    assert b.f == pytest.approx(a.f, rel=1e-12)
+    np.testing.assert_allclose(b.ceq, a.ceq, rtol=0, atol=1e-9)
+    extra = rel._rows["touch_limits"]
+    assert extra.stop == rel.n_in and plain.n_in == extra.start
+    np.testing.assert_allclose(b.cin[: extra.start], a.cin, rtol=0, atol=1e-9)
+    finite = np.isfinite(model.hand.lower)
+    np.testing.assert_allclose(b.cin[extra][: finite.sum()],
+                               (y[lay.qt] - model.hand.lower)[finite], rtol=0, atol=1e-15)
+    # a q^t outside its limits violates its row (the variable bounds no longer hold it)
+    j = int(np.flatnonzero(finite)[0])
+    y_out = y.copy()
+    y_out[lay.qt.start + j] = model.hand.lower[j] - 0.1
+    assert rel.evaluate(rel.z_from_y(y_out)).cin[extra][0] == pytest.approx(-0.1, abs=1e-12)
+    lo, hi = rel.bounds()
+    span = model.hand.upper - model.hand.lower
+    np.testing.assert_allclose(hi[lay.qt], span / 0.01)
+    np.testing.assert_allclose(lo[lay.qg], plain.bounds()[0][lay.qg])
 
 
 def test_reference_bounds_are_those_the_torque_limits_imply():

@@ -7,13 +7,15 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from helpers import ALLEGRO, allegro_sphere, example1
+from helpers import ALLEGRO, REPO, allegro_sphere, example1
 
 from kinegrasp_cli import solve
 from kinegrasp_cli.batch import restart_seeds
+from kinegrasp_cli.config import load_problem
 from kinegrasp_cli.model import build_kinestatic
 from kinegrasp_cli.problem import GraspNLP
 from kinegrasp_cli.solve import PHASE1_ATOL, _minimize, _newton_projection, _phase1
+from kinegrasp_cli.verify import verify_grasp
 
 NO_BOUNDS = (np.full(2, -np.inf), np.full(2, np.inf))
 
@@ -368,3 +370,67 @@ def test_the_squeeze_starts_just_above_its_floor(monkeypatch):
     fn = np.sum(F * model.surface.normals(gam), axis=1)
     np.testing.assert_allclose(fn.min(), solve.SQUEEZE_START * model.F0, rtol=1e-12)
     assert np.all(fn > 0)
+
+
+class _StageSpy:
+    """Records the stage of every GraspNLP that ``solve`` builds."""
+
+    def __init__(self, monkeypatch):
+        self.stages = []
+        spy = self
+
+        class Recording(GraspNLP):
+            def __init__(self, model, R0, axes, stage):
+                spy.stages.append(stage)
+                super().__init__(model, R0, axes, stage)
+
+        monkeypatch.setattr(solve, "GraspNLP", Recording)
+
+    @property
+    def offsets(self) -> list[float]:
+        return [s.touch_offset for s in self.stages if s.touch_offset > 0]
+
+
+def _restart(model, i, seed=0):
+    return solve.solve_restart(model, i, restart_seeds(seed, i + 1)[i])
+
+
+def test_soft_contacts_keep_the_usual_formulation_without_a_pilot(monkeypatch):
+    # Example 1: contact deflections comparable to the joints' (|q^g − q^t| ≈ 0.2 |q^r − q^g|)
+    model = build_kinestatic(example1(tau_lower=0.005))
+    spy = _StageSpy(monkeypatch)
+    pilots = []
+    real = solve._minimize
+
+    def recording(*args, **kwargs):
+        pilots.append(kwargs.get("pilot", 0))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(solve, "_minimize", recording)
+    r = _restart(model, 0)
+    assert r.feasible and not spy.offsets and not any(pilots)
+
+
+def test_stiff_contacts_with_a_flat_pilot_refine_on_the_touch_offset(monkeypatch):
+    # Allegro on a 40 mm sphere: 2000 N/m fingertips, the seed's forces about right
+    if not ALLEGRO.exists():
+        pytest.skip("third-party hands not available")
+    model = build_kinestatic(allegro_sphere())
+    spy = _StageSpy(monkeypatch)
+    r = _restart(model, 0)
+    assert spy.offsets == [solve.TOUCH_OFFSET]
+    assert r.feasible and verify_grasp(model, r.grasp).max_violation <= 1e-6
+
+
+def test_a_falling_pilot_keeps_the_usual_formulation_and_its_result(monkeypatch):
+    # Example 2 (stiff contacts): its objective falls fast in the pilot; the restart then ends
+    # exactly where it ends without any pilot
+    model = build_kinestatic(load_problem(REPO / "configs" / "example2.yaml"))
+    spy = _StageSpy(monkeypatch)
+    with_pilot = _restart(model, 2)
+    assert with_pilot.feasible and not spy.offsets
+    monkeypatch.setattr(solve, "STIFF_CONTACTS", 0.0)
+    without = _restart(model, 2)
+    np.testing.assert_array_equal(with_pilot.grasp.q_ref, without.grasp.q_ref)
+    assert with_pilot.objective == without.objective
+    assert with_pilot.iterations == without.iterations + solve.PILOT_ITERATIONS
