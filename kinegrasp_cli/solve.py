@@ -1045,13 +1045,13 @@ def _optimise(nlp: GraspNLP, z: np.ndarray, free: np.ndarray, method: str, max_i
 # (the seed's median |q^g − q^t| below STIFF_CONTACTS times its median |q^r − q^g| over the
 # loaded joints) and a PILOT_ITERATIONS-iteration pilot of the usual formulation leaves the
 # objective above PILOT_DROP of its first iterate (the seed's forces are about right: what is
-# left is a refinement that the stiff springs make creep).  On the same restarts (seed 0;
-# paired ratio: geometric mean of the objective ratios): Allegro (32) 1.44 → 3.12 grasps per
-# CPU-s, 32 instead of 31 verified, paired 0.95; seed 1: 1.38 → 2.35, 31 instead of 32, 0.97.
-# Example 2 (64, seeds 0-3; stiff, but its objectives fall 6-30× in five iterations): as many
-# verified, paired 1.00 / 1.04 / 1.00 / 1.00, 3% more CPU; Example 1 (soft contacts: ratio
-# 0.23) unchanged.  Alone, the relative formulation made Example 2's optima 26% worse and
-# Example 1 1.7× slower (README, "Tried").
+# left is a refinement that the stiff springs make creep).  On the same restarts (paired
+# ratio: geometric mean of the objective ratios): Allegro (32) 1.47 → 3.41 grasps per CPU-s,
+# 32 instead of 31 verified, paired 0.950 (seed 1: 1.54 → 2.91, 32 of 32, 0.978).  Example 2
+# (64, seeds 0-3; stiff, but its objectives fall 6-30× in five iterations): as many verified,
+# paired 0.999 / 1.039 / 1.000 / 1.000, ±3% CPU; Example 1 (soft contacts: ratio 0.23)
+# unchanged.  Alone, the relative formulation made Example 2's optima 26% worse and Example 1
+# 1.7× slower (README, "Tried").
 STIFF_CONTACTS = 0.1
 PILOT_ITERATIONS = 5
 PILOT_DROP = 0.3
