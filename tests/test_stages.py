@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from helpers import ALLEGRO, REPO, allegro_sphere, example1
+from helpers import ALLEGRO, REPO, SHARED_HANDS, allegro_sphere, example1
 
 from kinegrasp_cli import solve
 from kinegrasp_cli.batch import restart_seeds
@@ -15,6 +16,7 @@ from kinegrasp_cli.config import load_problem
 from kinegrasp_cli.model import build_kinestatic
 from kinegrasp_cli.problem import GraspNLP
 from kinegrasp_cli.solve import PHASE1_ATOL, _minimize, _newton_projection, _phase1
+from kinegrasp_cli.specs import FingerSpec, HandSpec
 from kinegrasp_cli.verify import verify_grasp
 
 NO_BOUNDS = (np.full(2, -np.inf), np.full(2, np.inf))
@@ -434,3 +436,27 @@ def test_a_falling_pilot_keeps_the_usual_formulation_and_its_result(monkeypatch)
     np.testing.assert_array_equal(with_pilot.grasp.q_ref, without.grasp.q_ref)
     assert with_pilot.objective == without.objective
     assert with_pilot.iterations == without.iterations + solve.PILOT_ITERATIONS
+
+
+@pytest.mark.parametrize("hand,palm,tips", [
+    ("leap_hand/leap_hand_right_kin.urdf", "palm_lower",
+     ("index_tip_head", "middle_tip_head", "thumb_tip_head")),
+    ("shadow_hand/shadow_hand_right_kin.urdf", "palm", ("fftip", "mftip", "thtip")),
+], ids=["leap", "shadow"])
+def test_stiff_contact_refinement_on_hands_it_was_not_tuned_on(hand, palm, tips, monkeypatch):
+    # three fingertips on a 40 mm sphere with 2000 N/m contacts: the refinement is taken and
+    # its grasp verifies from scratch
+    urdf = SHARED_HANDS / hand
+    if not urdf.exists():
+        pytest.skip("third-party hands not available")
+    spec = dataclasses.replace(
+        allegro_sphere(),
+        name="sphere", hand=HandSpec(urdf=str(urdf), palm_link=palm,
+                                     fingers=tuple(FingerSpec(t, t, (0.0, 0.0, 0.0), (0.0, 0.0, 1.0))
+                                                   for t in tips),
+                                     stiffness=0.3, torque_lower=0.005, torque_upper=0.7))
+    model = build_kinestatic(spec)
+    spy = _StageSpy(monkeypatch)
+    r = _restart(model, 0)
+    assert solve.TOUCH_OFFSET in spy.offsets
+    assert r.feasible and verify_grasp(model, r.grasp).max_violation <= 1e-6
