@@ -41,6 +41,7 @@ from threadpoolctl import threadpool_limits
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))
 
+from kinegrasp_cli.batch import _limit_threads as limit_threads
 from kinegrasp_cli.batch import restart_seeds, run_batch
 from kinegrasp_cli.config import load_problem
 from kinegrasp_cli.model import build_kinestatic
@@ -94,7 +95,7 @@ def evaluation_time(model, n: int = 300) -> float:
 def _evaluation_loop(job) -> float:
     """Seconds for ``n`` NLP evaluations of ``spec`` (model built first, not timed)."""
     spec, n = job
-    _limit_threads()
+    limit_threads()
     return evaluation_time(build_kinestatic(spec), n) * n
 
 
@@ -110,11 +111,6 @@ def hardware_scaling(spec, n: int = 2000, rounds: int = 3) -> list[float]:
             both = pool.map(_evaluation_loop, [(spec, n)] * 2, chunksize=1)
             out.append(2.0 * one / max(both))
     return out
-
-
-def _limit_threads() -> None:
-    os.environ["OMP_NUM_THREADS"] = os.environ["OPENBLAS_NUM_THREADS"] = "1"
-    threadpool_limits(1)
 
 
 def _g(x) -> str:

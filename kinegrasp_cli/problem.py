@@ -36,8 +36,9 @@ touch_limits       ineq  q^t − q_lo ≥ 0, q_hi − q^t ≥ 0 (finite limits; 
                          Stage.touch_offset, where q^t is not a variable)          [4]
 =================  ====  ==================================================================
 
-Joint limits [4, 14] are variable bounds (but for q^t with Stage.touch_offset).  The smoothed friction cone is *conservative*: it
-implies the exact cone, so verification with the exact form can only be easier.
+Joint limits [4, 14] are variable bounds (but for q^t with Stage.touch_offset).  The smoothed
+friction cone is *conservative*: it implies the exact cone, so verification with the exact
+form can only be easier.
 """
 
 from __future__ import annotations
@@ -229,9 +230,13 @@ class GraspNLP:
         self.alignment = model.alignment if stage.alignment is None else (stage.alignment and model.alignment)
         # Stage.touch_offset: q^t = q^g + s x_t (0: q^t is a variable itself)
         self.offset = stage.touch_offset if not (stage.touch or stage.rigid) else 0.0
+        # its rows touch_limits, sign · (q^t_j − limit) ≥ 0: the finite lower limits, then upper
         lo, hi = self.hand.lower, self.hand.upper
-        self._limit_lo = np.flatnonzero(np.isfinite(lo)) if self.offset else np.zeros(0, int)
-        self._limit_hi = np.flatnonzero(np.isfinite(hi)) if self.offset else np.zeros(0, int)
+        lo_idx, hi_idx = (np.flatnonzero(np.isfinite(b)) if self.offset else np.zeros(0, int)
+                          for b in (lo, hi))
+        self._limit_idx = np.concatenate([lo_idx, hi_idx])
+        self._limit_sign = np.repeat([1.0, -1.0], [lo_idx.size, hi_idx.size])
+        self._limit_value = np.concatenate([lo[lo_idx], hi[hi_idx]])
         self._energy_unit = model.tau0**2 / float(np.min(model.stiffness))
         self._build_groups()
         self._build_constants()
@@ -267,7 +272,7 @@ class GraspNLP:
             ineq.append(("torque_upper", 2 * len(self.upper_idx)))
             ineq.append(("torque_lower", len(self.lower_idx)))
             if self.offset:
-                ineq.append(("touch_limits", len(self._limit_lo) + len(self._limit_hi)))
+                ineq.append(("touch_limits", self._limit_idx.size))
         self.groups: list[Group] = []
         for kind, lst in (("eq", eq), ("ineq", ineq)):
             o = 0
@@ -329,10 +334,9 @@ class GraspNLP:
         if not (stage.touch or stage.rigid):
             self._Jeq0[self._rows["controllability"], lay.qr] = self._K_diag / model.tau0
             self._torque_rows(np.zeros(m), self._dtau_spring, np.zeros(self.n_in), self._Jin0)
-        if self.offset:  # d(q^t − q_lo)/dq^t = 1, d(q_hi − q^t)/dq^t = −1
-            rows = self._rows["touch_limits"].start + np.arange(len(self._limit_lo) + len(self._limit_hi))
-            cols = lay.qt.start + np.concatenate([self._limit_lo, self._limit_hi])
-            self._Jin0[rows, cols] = np.repeat([1.0, -1.0], [len(self._limit_lo), len(self._limit_hi)])
+        if self.offset:  # touch_limits: d(sign · (q^t_j − limit))/dq^t_j = sign
+            rows = self._rows["touch_limits"].start + np.arange(self._limit_idx.size)
+            self._Jin0[rows, lay.qt.start + self._limit_idx] = self._limit_sign
 
         # ---- flat indices (into (rows, nz) matrices) of rows against each contact's own
         # columns: its force variables (rigid stage only), then its γ (none at a fixed point)
@@ -639,10 +643,8 @@ class GraspNLP:
 
         # ---- q^t's joint limits [4] when q^t is not a variable (Jacobian in the template)
         if self.offset:
-            qt = y[lay.qt]
-            cin[self._rows["touch_limits"]] = np.concatenate(
-                [qt[self._limit_lo] - self.hand.lower[self._limit_lo],
-                 self.hand.upper[self._limit_hi] - qt[self._limit_hi]])
+            cin[self._rows["touch_limits"]] = self._limit_sign * (y[lay.qt][self._limit_idx]
+                                                                  - self._limit_value)
 
         # ---- objective
         df = np.zeros(lay.size)

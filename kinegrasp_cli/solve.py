@@ -893,7 +893,7 @@ def least_energy_forces(model: Kinestatic, nlp: GraspNLP, y: np.ndarray, signs, 
     lay, n, dims = nlp.layout, model.n, nlp.dpos
     R = nlp.palm_rotation(y)
     kt = model.hand.kinematics(y[lay.qt], chains=False)
-    gam = np.stack([np.asarray(g, dtype=float) for g in nlp.gammas(y)])
+    gam = nlp.gamma_array(y)
     S, M = model.surface.points(gam), model.surface.normals(gam)
     F0, L, tau0 = model.F0, model.L, model.tau0
     # τ = A f and the object's wrench W f, over the forces' free components f (n·dims, in F0)
@@ -1058,9 +1058,8 @@ PILOT_DROP = 0.3
 TOUCH_OFFSET = 0.01
 
 
-def _compliant_stage(model: Kinestatic, place: Placement, full: GraspNLP, y: np.ndarray,
-                     free: np.ndarray, method: str, max_iter: int, tol: float,
-                     deadline: float) -> _Run:
+def _compliant_stage(model: Kinestatic, full: GraspNLP, y: np.ndarray, free: np.ndarray,
+                     method: str, max_iter: int, tol: float, deadline: float) -> _Run:
     """Stage 7 from the compliant seed ``y``: returns the run, its ``z`` in ``full``'s variables.
 
     With stiff contacts, a pilot of a few iterations decides between ``full``'s formulation
@@ -1069,9 +1068,10 @@ def _compliant_stage(model: Kinestatic, place: Placement, full: GraspNLP, y: np.
     pilot (it only costs the pilot's iterations).
     """
     lay, loaded = full.layout, model.loaded
-    deflection = float(np.median(np.abs(y[lay.qg] - y[lay.qt])[loaded])) if loaded.any() else 0.0
-    reference = float(np.median(np.abs(y[lay.qr] - y[lay.qg])[loaded])) if loaded.any() else 0.0
-    if method != "slsqp" or not deflection < STIFF_CONTACTS * reference:
+    deflection = np.abs(y[lay.qg] - y[lay.qt])[loaded]  # contact springs, in the joints
+    reference = np.abs(y[lay.qr] - y[lay.qg])[loaded]  # joint springs
+    stiff = loaded.any() and np.median(deflection) < STIFF_CONTACTS * np.median(reference)
+    if method != "slsqp" or not stiff:
         return _stage(full, full.z_from_y(y), free, method, max_iter, tol, deadline)
     z, _ = _phase1(full, full.z_from_y(y), free, deadline)
     pilot = _minimize(full, z, free, method, PILOT_ITERATIONS, tol, deadline,
@@ -1082,7 +1082,7 @@ def _compliant_stage(model: Kinestatic, place: Placement, full: GraspNLP, y: np.
     if not pilot.drop > PILOT_DROP:  # the objective is falling fast: the usual formulation
         run = _optimise(full, z, free, method, max_iter, tol, deadline)
         return run._replace(iterations=run.iterations + done)
-    rel = GraspNLP(model, place.R0, place.align_axes,
+    rel = GraspNLP(model, full.R0, full.align_axes,
                    dataclasses.replace(full.stage, touch_offset=TOUCH_OFFSET))
     run = _stage(rel, rel.z_from_y(full.y_from_z(z)), free, method, max(max_iter - done, 1), tol,
                  deadline)
@@ -1185,7 +1185,7 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
         if run.status != Status.TIMEOUT:
             y = compliant_seed(model, rigid, y, forces_of(rigid, y))
             full = GraspNLP(model, place.R0, place.align_axes, Stage(signs=signs))
-            run = _compliant_stage(model, place, full, y, idx[: lay.n_core], method, max_iter, tol,
+            run = _compliant_stage(model, full, y, idx[: lay.n_core], method, max_iter, tol,
                                    deadline)
             iterations += run.iterations
             y = full.y_from_z(run.z)
