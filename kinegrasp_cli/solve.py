@@ -13,9 +13,10 @@ kinegrasp does the same for every restart (:func:`solve_restart`):
 3. **Squeeze**: rigid statics at q^t with free contact forces, every contact pushing, no torque
    bounds and friction unbounded; the objective is the friction demand Σ (|f_t|/f_n)^(2p), so
    the contacts slide to where a squeeze balances with the least friction (until the demand
-   is below 0.9 μ, or has settled above μ: :class:`_SqueezeWatch`).  A restart whose contacts
-   need more than μ stops here, and says so (that is the diagnosis of a problem short of
-   friction).
+   is below 0.9 μ, or has settled above μ: :class:`_SqueezeWatch`).  Contacts that need more
+   than μ send the restart back to step 1 (up to ``SQUEEZE_ATTEMPTS`` touching configurations
+   in all); a restart none of whose squeezes balances within μ stops here and reports the one
+   that needed the least friction (that is the diagnosis of a problem short of friction).
 4. **Torque signs**: each loaded joint's torque sign under the squeeze forces fixes the lower
    bound [16] as the linear ``s_j τ_j ≥ τ^l`` from now on (the smooth ``τ² ≥ τ^l²`` has no
    gradient at τ = 0); then the least-energy balancing forces at that geometry
@@ -124,6 +125,15 @@ SQUEEZE_TARGET = 0.9
 SQUEEZE_START = 1.5
 SQUEEZE_PROGRESS = 0.01
 SQUEEZE_PATIENCE = 100
+# Touching configurations (each from up to TOUCH_ATTEMPTS placements) tried per restart until
+# one's squeeze balances within μ.  A squeeze that fails is an early and cheap verdict on the
+# contact geometry (Example 2: 180 ms, against 830 ms for a restart that goes on to a grasp),
+# and a new placement is as likely to pass as the first.  Example 2, 64 restarts, seeds 0 and
+# 1: 27 and 24 verified with 1, 51 and 46 with 3, 60 and 58 with 5, at 1.18 / 0.96, 1.11 /
+# 0.97 and 1.13 / 1.03 verified grasps per CPU-s, the same optima (median and best).  A
+# problem short of friction everywhere (configs/example2_paper.yaml) takes that many times
+# longer to diagnose: 3 is the compromise.
+SQUEEZE_ATTEMPTS = 3
 # Placements tried per restart until one leads to a touching configuration (if none does, the
 # closest goes on: later stages often repair it; on Allegro, whose fixed sites never all touch,
 # they always do).  Example 1, 64 restarts: 73% verified with 3, 89% with 5, at the same
@@ -1117,6 +1127,42 @@ def _squeeze(model: Kinestatic, place: Placement, y: np.ndarray, free: np.ndarra
     return run, sq, demand, None
 
 
+def _touch(model: Kinestatic, rng: np.random.Generator, method: str, max_iter: int, tol: float,
+           deadline: float) -> tuple[Placement, np.ndarray, GraspNLP]:
+    """Stages 1-2: placements until one reaches a touching configuration (at most
+    TOUCH_ATTEMPTS; if none does, the closest).  Returns (placement, y, the touch NLP)."""
+    best_touch = None
+    for _attempt in range(TOUCH_ATTEMPTS):
+        # A touching configuration is cheap next to what follows: if the placement does not
+        # lead to one, draw another (same restart, same random stream: still deterministic).
+        place = initial_placement(model, rng)
+        touch = GraspNLP(model, place.R0, place.align_axes, Stage(touch=True))
+        lay = touch.layout
+        idx = np.arange(lay.size)
+        # Reach the chosen (opposing) sites with the sites held fixed; later stages let them
+        # slide.  Freeing γ here lets least squares slide the sites together instead.  With
+        # normal alignment a fixed site also fixes the pad's direction, which over-determines
+        # the fingers: the sites are free then.
+        reach = [idx[lay.pose], idx[lay.qt]]
+        if model.alignment:
+            reach += [idx[g] for g in lay.gamma]
+        # Palm and fingers at once.  (A fit of the fingers alone first, with the palm held,
+        # used to precede this: without it Example 1 verifies 59 of 64 restarts instead of
+        # 55 at 20.6 instead of 14.8 grasps per CPU-s, Example 2 94 of 256 instead of 95
+        # (seeds 0-3), Allegro 32 of 32 either way.)
+        run = _stage(touch, touch.z_from_y(place.y0), np.concatenate(reach), method, max_iter,
+                     tol, deadline, optimise=False)
+        y = touch.y_from_z(run.z)
+        violation = touch.worst_violation(run.z)[1]
+        if violation <= 1e-6:
+            return place, y, touch
+        if best_touch is None or violation < best_touch[0]:
+            best_touch = (violation, place, y, touch)
+    # none touched: go on from the closest (Allegro, 32 restarts: 91% verified, where going on
+    # from the last attempt gave 56%)
+    return best_touch[1:]
+
+
 def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence) -> RestartResult:
     """Run one restart end to end; never raises for a numerical failure (it is a status)."""
     t_start = time.monotonic()
@@ -1129,43 +1175,27 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
     final = None
     demand = float("nan")
     try:
-        best_touch = None
-        for _attempt in range(TOUCH_ATTEMPTS):
-            # A touching configuration is cheap next to what follows: if the placement does not
-            # lead to one, draw another (same restart, same random stream: still deterministic).
-            place = initial_placement(model, rng)
-            y = place.y0
-            touch = GraspNLP(model, place.R0, place.align_axes, Stage(touch=True))
+        closest = None  # the failed squeeze that needed the least friction
+        for _attempt in range(SQUEEZE_ATTEMPTS):
+            place, y, touch = _touch(model, rng, method, max_iter, tol, deadline)
             lay = touch.layout
             idx = np.arange(lay.size)
             free_touch = np.concatenate([idx[lay.pose], idx[lay.qt], *[idx[g] for g in lay.gamma]])
-            # Reach the chosen (opposing) sites with the sites held fixed; later stages let them
-            # slide.  Freeing γ here lets least squares slide the sites together instead.  With
-            # normal alignment a fixed site also fixes the pad's direction, which over-determines
-            # the fingers: the sites are free then.
-            free_reach = free_touch if model.alignment else np.concatenate([idx[lay.pose],
-                                                                            idx[lay.qt]])
-            # Palm and fingers at once.  (A fit of the fingers alone first, with the palm held,
-            # used to precede this: without it Example 1 verifies 59 of 64 restarts instead of
-            # 55 at 20.6 instead of 14.8 grasps per CPU-s, Example 2 94 of 256 instead of 95
-            # (seeds 0-3), Allegro 32 of 32 either way.)
-            run = _stage(touch, touch.z_from_y(place.y0), free_reach, method, max_iter, tol,
-                         deadline, optimise=False)
-            y = touch.y_from_z(run.z)
-            violation = touch.worst_violation(run.z)[1]
-            if violation <= 1e-6:
+            free_rigid = np.concatenate([free_touch, *[idx[f] for f in lay.force]])
+            run, sq, demand, failure = _squeeze(model, place, y, free_rigid, max_iter, tol,
+                                                deadline)
+            iterations += run.iterations
+            y = sq.y_from_z(run.z)
+            if failure is None:
                 break
-            if best_touch is None or violation < best_touch[0]:
-                best_touch = (violation, place, y, touch)
-        else:
-            # none touched: go on from the closest (Allegro, 32 restarts: 91% verified, where
-            # going on from the last attempt gave 56%)
-            _, place, y, touch = best_touch
-        free_rigid = np.concatenate([free_touch, *[idx[f] for f in lay.force]])
-        run, sq, demand, failure = _squeeze(model, place, y, free_rigid, max_iter, tol, deadline)
-        iterations += run.iterations
-        y = sq.y_from_z(run.z)
+            need = demand if np.isfinite(demand) else np.inf
+            if closest is None or need < closest[0]:
+                closest = (need, demand, failure, run, place, y)
+            if run.status == Status.TIMEOUT:
+                break
         if failure is not None:
+            # no placement balanced within μ: the restart reports the one closest to it
+            _, demand, failure, run, place, y = closest
             raise _Abort(failure, run)
         signs, F = torque_signs_and_forces(model, sq, y)
         F = least_energy_forces(model, sq, y, signs, F)

@@ -8,6 +8,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+import helpers
 from helpers import ALLEGRO, REPO, SHARED_HANDS, allegro_sphere, example1
 
 from kinegrasp_cli import solve
@@ -221,8 +222,6 @@ def test_facing_shape_fits_as_well_as_scipy_from_the_same_starts(problem):
     a best fit, and a median no more than 2% worse (they end in the same basins mostly)."""
     from scipy.optimize import least_squares
 
-    import helpers
-
     model = build_kinestatic(getattr(helpers, problem)())
     hand, L, span = model.hand, model.L, 1.5 * model.L
     B = tuple(range(1, model.n))
@@ -309,8 +308,6 @@ def _statics(model, nlp, y, F):
 ])
 def test_least_energy_forces_meet_their_bounds_with_less_energy(which, options, restarts,
                                                                  monkeypatch):
-    import helpers
-
     model, calls = _energy_forces_calls(getattr(helpers, which)(**options), restarts, monkeypatch)
     changed = [c for c in calls if not np.array_equal(c[3], c[4])]
     assert changed, "no restart reached the forces, or none improved"
@@ -351,8 +348,6 @@ def test_the_squeeze_starts_just_above_its_floor(monkeypatch):
     """Regression: the squeeze started at initial_forces' scale, made for torque bounds it does
     not have (Example 2: an equilibrium residual near 30, and a phase 1 that moved the contacts
     far; 68 of 256 restarts verified against 95)."""
-    import helpers
-
     model = build_kinestatic(helpers.example2(friction=0.45))
     starts = []
     stage = solve._stage
@@ -364,14 +359,52 @@ def test_the_squeeze_starts_just_above_its_floor(monkeypatch):
 
     monkeypatch.setattr(solve, "_stage", spy)
     solve.solve_restart(model, 0, restart_seeds(0, 1)[0])
-    assert len(starts) == 1
-    nlp, z = starts[0]
-    y = nlp.y_from_z(z)
-    F = solve.forces_of(nlp, y)
-    gam = np.stack([np.asarray(g, dtype=float) for g in nlp.gammas(y)])
-    fn = np.sum(F * model.surface.normals(gam), axis=1)
-    np.testing.assert_allclose(fn.min(), solve.SQUEEZE_START * model.F0, rtol=1e-12)
-    assert np.all(fn > 0)
+    assert starts  # restart 0 squeezes more than once (its first contacts need friction 0.53)
+    for nlp, z in starts:
+        y = nlp.y_from_z(z)
+        F = solve.forces_of(nlp, y)
+        gam = np.stack([np.asarray(g, dtype=float) for g in nlp.gammas(y)])
+        fn = np.sum(F * model.surface.normals(gam), axis=1)
+        np.testing.assert_allclose(fn.min(), solve.SQUEEZE_START * model.F0, rtol=1e-12)
+        assert np.all(fn > 0)
+
+
+def _squeezes(model, restart, monkeypatch):
+    """Runs one restart, recording (demand, failure) of every squeeze it makes."""
+    calls = []
+    real = solve._squeeze
+
+    def recording(*args, **kwargs):
+        out = real(*args, **kwargs)
+        calls.append((out[2], out[3]))
+        return out
+
+    monkeypatch.setattr(solve, "_squeeze", recording)
+    return _restart(model, restart), calls
+
+
+def test_contacts_short_of_friction_send_the_restart_back_to_a_new_placement(monkeypatch):
+    # Example 2 at μ 0.45, restart 0: its first contacts need friction 0.53; a later placement
+    # balances within μ and goes on to a verified grasp
+    model = build_kinestatic(helpers.example2(friction=0.45))
+    result, calls = _squeezes(model, 0, monkeypatch)
+    assert 2 <= len(calls) <= solve.SQUEEZE_ATTEMPTS
+    assert calls[0][1] is not None and calls[0][0] > model.mu
+    assert calls[-1][1] is None and calls[-1][0] <= 1.05 * model.mu
+    assert all(failure is not None for _, failure in calls[:-1])
+    assert result.feasible and result.friction_demand == calls[-1][0]
+
+
+def test_a_restart_short_of_friction_everywhere_reports_its_least_demand(monkeypatch):
+    # the paper's μ 0.25: no contact geometry of the SAH on this ellipsoid balances with it
+    model = build_kinestatic(helpers.example2(friction=0.25))
+    result, calls = _squeezes(model, 0, monkeypatch)
+    assert len(calls) == solve.SQUEEZE_ATTEMPTS
+    demands = [d for d, failure in calls if failure is not None and np.isfinite(d)]
+    assert len(demands) == len(calls)  # every one failed on friction, none on equilibrium
+    assert not result.feasible and result.status == solve.Status.INFEASIBLE
+    assert result.friction_demand == min(demands) > model.mu
+    assert f"needs friction {min(demands):.3g}" in result.message
 
 
 class _StageSpy:
