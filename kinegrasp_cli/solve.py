@@ -118,6 +118,15 @@ DEMAND_POWER = 4
 # when its best demand is above μ and has not fallen by SQUEEZE_PROGRESS (relative) in
 # SQUEEZE_PATIENCE objective evaluations (:class:`_SqueezeWatch`).
 SQUEEZE_TARGET = 0.9
+# ... at a point feasible (friction aside) to this scaled violation; the polish that follows
+# the optimizer makes it feasible to PHASE1_ATOL.  With 1e-9, which SLSQP's iterates rarely
+# meet, a squeeze ran on to its least demand (Example 2: 0.375-0.394, 150-600 evaluations),
+# at contacts that cost the compliant stage more energy.  Example 2, 64 restarts, seeds 0-3,
+# 1e-4 against 1e-9: as many verified (51, 46, 45, 46 against 51, 46, 45, 47), 5-15% more
+# grasps per CPU-s, paired ratio of the optima 0.74, 0.82, 0.76, 0.59 (median 0.16-0.17
+# instead of 0.19-0.30 J); 1e-6 and 1e-5 0.96-0.98 and 0.61-0.82, 1e-3 0.56-0.73 (seeds 2,
+# 3).  Example 1 and Allegro: the same grasps.
+SQUEEZE_REACHED_VIOLATION = 1e-4
 # The squeeze starts with its weakest contact pushing at SQUEEZE_START · F0 (its floor is F0).
 # Example 2, 64 restarts, seeds 0-3: 95 of 256 verified (1.1: 100, 3 on seeds 0-1: 53 of
 # 128), against 68 of 256 from initial_forces' own scale; Example 1 55 of 64 (57), Allegro 32
@@ -507,7 +516,8 @@ def _newton_projection(residual: Callable[[np.ndarray], np.ndarray],
 class _SqueezeWatch:
     """The squeeze stage's two tests of a point z, sharing one friction-demand evaluation.
 
-    ``reached``: feasible (friction aside) with a demand below SQUEEZE_TARGET · μ.
+    ``reached``: feasible (friction aside, to SQUEEZE_REACHED_VIOLATION) with a demand below
+    SQUEEZE_TARGET · μ.
     ``stuck``: the best demand so far is above μ and has not fallen by SQUEEZE_PROGRESS in
     SQUEEZE_PATIENCE evaluations.  Measured on Example 2 (μ 0.45): a squeeze either reaches
     its target or settles within about a hundred evaluations on a plateau above μ (0.51: a
@@ -527,7 +537,7 @@ class _SqueezeWatch:
 
     def reached(self, z: np.ndarray) -> bool:
         return (self.demand(z) <= SQUEEZE_TARGET * self.model.mu
-                and self.nlp.worst_violation(z)[1] <= 1e-9)
+                and self.nlp.worst_violation(z)[1] <= SQUEEZE_REACHED_VIOLATION)
 
     def stuck(self, z: np.ndarray) -> bool:
         self.calls += 1

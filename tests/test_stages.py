@@ -395,6 +395,26 @@ def test_contacts_short_of_friction_send_the_restart_back_to_a_new_placement(mon
     assert result.feasible and result.friction_demand == calls[-1][0]
 
 
+def test_a_squeeze_stops_at_its_target_and_is_polished_to_feasibility(monkeypatch):
+    # Example 2, restart 5: its squeeze reaches 0.9 μ long before its least demand (about
+    # 0.38); it stops there (not run on to the minimum) and the polish makes it feasible
+    model = build_kinestatic(helpers.example2(friction=0.45))
+    ends = []
+    real = solve._squeeze
+
+    def recording(*args, **kwargs):
+        out = real(*args, **kwargs)
+        ends.append(out)
+        return out
+
+    monkeypatch.setattr(solve, "_squeeze", recording)
+    assert _restart(model, 5).feasible
+    run, sq, demand, failure = ends[-1]
+    assert failure is None and run.message == "target reached"
+    assert 0.85 * model.mu < demand <= solve.SQUEEZE_TARGET * model.mu * (1 + 1e-3)
+    assert sq.worst_violation(run.z)[1] <= PHASE1_ATOL
+
+
 def test_a_restart_short_of_friction_everywhere_reports_its_least_demand(monkeypatch):
     # the paper's μ 0.25: no contact geometry of the SAH on this ellipsoid balances with it
     model = build_kinestatic(helpers.example2(friction=0.25))
@@ -462,10 +482,10 @@ def test_a_falling_pilot_keeps_the_usual_formulation_and_its_result(monkeypatch)
     # exactly where it ends without any pilot
     model = build_kinestatic(load_problem(REPO / "configs" / "example2.yaml"))
     spy = _StageSpy(monkeypatch)
-    with_pilot = _restart(model, 2)
+    with_pilot = _restart(model, 5)
     assert with_pilot.feasible and not spy.offsets
     monkeypatch.setattr(solve, "STIFF_CONTACTS", 0.0)
-    without = _restart(model, 2)
+    without = _restart(model, 5)
     np.testing.assert_array_equal(with_pilot.grasp.q_ref, without.grasp.q_ref)
     assert with_pilot.objective == without.objective
     assert with_pilot.iterations == without.iterations + solve.PILOT_ITERATIONS
