@@ -13,7 +13,7 @@ kinegrasp does the same for every restart (:func:`solve_restart`):
 3. **Squeeze**: rigid statics at q^t with free contact forces, every contact pushing, no torque
    bounds and friction unbounded; the objective is the friction demand Σ (|f_t|/f_n)^(2p), so
    the contacts slide to where a squeeze balances with the least friction (until the demand
-   is below 0.9 μ, or has settled above μ: :class:`_SqueezeWatch`).  Contacts that need more
+   is within μ, or has settled above it: :class:`_SqueezeWatch`).  Contacts that need more
    than μ send the restart back to step 1 (up to ``SQUEEZE_ATTEMPTS`` touching configurations
    in all); a restart none of whose squeezes balances within μ stops here and reports the one
    that needed the least friction (that is the diagnosis of a problem short of friction).
@@ -116,16 +116,19 @@ RIGID_ABORT = 1e-2
 DEMAND_POWER = 4
 # The squeeze stage stops once its friction demand is below this fraction of μ, and gives up
 # when its best demand is above μ and has not fallen by SQUEEZE_PROGRESS (relative) in
-# SQUEEZE_PATIENCE objective evaluations (:class:`_SqueezeWatch`).
-SQUEEZE_TARGET = 0.9
+# SQUEEZE_PATIENCE objective evaluations (:class:`_SqueezeWatch`) ...
+SQUEEZE_TARGET = 1.0
 # ... at a point feasible (friction aside) to this scaled violation; the polish that follows
 # the optimizer makes it feasible to PHASE1_ATOL.  With 1e-9, which SLSQP's iterates rarely
 # meet, a squeeze ran on to its least demand (Example 2: 0.375-0.394, 150-600 evaluations),
 # at contacts that cost the compliant stage more energy.  Example 2, 64 restarts, seeds 0-3,
-# 1e-4 against 1e-9: as many verified (51, 46, 45, 46 against 51, 46, 45, 47), 5-15% more
-# grasps per CPU-s, paired ratio of the optima 0.74, 0.82, 0.76, 0.59 (median 0.16-0.17
-# instead of 0.19-0.30 J); 1e-6 and 1e-5 0.96-0.98 and 0.61-0.82, 1e-3 0.56-0.73 (seeds 2,
-# 3).  Example 1 and Allegro: the same grasps.
+# 1e-4 against 1e-9 (target 0.9): as many verified (51, 46, 45, 46 against 51, 46, 45, 47),
+# 5-15% more grasps per CPU-s, paired ratio of the optima 0.74, 0.82, 0.76, 0.59 (median
+# 0.16-0.17 instead of 0.19-0.30 J); 1e-6 and 1e-5 0.96-0.98 and 0.61-0.82, 1e-3 0.56-0.73
+# (seeds 2, 3).  Then a target of 1.0 against 0.9: 51, 46, 45, 47 verified against 51, 46,
+# 45, 46, 7-20% faster, paired 0.85, 0.75, 0.73, 0.83 (0.97: 0.85, 0.78, 0.76, 0.94; 0.8:
+# 1.35, 1.22).  The less a squeeze minimises the friction it needs, the less joint energy
+# the grasp needs.  Example 1 and Allegro: the same grasps either way.
 SQUEEZE_REACHED_VIOLATION = 1e-4
 # The squeeze starts with its weakest contact pushing at SQUEEZE_START · F0 (its floor is F0).
 # Example 2, 64 restarts, seeds 0-3: 95 of 256 verified (1.1: 100, 3 on seeds 0-1: 53 of

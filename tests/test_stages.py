@@ -304,7 +304,7 @@ def _statics(model, nlp, y, F):
 
 @pytest.mark.parametrize("which, options, restarts", [
     ("example1", {}, range(4)),
-    ("example2", {"friction": 0.45}, (9, 10)),  # two that reach the forces (most stop short)
+    ("example2", {"friction": 0.45}, (12, 16)),  # two whose squeeze leaves room within 0.9 μ
 ])
 def test_least_energy_forces_meet_their_bounds_with_less_energy(which, options, restarts,
                                                                  monkeypatch):
@@ -396,7 +396,7 @@ def test_contacts_short_of_friction_send_the_restart_back_to_a_new_placement(mon
 
 
 def test_a_squeeze_stops_at_its_target_and_is_polished_to_feasibility(monkeypatch):
-    # Example 2, restart 5: its squeeze reaches 0.9 μ long before its least demand (about
+    # Example 2, restart 5: its squeeze comes within μ long before its least demand (about
     # 0.38); it stops there (not run on to the minimum) and the polish makes it feasible
     model = build_kinestatic(helpers.example2(friction=0.45))
     ends = []
@@ -411,7 +411,7 @@ def test_a_squeeze_stops_at_its_target_and_is_polished_to_feasibility(monkeypatc
     assert _restart(model, 5).feasible
     run, sq, demand, failure = ends[-1]
     assert failure is None and run.message == "target reached"
-    assert 0.85 * model.mu < demand <= solve.SQUEEZE_TARGET * model.mu * (1 + 1e-3)
+    assert 0.95 * solve.SQUEEZE_TARGET * model.mu < demand <= solve.SQUEEZE_TARGET * model.mu * (1 + 1e-3)
     assert sq.worst_violation(run.z)[1] <= PHASE1_ATOL
 
 
