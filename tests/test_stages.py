@@ -369,14 +369,15 @@ def test_the_squeeze_starts_just_above_its_floor(monkeypatch):
         assert np.all(fn > 0)
 
 
-def _squeezes(model, restart, monkeypatch):
-    """Runs one restart, recording (demand, failure) of every squeeze it makes."""
+def _squeezes(model, restart, monkeypatch, whole=False):
+    """Runs one restart, recording (demand, failure) of every squeeze it makes (whole: all of
+    what :func:`solve._squeeze` returned, (run, nlp, demand, failure))."""
     calls = []
     real = solve._squeeze
 
     def recording(*args, **kwargs):
         out = real(*args, **kwargs)
-        calls.append((out[2], out[3]))
+        calls.append(out if whole else (out[2], out[3]))
         return out
 
     monkeypatch.setattr(solve, "_squeeze", recording)
@@ -399,16 +400,8 @@ def test_a_squeeze_stops_at_its_target_and_is_polished_to_feasibility(monkeypatc
     # Example 2, restart 5: its squeeze comes within μ long before its least demand (about
     # 0.38); it stops there (not run on to the minimum) and the polish makes it feasible
     model = build_kinestatic(helpers.example2(friction=0.45))
-    ends = []
-    real = solve._squeeze
-
-    def recording(*args, **kwargs):
-        out = real(*args, **kwargs)
-        ends.append(out)
-        return out
-
-    monkeypatch.setattr(solve, "_squeeze", recording)
-    assert _restart(model, 5).feasible
+    result, ends = _squeezes(model, 5, monkeypatch, whole=True)
+    assert result.feasible
     run, sq, demand, failure = ends[-1]
     assert failure is None and run.message == "target reached"
     assert 0.95 * solve.SQUEEZE_TARGET * model.mu < demand <= solve.SQUEEZE_TARGET * model.mu * (1 + 1e-3)
