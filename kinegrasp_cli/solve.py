@@ -77,7 +77,9 @@ class RestartResult(NamedTuple):
 
     feasible: verified (max_violation <= tolerance).  grasp/verification are None only for a
     restart that crashed before producing a point.  friction_demand: max_c |f_t|/f_n of the
-    squeeze stage, the friction this restart's contact geometry needed (NaN if not reached).
+    squeeze stage, the friction this restart's contact geometry needed: that of the squeeze it
+    went on from or, when none balanced within μ, the least of its squeezes' (NaN if none
+    reached an equilibrium).
     stage_violations: per constraint group, the
     NLP's scaled violation at the final point (for the infeasibility diagnosis).
     """
