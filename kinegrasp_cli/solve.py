@@ -1201,13 +1201,13 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
                                                 deadline)
             iterations += run.iterations
             y = sq.y_from_z(run.z)
+            if run.status == Status.TIMEOUT:
+                raise _Timeout  # the restart ends here, with this attempt's point
             if failure is None:
                 break
             need = demand if np.isfinite(demand) else np.inf
             if closest is None or need < closest[0]:
                 closest = (need, demand, failure, run, place, y)
-            if run.status == Status.TIMEOUT:
-                break
         if failure is not None:
             # no placement balanced within μ: the restart reports the one closest to it
             _, demand, failure, run, place, y = closest

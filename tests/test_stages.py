@@ -396,6 +396,33 @@ def test_contacts_short_of_friction_send_the_restart_back_to_a_new_placement(mon
     assert result.feasible and result.friction_demand == calls[-1][0]
 
 
+def test_a_restart_out_of_time_says_so_and_keeps_its_point(monkeypatch):
+    # the deadline already passed: every evaluation raises the stages' timeout
+    spec = helpers.example2(friction=0.45)
+    spec = dataclasses.replace(spec, solver=dataclasses.replace(spec.solver, time_limit=1e-12))
+    r = _restart(build_kinestatic(spec), 0)
+    assert r.status == solve.Status.TIMEOUT and not r.feasible
+    assert r.grasp is not None and r.verification is not None
+    assert r.message == "time limit reached"
+
+
+def test_a_squeeze_that_runs_out_of_time_ends_the_restart_as_a_timeout(monkeypatch):
+    # not as "short of friction", and without drawing another placement
+    model = build_kinestatic(helpers.example2(friction=0.45))
+    calls = []
+    real = solve._squeeze
+
+    def out_of_time(*args, **kwargs):
+        run, sq, demand, failure = real(*args, **kwargs)
+        calls.append(1)
+        return run._replace(status=solve.Status.TIMEOUT), sq, demand, "stopped"
+
+    monkeypatch.setattr(solve, "_squeeze", out_of_time)
+    r = _restart(model, 0)
+    assert len(calls) == 1
+    assert r.status == solve.Status.TIMEOUT and r.message == "time limit reached"
+
+
 def test_a_squeeze_stops_at_its_target_and_is_polished_to_feasibility(monkeypatch):
     # Example 2, restart 5: its squeeze comes within μ long before its least demand (about
     # 0.38); it stops there (not run on to the minimum) and the polish makes it feasible
