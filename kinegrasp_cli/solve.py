@@ -1190,7 +1190,7 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
     final = None
     demand = float("nan")
     try:
-        closest = None  # the failed squeeze that needed the least friction
+        failed = []  # (demand, failure, run, place, y) of each squeeze short of μ
         for _attempt in range(SQUEEZE_ATTEMPTS):
             place, y, touch = _touch(model, rng, method, max_iter, tol, deadline)
             lay = touch.layout
@@ -1205,12 +1205,12 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
                 raise _Timeout  # the restart ends here, with this attempt's point
             if failure is None:
                 break
-            need = demand if np.isfinite(demand) else np.inf
-            if closest is None or need < closest[0]:
-                closest = (need, demand, failure, run, place, y)
+            failed.append((demand, failure, run, place, y))
         if failure is not None:
-            # no placement balanced within μ: the restart reports the one closest to it
-            _, demand, failure, run, place, y = closest
+            # no placement balanced within μ: the restart reports the one that needed the
+            # least friction (one without an equilibrium, NaN, only if all are)
+            demand, failure, run, place, y = min(
+                failed, key=lambda f: np.nan_to_num(f[0], nan=np.inf))
             raise _Abort(failure, run)
         signs, F = torque_signs_and_forces(model, sq, y)
         F = least_energy_forces(model, sq, y, signs, F)
