@@ -155,6 +155,10 @@ SQUEEZE_ATTEMPTS = 3
 # 0.82, 0.88 and 0.67 grasps per CPU-second.  A retried squeeze did not pay on Example 2 (as
 # many grasps for twice the time).
 TOUCH_ATTEMPTS = 5
+# Without normal alignment: joint draws per placement until the tips do not cross.  Example 1,
+# seed 0, 64 restarts: 87 of its 152 placements crossed and 85 of those did not touch; with
+# the redraw, 73 placements (9 not touching), 22.1 → 26.0 grasps per CPU-s, the same optima.
+UNCROSS_DRAWS = 8
 # With normal alignment: share of placements that pinch across a principal object axis.
 AXIS_PINCH = 0.5
 # The placement's hand shape (:func:`facing_shape`): evaluations per try, and the relative
@@ -591,15 +595,28 @@ def initial_placement(model: Kinestatic, rng: np.random.Generator) -> Placement:
     hand's opposition axis (thumb tip → centroid of the other tips) runs from ``p_A`` to ``p_B``
     and places it so that the fingertips' midpoint sits between the two sites.  The other fingers'
     sites are spread around ``p_B`` like their fingertips.  Joints start at a random perturbation
-    of the neutral configuration.
+    of the neutral configuration (without normal alignment, drawn again while the tips cross:
+    :func:`_crossed`).
     """
     hand, surface, planar, table = model.hand, model.surface, model.planar, model.table
     lo, hi = hand.lower, hand.upper
     half = np.where(np.isfinite(hi - lo), 0.5 * (hi - lo), 0.5)
-    qt = np.clip(hand.neutral() + 0.5 * half * rng.uniform(-1.0, 1.0, size=model.m), lo, hi)
-    kin = hand.kinematics(qt)
+
+    def draw():
+        qt = np.clip(hand.neutral() + 0.5 * half * rng.uniform(-1.0, 1.0, size=model.m), lo, hi)
+        return qt, hand.kinematics(qt)
+
+    qt, kin = draw()
     A = int(rng.choice(model.n, p=model.opposition))
     B = tuple(c for c in range(model.n) if c != A) or (A,)
+    if not model.alignment and B[0] != A:
+        # Without alignment the hand keeps the drawn shape, and the palm is turned by the tips:
+        # tips that have crossed (finger A's beyond the others', seen from the finger roots;
+        # Example 1's mid-range shape does) would reach each other's sides of the object.
+        for _draw in range(UNCROSS_DRAWS):
+            if not _crossed(hand, kin, A, B):
+                break
+            qt, kin = draw()
     tip_A = kin.p_HC[A]
     tips_B = kin.p_HC[list(B)]
     mid_B = tips_B.mean(axis=0)
@@ -667,6 +684,15 @@ def initial_placement(model: Kinestatic, rng: np.random.Generator) -> Placement:
     extent = float(np.max(table.points @ a_W)) - float((0.5 * (p_A + p_B)) @ a_W)
     t = 0.5 * (p_A + p_B) - R @ mid_tips - BACKOFF * max(extent, 0.0) * a_W
     return _placement(model, rng, A, B, qt, kin, R, t, g_A, p_B, theta if planar else 0.0)
+
+
+def _crossed(hand, kin, A: int, B: tuple[int, ...]) -> bool:
+    """Whether finger A's tip lies beyond the other fingers' tips as seen along the line from
+    A's root (its first chain point) to theirs: their chains then cross."""
+    roots = [kin.p_HR[np.flatnonzero(hand.chain_finger == c)[0]]
+             if np.any(hand.chain_finger == c) else kin.p_HC[c] for c in (A, *B)]
+    along = np.mean(roots[1:], axis=0) - roots[0]
+    return float((kin.p_HC[list(B)].mean(axis=0) - kin.p_HC[A]) @ along) < 0.0
 
 
 def _placement(model: Kinestatic, rng, A: int, B: tuple[int, ...], qt, kin, R, t, g_A, p_B,

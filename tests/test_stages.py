@@ -270,6 +270,43 @@ def test_a_restart_whose_placements_never_touch_goes_on_from_the_closest(monkeyp
     np.testing.assert_array_equal(squeezed["y"], min(touches, key=lambda t: t[0])[1])
 
 
+def test_crossed_tips_are_told_from_open_ones():
+    model = build_kinestatic(example1())
+    hand = model.hand
+    closed = hand.kinematics(hand.neutral())  # mid-range: the tips are 0.9 mm past x = 0
+    assert closed.p_HC[0, 0] < 0.0 < closed.p_HC[1, 0]
+    assert solve._crossed(hand, closed, 0, (1,)) and solve._crossed(hand, closed, 1, (0,))
+    opened = hand.kinematics(np.array([0.3, 0.0, 0.3, 0.0]))
+    assert not solve._crossed(hand, opened, 0, (1,)) and not solve._crossed(hand, opened, 1, (0,))
+
+
+def test_placements_without_alignment_draw_hands_whose_tips_do_not_cross(monkeypatch):
+    """Regression: Example 1's palm was turned by tips that had crossed in 87 of its 152
+    placements (seed 0, 64 restarts), and 85 of those did not touch (2 of 65 others)."""
+    model = build_kinestatic(example1())
+    touched = {}
+    for draws in (0, solve.UNCROSS_DRAWS):
+        monkeypatch.setattr(solve, "UNCROSS_DRAWS", draws)
+        rng = np.random.default_rng(7)
+        crossed, touches = 0, 0
+        for _ in range(24):
+            place = solve.initial_placement(model, rng)
+            touch = GraspNLP(model, place.R0, place.align_axes, solve.Stage(touch=True))
+            lay = touch.layout
+            kin = model.hand.kinematics(place.y0[lay.qt])
+            # the thumb is the finger whose site the palm was turned to: either way round
+            crossed += solve._crossed(model.hand, kin, 0, (1,))
+            idx = np.arange(lay.size)
+            run = solve._stage(touch, touch.z_from_y(place.y0),
+                               np.concatenate([idx[lay.pose], idx[lay.qt]]), "slsqp", 300,
+                               1e-9, math.inf, optimise=False)
+            touches += touch.worst_violation(run.z)[1] <= 1e-6
+        touched[draws] = (crossed, touches)
+    assert touched[0][0] >= 8  # mid-range draws cross often ...
+    assert touched[solve.UNCROSS_DRAWS][0] == 0  # ... and are drawn again
+    assert touched[solve.UNCROSS_DRAWS][1] >= 20 > touched[0][1] + 5  # (measured: 21 and 13)
+
+
 # --------------------------------------------------------------- least-energy forces
 def _energy_forces_calls(spec, restarts, monkeypatch):
     """(model, nlp, y, signs, F in, F out) of every least_energy_forces call in the restarts
