@@ -159,8 +159,6 @@ TOUCH_ATTEMPTS = 5
 # seed 0, 64 restarts: 87 of its 152 placements crossed and 85 of those did not touch; with
 # the redraw, 73 placements (9 not touching), 22.1 → 26.0 grasps per CPU-s, the same optima.
 UNCROSS_DRAWS = 8
-# With normal alignment: share of placements that pinch across a principal object axis.
-AXIS_PINCH = 0.5
 # The placement's hand shape (:func:`facing_shape`): evaluations per try, and the relative
 # cost reduction below which a try has converged.
 FACING_NFEV = 60
@@ -589,8 +587,8 @@ def initial_placement(model: Kinestatic, rng: np.random.Generator) -> Placement:
 
     Each restart draws an opposing finger (a "thumb"; weights favour fingertips far from the
     others at the neutral configuration, :func:`~kinegrasp_cli.model.opposition_weights`) to
-    oppose the rest.  It samples the thumb's site ``p_A`` on the
-    surface (within its region), casts a ray along the inward normal to the far side for the
+    oppose the rest.  It samples the thumb's site ``p_A`` on the surface (within its region;
+    with normal alignment, where a principal axis of the object pierces it), casts a ray along the inward normal to the far side for the
     site ``p_B`` of the other fingers, turns the palm (random roll about the axis) so that the
     hand's opposition axis (thumb tip → centroid of the other tips) runs from ``p_A`` to ``p_B``
     and places it so that the fingertips' midpoint sits between the two sites.  The other fingers'
@@ -623,17 +621,23 @@ def initial_placement(model: Kinestatic, rng: np.random.Generator) -> Placement:
     opp_H = mid_B - tip_A
     opp_H /= max(float(np.linalg.norm(opp_H)), 1e-12)
 
-    # Sites: the thumb's anywhere in its region, the others' across the object.
+    # Sites: the thumb's within its region, the others' across the object.
     cand = table.candidates(model.gamma_bounds[A], model.gamma_fixed[A], surface)
-    kA = int(rng.choice(cand))
-    axis_pinch = model.alignment and not planar and len(B) > 1 and rng.random() < AXIS_PINCH
+    axis_pinch = model.alignment and not planar and len(B) > 1
     if axis_pinch:
         # Head-on pads balance best across a principal axis of the object: put the opposing
-        # site where the inward normal is (close to) ∓e_k.
+        # site where the inward normal is (close to) ∓e_k.  Every placement does so since the
+        # sites drawn anywhere for half of them mostly landed on Example 2's flat faces, a pinch
+        # across the thin axis that never balanced within μ (seed 0: 32 of 32 such squeezes
+        # failed, 4 of 28 across the 80 mm axis).  Example 2, 64 restarts, seeds 0-3: 57, 49,
+        # 49, 44 verified instead of 51, 46, 45, 47, at 1.38, 1.28, 1.15, 1.10 instead of 1.20,
+        # 1.11, 1.07, 1.18 grasps per CPU-s, paired ratios of the optima 0.90, 1.04, 1.05, 0.76.
         k_ax = int(rng.integers(3))
         want = np.zeros(3)
         want[k_ax] = rng.choice((-1.0, 1.0))
         kA = table.nearest(-want * model.L, want, model.L, cand)
+    else:
+        kA = int(rng.choice(cand))
     g_A = table.gammas[kA] if model.gamma_fixed[A] is None else model.gamma_fixed[A]
     p_A, m_A = surface.points(g_A), surface.normals(g_A)
     p_B = far_side(surface, p_A, m_A, model.L)

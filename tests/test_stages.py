@@ -341,7 +341,7 @@ def _statics(model, nlp, y, F):
 
 @pytest.mark.parametrize("which, options, restarts", [
     ("example1", {}, range(4)),
-    ("example2", {"friction": 0.45}, (12, 16)),  # two whose squeeze leaves room within 0.9 μ
+    ("example2", {"friction": 0.45}, (1, 2)),  # two whose squeeze leaves room within 0.9 μ
 ])
 def test_least_energy_forces_meet_their_bounds_with_less_energy(which, options, restarts,
                                                                  monkeypatch):
