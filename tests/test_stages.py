@@ -307,6 +307,23 @@ def test_placements_without_alignment_draw_hands_whose_tips_do_not_cross(monkeyp
     assert touched[solve.UNCROSS_DRAWS][1] >= 20 > touched[0][1] + 5  # (measured: 21 and 13)
 
 
+def test_aligned_placements_pinch_across_a_principal_axis():
+    """Regression: half of Example 2's placements took the thumb's site anywhere; those mostly
+    landed on the flat faces, whose thin-axis pinch never balanced within μ."""
+    model = build_kinestatic(load_problem(REPO / "configs" / "example2.yaml"))
+    rng = np.random.default_rng(3)
+    axes = []
+    for _ in range(24):
+        place = solve.initial_placement(model, rng)
+        lay = GraspNLP(model, place.R0, place.align_axes, solve.Stage(touch=True)).layout
+        M = model.surface.normals(np.stack([place.y0[g] for g in lay.gamma]))
+        # the thumb's site: where a principal axis pierces the surface (normal ±e_k)
+        assert np.max(np.abs(M)) >= 0.98  # (the site table's nearest: 0.987 or more; 8 of
+        # these 24 were below 0.98 when half the sites were drawn anywhere)
+        axes.append(int(np.argmax(np.max(np.abs(M), axis=0))))
+    assert set(axes) == {0, 1, 2}  # every axis gets its turn
+
+
 # --------------------------------------------------------------- least-energy forces
 def _energy_forces_calls(spec, restarts, monkeypatch):
     """(model, nlp, y, signs, F in, F out) of every least_energy_forces call in the restarts
