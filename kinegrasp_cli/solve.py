@@ -146,7 +146,11 @@ SQUEEZE_PATIENCE = 100
 # 1: 27 and 24 verified with 1, 51 and 46 with 3, 60 and 58 with 5, at 1.18 / 0.96, 1.11 /
 # 0.97 and 1.13 / 1.03 verified grasps per CPU-s, the same optima (median and best).  A
 # problem short of friction everywhere (configs/example2_paper.yaml) takes that many times
-# longer to diagnose: 3 is the compromise.
+# longer to diagnose: 3 is the compromise.  A new placement does not pinch across an axis
+# whose squeeze fell short (:func:`pinch_axis`): Example 2, 64 restarts, seeds 0-3, 58, 51, 51,
+# 49 verified instead of 57, 49, 49, 44, 0-12% more grasps per CPU-s, paired ratios of the
+# optima 0.95, 0.94, 0.97, 1.00 (a third of its placements pinch across the thin axis, and
+# all of those squeezes fail).
 SQUEEZE_ATTEMPTS = 3
 # Placements tried per restart until one leads to a touching configuration (if none does, the
 # closest goes on: later stages often repair it; on Allegro, whose fixed sites never all touch,
@@ -582,7 +586,8 @@ class Placement(NamedTuple):
     align_axes: np.ndarray  # (n, 3)
 
 
-def initial_placement(model: Kinestatic, rng: np.random.Generator) -> Placement:
+def initial_placement(model: Kinestatic, rng: np.random.Generator,
+                      avoid: frozenset = frozenset()) -> Placement:
     """Stage 1: contact sites that oppose each other, and a palm pose that reaches for them.
 
     Each restart draws an opposing finger (a "thumb"; weights favour fingertips far from the
@@ -594,7 +599,8 @@ def initial_placement(model: Kinestatic, rng: np.random.Generator) -> Placement:
     and places it so that the fingertips' midpoint sits between the two sites.  The other fingers'
     sites are spread around ``p_B`` like their fingertips.  Joints start at a random perturbation
     of the neutral configuration (without normal alignment, drawn again while the tips cross:
-    :func:`_crossed`).
+    :func:`_crossed`).  ``avoid``: principal axes (0, 1, 2) not to pinch across (those whose
+    squeeze this restart found short of friction; all three allowed again if it names all).
     """
     hand, surface, planar, table = model.hand, model.surface, model.planar, model.table
     lo, hi = hand.lower, hand.upper
@@ -632,7 +638,10 @@ def initial_placement(model: Kinestatic, rng: np.random.Generator) -> Placement:
         # failed, 4 of 28 across the 80 mm axis).  Example 2, 64 restarts, seeds 0-3: 57, 49,
         # 49, 44 verified instead of 51, 46, 45, 47, at 1.38, 1.28, 1.15, 1.10 instead of 1.20,
         # 1.11, 1.07, 1.18 grasps per CPU-s, paired ratios of the optima 0.90, 1.04, 1.05, 0.76.
-        k_ax = int(rng.integers(3))
+        if avoid:  # axes whose pinch this restart has squeezed short of friction already
+            k_ax = int(rng.choice([k for k in range(3) if k not in avoid] or [0, 1, 2]))
+        else:
+            k_ax = int(rng.integers(3))
         want = np.zeros(3)
         want[k_ax] = rng.choice((-1.0, 1.0))
         kA = table.nearest(-want * model.L, want, model.L, cand)
@@ -1173,14 +1182,16 @@ def _squeeze(model: Kinestatic, place: Placement, y: np.ndarray, free: np.ndarra
 
 
 def _touch(model: Kinestatic, rng: np.random.Generator, method: str, max_iter: int, tol: float,
-           deadline: float) -> tuple[Placement, np.ndarray, GraspNLP]:
-    """Stages 1-2: placements until one reaches a touching configuration (at most
-    TOUCH_ATTEMPTS; if none does, the closest).  Returns (placement, y, the touch NLP)."""
+           deadline: float, avoid: frozenset = frozenset()
+           ) -> tuple[Placement, np.ndarray, GraspNLP]:
+    """Stages 1-2: placements (pinching across no axis in ``avoid``) until one reaches a
+    touching configuration (at most TOUCH_ATTEMPTS; if none does, the closest).  Returns
+    (placement, y, the touch NLP)."""
     best_touch = None
     for _attempt in range(TOUCH_ATTEMPTS):
         # A touching configuration is cheap next to what follows: if the placement does not
         # lead to one, draw another (same restart, same random stream: still deterministic).
-        place = initial_placement(model, rng)
+        place = initial_placement(model, rng, avoid)
         touch = GraspNLP(model, place.R0, place.align_axes, Stage(touch=True))
         lay = touch.layout
         idx = np.arange(lay.size)
@@ -1208,6 +1219,13 @@ def _touch(model: Kinestatic, rng: np.random.Generator, method: str, max_iter: i
     return best_touch[1:]
 
 
+def pinch_axis(model: Kinestatic, nlp: GraspNLP, y: np.ndarray) -> int:
+    """The principal object axis (0, 1, 2) that the contact normals in ``y`` line up with most
+    (the largest Σ_c |m_c,k|): the axis a pinch squeezes across."""
+    gam = np.stack([np.asarray(g, dtype=float) for g in nlp.gammas(y)])
+    return int(np.argmax(np.sum(np.abs(model.surface.normals(gam)), axis=0)))
+
+
 def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence) -> RestartResult:
     """Run one restart end to end; never raises for a numerical failure (it is a status)."""
     t_start = time.monotonic()
@@ -1221,8 +1239,11 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
     demand = float("nan")
     try:
         failed = []  # (demand, failure, run, place, y) of each squeeze short of μ
+        short = []  # (squeeze NLP, its end point) of those
         for _attempt in range(SQUEEZE_ATTEMPTS):
-            place, y, touch = _touch(model, rng, method, max_iter, tol, deadline)
+            # a pinch axis whose squeeze fell short of friction is not drawn again
+            avoid = frozenset(pinch_axis(model, nlp, y) for nlp, y in short)
+            place, y, touch = _touch(model, rng, method, max_iter, tol, deadline, avoid)
             lay = touch.layout
             idx = np.arange(lay.size)
             free_touch = np.concatenate([idx[lay.pose], idx[lay.qt], *[idx[g] for g in lay.gamma]])
@@ -1236,6 +1257,7 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
             if failure is None:
                 break
             failed.append((demand, failure, run, place, y))
+            short.append((sq, y))
         if failure is not None:
             # no placement balanced within μ: the restart reports the one that needed the
             # least friction (one without an equilibrium, NaN, only if all are)

@@ -494,11 +494,36 @@ def test_a_restart_short_of_friction_everywhere_reports_its_least_demand(monkeyp
     model = build_kinestatic(helpers.example2(friction=0.25))
     result, calls = _squeezes(model, 0, monkeypatch)
     assert len(calls) == solve.SQUEEZE_ATTEMPTS
-    demands = [d for d, failure in calls if failure is not None and np.isfinite(d)]
-    assert len(demands) == len(calls)  # every one failed on friction, none on equilibrium
+    assert all(failure is not None for _, failure in calls)
+    # on friction (a squeeze across the long axis, the last one drawn, may find no equilibrium)
+    demands = [d for d, _ in calls if np.isfinite(d)]
+    assert len(demands) >= 2
     assert not result.feasible and result.status == solve.Status.INFEASIBLE
     assert result.friction_demand == min(demands) > model.mu
     assert f"needs friction {min(demands):.3g}" in result.message
+
+
+def test_a_restart_does_not_pinch_again_across_an_axis_short_of_friction(monkeypatch):
+    # the paper's μ 0.25, restart 0: three squeezes, each short of friction; no placement
+    # after the first pinches across an axis that an earlier squeeze ended on
+    model = build_kinestatic(helpers.example2(friction=0.25))
+    placed = []  # (avoid, the axis the placement pinches across)
+    real = solve.initial_placement
+
+    def recording(model_, rng, avoid=frozenset()):
+        place = real(model_, rng, avoid)
+        lay = GraspNLP(model, place.R0, place.align_axes, solve.Stage(touch=True)).layout
+        M = np.abs(model.surface.normals(np.stack([place.y0[g] for g in lay.gamma])))
+        placed.append((avoid, int(np.argmax(M.max(axis=0)))))  # the thumb's site: ±e_k
+        return place
+
+    monkeypatch.setattr(solve, "initial_placement", recording)
+    _, ends = _squeezes(model, 0, monkeypatch, whole=True)
+    assert len(ends) == solve.SQUEEZE_ATTEMPTS
+    ended = [solve.pinch_axis(model, sq, sq.y_from_z(run.z)) for run, sq, _, _ in ends]
+    assert placed[0][0] == frozenset() and placed[-1][0] == frozenset(ended[:-1])
+    assert len(set(ended[:-1])) == len(ended) - 1 < 3  # (so one axis is left to draw)
+    assert all(axis not in avoid for avoid, axis in placed)
 
 
 class _StageSpy:
