@@ -593,8 +593,8 @@ def initial_placement(model: Kinestatic, rng: np.random.Generator,
     Each restart draws an opposing finger (a "thumb"; weights favour fingertips far from the
     others at the neutral configuration, :func:`~kinegrasp_cli.model.opposition_weights`) to
     oppose the rest.  It samples the thumb's site ``p_A`` on the surface (within its region;
-    with normal alignment, where a principal axis of the object pierces it), casts a ray along the inward normal to the far side for the
-    site ``p_B`` of the other fingers, turns the palm (random roll about the axis) so that the
+    with normal alignment, where a principal axis of the object pierces it), casts a ray along
+    the inward normal to the far side for the site ``p_B`` of the other fingers, turns the palm (random roll about the axis) so that the
     hand's opposition axis (thumb tip → centroid of the other tips) runs from ``p_A`` to ``p_B``
     and places it so that the fingertips' midpoint sits between the two sites.  The other fingers'
     sites are spread around ``p_B`` like their fingertips.  Joints start at a random perturbation
@@ -1239,11 +1239,10 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
     demand = float("nan")
     try:
         failed = []  # (demand, failure, run, place, y) of each squeeze short of μ
-        short = []  # (squeeze NLP, its end point) of those
+        avoid: set[int] = set()  # the pinch axes (pinch_axis) of those: not drawn again
         for _attempt in range(SQUEEZE_ATTEMPTS):
-            # a pinch axis whose squeeze fell short of friction is not drawn again
-            avoid = frozenset(pinch_axis(model, nlp, y) for nlp, y in short)
-            place, y, touch = _touch(model, rng, method, max_iter, tol, deadline, avoid)
+            place, y, touch = _touch(model, rng, method, max_iter, tol, deadline,
+                                     frozenset(avoid))
             lay = touch.layout
             idx = np.arange(lay.size)
             free_touch = np.concatenate([idx[lay.pose], idx[lay.qt], *[idx[g] for g in lay.gamma]])
@@ -1257,7 +1256,7 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
             if failure is None:
                 break
             failed.append((demand, failure, run, place, y))
-            short.append((sq, y))
+            avoid.add(pinch_axis(model, sq, y))
         if failure is not None:
             # no placement balanced within μ: the restart reports the one that needed the
             # least friction (one without an equilibrium, NaN, only if all are)
