@@ -137,8 +137,10 @@ def naive_reference(model, restarts: int, seed: int = 0, max_iter: int = 200):
     rng = np.random.default_rng(seed)
     hand, L = model.hand, model.L
     ok, c0 = 0, time.process_time()
-    for _ in range(restarts):
-        place = initial_placement(model, rng)  # only for R0 / axes / layout
+    for k in range(restarts):
+        # only for R0 / axes / layout, from a stream of its own: the naive starts below do not
+        # change with what kinegrasp's placement draws
+        place = initial_placement(model, np.random.default_rng([seed, k]))
         nlp = GraspNLP(model, place.R0, place.align_axes, Stage())
         lay = nlp.layout
         y = np.zeros(lay.size)
@@ -177,7 +179,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--out", default=str(REPO / "benchmarks" / "out" / "bench.json"))
     ap.add_argument("--quick", action="store_true", help="few restarts (smoke test of the script)")
-    ap.add_argument("--naive", type=int, default=8, help="restarts of the naive FD reference")
+    ap.add_argument("--naive", type=int, default=16, help="restarts of the naive FD reference")
     ap.add_argument("--repeat", type=int, default=1,
                     help="runs of every measurement; timings reported as their medians")
     args = ap.parse_args()
@@ -260,8 +262,11 @@ def main() -> None:
                      "cpu_s": cpu, "grasps_per_cpu_s": ok / cpu,
                      "runs_agree": all(o == ok for o, _ in naive_runs),
                      "runs_cpu_s": [c for _, c in naive_runs],
-                     "speedup": (fast["grasps_per_cpu_s"] / (ok / cpu)) if ok else None}
-            sp = f"{naive['speedup']:.0f}×" if naive["speedup"] else "∞ (naive found none)"
+                     "speedup": (fast["grasps_per_cpu_s"] / (ok / cpu)) if ok else None,
+                     # none found: as if the next restart had found one, a lower bound
+                     "speedup_lower_bound": fast["grasps_per_cpu_s"] * cpu / max(ok, 1)}
+            sp = (f"{naive['speedup']:.0f}×" if ok else
+                  f"more than {naive['speedup_lower_bound']:.0f}× (naive found none)")
             print(f"naive FD SLSQP reference (example1 τl 0.005): {ok}/{args.naive} feasible in "
                   f"{cpu:.1f} CPU-s = {ok / cpu:.3f} grasps/CPU-s; kinegrasp speed-up {sp}")
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
