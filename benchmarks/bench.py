@@ -161,7 +161,8 @@ def naive_reference(model, restarts: int, seed: int = 0, max_iter: int = 200):
         def full(x, nlp=nlp, core=core, size=lay.size):
             z = np.zeros(size)
             z[core] = x
-            return nlp._evaluate(nlp.y_from_z(z))  # no cache: what a naive code does
+            # values only, no cache: what a naive code computes
+            return nlp._evaluate(nlp.y_from_z(z), False)
 
         res = minimize(lambda x: full(x).f, np.clip(z0, blo[core], bhi[core]), method="SLSQP",
                        bounds=Bounds(blo[core], bhi[core]),

@@ -448,12 +448,15 @@ class HandModel:
             qf[self._iq_cont + 1] = np.sin(tc)
         return qf
 
-    def kinematics(self, q: np.ndarray, chains: bool = True) -> HandKinematics:
+    def kinematics(self, q: np.ndarray, chains: bool = True,
+                   jacobians: bool = True) -> HandKinematics:
         """Contact points, normals, chain points and all their Jacobians at ``q`` (palm frame).
 
         q: ndarray of shape (m,) [rad or m], in :attr:`joint_names` order.  Not validated (this
         is the optimizer's hot path).  chains: False leaves the chain points out (``p_HR`` and
-        ``J_HR`` then have k = 0 rows), for callers that need the contacts only.
+        ``J_HR`` then have k = 0 rows), for callers that need the contacts only.  jacobians:
+        False computes the placements alone (one ``forwardKinematics``; the SAH's, chains
+        included, in 12 instead of 44 µs) and leaves every Jacobian field None.
 
         One ``computeJointJacobians`` (which includes the forward kinematics) and one placement
         per frame.  With many frames the frame Jacobians come from the joint Jacobian ``data.J``
@@ -463,11 +466,20 @@ class HandModel:
         frames).  The arrays returned are new on every call.
         """
         model, data = self._model, self._data
-        pin.computeJointJacobians(model, data, self._full_configuration(q))
+        if jacobians:
+            pin.computeJointJacobians(model, data, self._full_configuration(q))
+        else:
+            pin.forwardKinematics(model, data, self._full_configuration(q))
         ids = self._frame_ids if chains else self._contact_ids
         X = np.array([_frame_placement(model, data, f).np for f in ids])  # (F, 4, 4)
         n, F = self.n_fingers, len(ids)
         P, R_HL = X[:, :3, 3], X[:n, :3, :3]
+        if not jacobians:
+            if not self._palm_is_root:
+                P, R_HL = P @ self._R_H0.T + self._p_H0, self._R_H0 @ R_HL
+            u_HC = (R_HL @ self.contact_normals_local[:, :, None])[:, :, 0]
+            return HandKinematics(p_HC=P[:n], R_HL=R_HL, u_HC=u_HC, J_HC=None, Jw_HL=None,
+                                  p_HR=P[n:], J_HR=None, Jj_HC=None, Jwj_HL=None)
         if F <= _FRAME_JACOBIAN_CALLS:  # Pinocchio's, one call per frame
             Jj = np.array([_frame_jacobian(model, data, f, _LWA) for f in ids])[:, :, self._iv_act]
             if not self._palm_is_root:

@@ -110,6 +110,14 @@ class Group(NamedTuple):
     rows: slice
 
 
+class Values(NamedTuple):
+    """The objective and constraint values at one point z (scaled), without derivatives."""
+
+    f: float
+    ceq: np.ndarray  # (n_eq,)
+    cin: np.ndarray  # (n_in,)  feasible when >= 0
+
+
 class Evaluation(NamedTuple):
     """Everything at one point z (scaled)."""
 
@@ -241,8 +249,10 @@ class GraspNLP:
         self._build_groups()
         self._build_constants()
         self._cache_key: bytes | None = None
+        self._values_key: bytes | None = None
         self._cache: Evaluation | None = None
         self.n_evaluations = 0
+        self.n_values = 0  # evaluations of the values alone (:meth:`values`)
 
     # ----------------------------------------------------------------------------------------
     def _build_groups(self) -> None:
@@ -461,7 +471,7 @@ class GraspNLP:
         key = z.tobytes()
         if key == self._cache_key:
             return self._cache
-        ev = self._evaluate(self.y_from_z(z))
+        ev = self._evaluate(self.y_from_z(z), True)
         # Chain rule for the variable map (in place: _evaluate's arrays are its own).
         qt, qg = self.layout.qt, self.layout.qg
         for a in (ev.df, ev.Jeq, ev.Jin):
@@ -473,8 +483,27 @@ class GraspNLP:
         self.n_evaluations += 1
         return ev
 
-    def _evaluate(self, y: np.ndarray) -> Evaluation:
-        """Objective, constraints and Jacobians at the unscaled point y (fresh arrays)."""
+    def values(self, z: np.ndarray) -> Values | Evaluation:
+        """The objective and constraint values at z alone, for points whose derivatives may
+        never be asked for (an optimizer's trial points).  Cached like :meth:`evaluate`, and
+        taken from its cache when z was evaluated in full: either way ``f``, ``ceq`` and
+        ``cin`` are the numbers :meth:`evaluate` gives.  (Example 2: about a third of the cost
+        of a full evaluation; 62% of the points SLSQP evaluates there are such trials.)"""
+        key = z.tobytes()
+        if key == self._cache_key:
+            return self._cache
+        if key != self._values_key:
+            ev = self._evaluate(self.y_from_z(z), False)
+            self._values_key, self._values = key, Values(ev.f, ev.ceq, ev.cin)
+            self.n_values += 1
+        return self._values
+
+    def _evaluate(self, y: np.ndarray, jac: bool) -> Evaluation:
+        """Objective, constraints and (jac) Jacobians at the unscaled point y (fresh arrays).
+
+        Without jac the Jacobian fields (df, Jeq, Jin) are None and only the values are
+        computed: every row function below skips its derivatives then.
+        """
         lay, nz = self.layout, self.layout.size
         R = self.palm_rotation(y)
         if self.planar:
@@ -484,20 +513,24 @@ class GraspNLP:
             B = R @ Jr
         t = np.zeros(3)
         t[: self.dpos] = y[lay.trans]
-        kt = self.hand.kinematics(y[lay.qt])
-        p_HR, J_HR = (kt.p_HR, kt.J_HR) if self._all_chains else (kt.p_HR[self._chains],
-                                                                  kt.J_HR[self._chains])
+        # (the rigid stage's torques need J(q^t) for their values too)
+        kt = self.hand.kinematics(y[lay.qt], jacobians=jac or self.stage.rigid)
+        p_HR = kt.p_HR if self._all_chains else kt.p_HR[self._chains]
         W = np.concatenate([kt.p_HC, p_HR]) @ R.T
-        dW = np.concatenate([_rot_jacobian(W, B), R @ np.concatenate([kt.J_HC, J_HR])], axis=2)
+        dW = None
+        if jac:
+            J_HR = kt.J_HR if self._all_chains else kt.J_HR[self._chains]
+            dW = np.concatenate([_rot_jacobian(W, B), R @ np.concatenate([kt.J_HC, J_HR])],
+                                axis=2)
         pt = _Point(R, Jr, B, t, kt, W, dW, self.surface_points(y))
 
         ceq = np.zeros(self.n_eq)
-        Jeq = self._Jeq0.copy()
         cin = np.zeros(self.n_in)
-        Jin = self._Jin0.copy()
+        Jeq = self._Jeq0.copy() if jac else None
+        Jin = self._Jin0.copy() if jac else None
         self._touching_rows(pt, ceq, Jeq, cin, Jin)
         if self.stage.touch:
-            return Evaluation(0.0, np.zeros(nz), ceq, Jeq, cin, Jin)
+            return Evaluation(0.0, np.zeros(nz) if jac else None, ceq, Jeq, cin, Jin)
         if self.stage.rigid:
             return self._rigid(y, pt, ceq, Jeq, cin, Jin)
         return self._compliant(y, pt, ceq, Jeq, cin, Jin)
@@ -511,10 +544,12 @@ class GraspNLP:
 
     # --------------------------------------------------------------- touching configuration
     def _touching_rows(self, pt: _Point, ceq, Jeq, cin, Jin) -> None:
-        """Reach [1], alignment [2], non-penetration [3] and separation rows (every stage)."""
+        """Reach [1], alignment [2], non-penetration [3] and separation rows (every stage);
+        their Jacobians too unless Jeq and Jin are None."""
         lay, L, n, dpos = self.layout, self.model.L, self.model.n, self.dpos
         R, B, t, kt = pt.R, pt.B, pt.t, pt.kt
         S, DS, M, DM = pt.sp
+        jac = Jeq is not None
 
         rq = slice(lay.rot.start, lay.qt.stop)
         W, Wr = pt.W[:n], pt.W[n:]
@@ -522,38 +557,41 @@ class GraspNLP:
         # ---- reachability [1] (its translation columns are in the Jacobian template)
         rows = self._rows["reach"]
         ceq[rows] = ((W + t - S)[:, :dpos] / L).reshape(-1)
-        Jeq[rows, rq] = (pt.dW[:n, :dpos] / L).reshape(n * dpos, -1)
-        self._put_own(Jeq, "reach", -DS[:, :dpos] / L)
+        if jac:
+            Jeq[rows, rq] = (pt.dW[:n, :dpos] / L).reshape(n * dpos, -1)
+            self._put_own(Jeq, "reach", -DS[:, :dpos] / L)
 
         # ---- normal alignment [2]: tangent components and cosine of u = R u_HC against m
         if self.alignment:
             U = _rotate(R, kt.u_HC)
-            # d u / d(rot, q^t) = −[u]× (B | R Jw_HL): both rotate the palm-fixed u_HC
-            X = np.empty((n, 3, rq.stop - rq.start))
-            X[:, :, :self._nr] = B
-            X[:, :, self._nr:] = R @ kt.Jw_HL
-            dU = -(skews(U) @ X)
             if self.planar:  # t = z × m
-                T, dT = (M @ _Z_CROSS.T)[:, None, :], (_Z_CROSS @ DM)[:, None]
+                T = (M @ _Z_CROSS.T)[:, None, :]
             else:  # t1 = normalize(e × m), t2 = m × t1
                 SkE, SkM = self._align_skews, skews(M)
                 V = (SkE @ M[:, :, None])[:, :, 0]
                 nv = np.sqrt(_dots(V, V))[:, None]
                 T1 = V / nv
-                X1 = SkE @ DM
-                dT1 = (X1 - T1[:, :, None] * (T1[:, None, :] @ X1)) / nv[:, :, None]
                 T2 = (SkM @ T1[:, :, None])[:, :, 0]
-                dT2 = SkM @ dT1 - skews(T1) @ DM
                 T = np.concatenate([T1[:, None], T2[:, None]], axis=1)
-                dT = np.concatenate([dT1[:, None], dT2[:, None]], axis=1)
-            rows = self._rows["align"]
-            ceq[rows] = (T @ U[:, :, None]).reshape(-1)
-            Jeq[rows, rq] = (T @ dU).reshape(-1, dU.shape[2])
-            self._put_own(Jeq, "align", (U[:, None, None, :] @ dT)[:, :, 0])
-            rows = self._rows["align_cos"]
-            cin[rows] = _dots(U, M)
-            Jin[rows, rq] = (M[:, None, :] @ dU)[:, 0]
-            self._put_own(Jin, "align_cos", U[:, None, :] @ DM)
+            ceq[self._rows["align"]] = (T @ U[:, :, None]).reshape(-1)
+            cin[self._rows["align_cos"]] = _dots(U, M)
+            if jac:
+                # d u / d(rot, q^t) = −[u]× (B | R Jw_HL): both rotate the palm-fixed u_HC
+                X = np.empty((n, 3, rq.stop - rq.start))
+                X[:, :, :self._nr] = B
+                X[:, :, self._nr:] = R @ kt.Jw_HL
+                dU = -(skews(U) @ X)
+                if self.planar:
+                    dT = (_Z_CROSS @ DM)[:, None]
+                else:
+                    X1 = SkE @ DM
+                    dT1 = (X1 - T1[:, :, None] * (T1[:, None, :] @ X1)) / nv[:, :, None]
+                    dT2 = SkM @ dT1 - skews(T1) @ DM
+                    dT = np.concatenate([dT1[:, None], dT2[:, None]], axis=1)
+                Jeq[self._rows["align"], rq] = (T @ dU).reshape(-1, dU.shape[2])
+                self._put_own(Jeq, "align", (U[:, None, None, :] @ dT)[:, :, 0])
+                Jin[self._rows["align_cos"], rq] = (M[:, None, :] @ dU)[:, 0]
+                self._put_own(Jin, "align_cos", U[:, None, :] @ DM)
 
         # ---- non-penetration [3], all chain origins at once
         rows = self._rows["nonpenetration"]
@@ -561,11 +599,12 @@ class GraspNLP:
         Mk = M[cf]
         gap = S[cf] - (Wr + t)
         cin[rows] = (Mk * gap).sum(axis=1) / L
-        Jn = Jin[rows]
-        Jn[:, lay.trans] = -Mk[:, :dpos] / L
-        Jn[:, rq] = -(Mk[:, None, :] @ pt.dW[n:])[:, 0] / L
-        self._put_own(Jin, "nonpenetration",
-                      (gap[:, None, :] @ DM[cf] + (M[:, None, :] @ DS)[cf]) / L)
+        if jac:
+            Jn = Jin[rows]
+            Jn[:, lay.trans] = -Mk[:, :dpos] / L
+            Jn[:, rq] = -(Mk[:, None, :] @ pt.dW[n:])[:, 0] / L
+            self._put_own(Jin, "nonpenetration",
+                          (gap[:, None, :] @ DM[cf] + (M[:, None, :] @ DS)[cf]) / L)
 
         # ---- finger-finger separation of the contact points (beyond the paper)
         if self.pairs:
@@ -573,8 +612,9 @@ class GraspNLP:
             pc, pd = self._pair_idx
             diff = S[pc] - S[pd]
             cin[rows] = (_dots(diff, diff) - self.model.min_separation**2) / L**2
-            self._put_own(Jin, "separation_c", 2.0 * (diff[:, None, :] @ DS[pc]) / L**2)
-            self._put_own(Jin, "separation_d", -2.0 * (diff[:, None, :] @ DS[pd]) / L**2)
+            if jac:
+                self._put_own(Jin, "separation_c", 2.0 * (diff[:, None, :] @ DS[pc]) / L**2)
+                self._put_own(Jin, "separation_d", -2.0 * (diff[:, None, :] @ DS[pd]) / L**2)
 
     # ---------------------------------------------------------------------- compliant stage
     def _compliant(self, y, pt: _Point, ceq, Jeq, cin, Jin) -> Evaluation:
@@ -582,7 +622,8 @@ class GraspNLP:
         torque bounds [15, 16] at the grasping configuration q^g.
 
         A contact's quantities depend on the columns (rot | q^t | q^g), one contiguous block of
-        width w, and on its own γ: their Jacobians are arrays (n, ·, w + a) over both.
+        width w, and on its own γ: their Jacobians are arrays (n, ·, w + a) over both.  Without
+        Jacobians (Jeq None) only the values.
         """
         model, lay = self.model, self.layout
         m, nr = model.m, self._nr
@@ -592,39 +633,47 @@ class GraspNLP:
         R, B, kt = pt.R, pt.B, pt.kt
         M, DM = pt.sp.m, pt.sp.dm
         qg, qr = y[lay.qg], y[lay.qr]
-        kg = self.hand.kinematics(qg, chains=False)
+        kg = self.hand.kinematics(qg, chains=False)  # (its J_HC carries the torques)
         k_n, k_t, _ = model.k_contact
         kt_ = k_t if model.contact_model != "PC" else 0.0
+        jac = Jeq is not None
 
         # ---- spring law [5-8]: F = k_t Δ + (k_n − k_t)(m·Δ) m  (PC: k_n (m·Δ) m), Δ = x^g − x^t
         D = _rotate(R, kg.p_HC - kt.p_HC)
-        dD = np.concatenate([_rot_jacobian(D, B), -pt.dW[:model.n, :, nr:], R @ kg.J_HC,
-                             self._zeros_own], axis=2)
         dn = _dots(M, D)
-        ddn = (M[:, None, :] @ dD)[:, 0]
-        ddn[:, own] = (D[:, None, :] @ DM)[:, 0]
-        F, dF = kt_ * D, kt_ * dD
+        F = kt_ * D
         if k_n != kt_:  # (equal stiffnesses: the normal terms are exact zeros)
             F += ((k_n - kt_) * dn)[:, None] * M
-            dF += (k_n - kt_) * (M[:, :, None] * ddn[:, None, :])
-            dF[:, :, own] += ((k_n - kt_) * dn)[:, None, None] * DM
+        dD = ddn = dF = None
+        if jac:
+            dD = np.concatenate([_rot_jacobian(D, B), -pt.dW[:model.n, :, nr:], R @ kg.J_HC,
+                                 self._zeros_own], axis=2)
+            ddn = (M[:, None, :] @ dD)[:, 0]
+            ddn[:, own] = (D[:, None, :] @ DM)[:, 0]
+            dF = kt_ * dD
+            if k_n != kt_:
+                dF += (k_n - kt_) * (M[:, :, None] * ddn[:, None, :])
+                dF[:, :, own] += ((k_n - kt_) * dn)[:, None, None] * DM
         ftau = dftau = None
         if model.torsion:
-            ftau, dftau = self._torsion_spring(pt, kg, w)
+            ftau, dftau = self._torsion_spring(pt, kg, w, jac)
         Fsum, Msum, dM, tau_c, P, Hq = self._contact_wrenches(pt, kg, F, dF, ftau, dftau, own)
 
         # ---- equilibrium [9]
         rows = self._rows["equilibrium"]
-        unit = self._eq_unit[:, None]
         ceq[rows] = np.concatenate([Fsum, Msum])[self._eq_sel] / self._eq_unit
-        dW = np.concatenate([dF, dM], axis=1)[:, self._eq_sel]
-        Jeq[rows, self._blk] = dW[:, :, :w].sum(axis=0) / unit
-        self._put_own(Jeq, "equilibrium", dW[:, :, own] / unit)
+        if jac:
+            unit = self._eq_unit[:, None]
+            dW = np.concatenate([dF, dM], axis=1)[:, self._eq_sel]
+            Jeq[rows, self._blk] = dW[:, :, :w].sum(axis=0) / unit
+            self._put_own(Jeq, "equilibrium", dW[:, :, own] / unit)
 
         # ---- friction [10] on the normal force k_n (m·Δ)
-        Jc = self._cone_rows(F, k_n * dn, k_n * ddn, (F[:, None, :] @ dF)[:, 0], ftau, dftau, cin)
-        Jin[self._rows["friction"], self._blk] = Jc[:, :, :w].reshape(-1, w)
-        self._put_own(Jin, "friction", Jc[:, :, own])
+        Jc = self._cone_rows(F, k_n * dn, k_n * ddn if jac else None,
+                             (F[:, None, :] @ dF)[:, 0] if jac else None, ftau, dftau, cin)
+        if jac:
+            Jin[self._rows["friction"], self._blk] = Jc[:, :, :w].reshape(-1, w)
+            self._put_own(Jin, "friction", Jc[:, :, own])
 
         # ---- controllability [13] (its q^r columns are in the Jacobian template)
         K, tau0 = model.stiffness, model.tau0
@@ -632,11 +681,12 @@ class GraspNLP:
         tau = K * dq
         rows = self._rows["controllability"]
         ceq[rows] = (tau - tau_c) / tau0
-        X = -P[:, :, :w].sum(axis=0)
-        X[:, qgc] -= Hq
-        X[:, qgc] -= self._K_diag
-        Jeq[rows, self._blk] = X / tau0
-        self._put_own(Jeq, "controllability", -P[:, :, own] / tau0)
+        if jac:
+            X = -P[:, :, :w].sum(axis=0)
+            X[:, qgc] -= Hq
+            X[:, qgc] -= self._K_diag
+            Jeq[rows, self._blk] = X / tau0
+            self._put_own(Jeq, "controllability", -P[:, :, own] / tau0)
 
         # ---- torque limits [15, 16] on loaded joints
         self._torque_rows(tau, None, cin, Jin)
@@ -647,26 +697,30 @@ class GraspNLP:
                                                                   - self._limit_value)
 
         # ---- objective
-        df = np.zeros(lay.size)
+        df = np.zeros(lay.size) if jac else None
         if model.spec.objective == "joint_energy":
             E = 0.5 * float(dq @ tau)
             f = E / self._energy_unit
-            df[lay.qr] = tau / self._energy_unit
-            df[lay.qg] = -df[lay.qr]
+            if jac:
+                df[lay.qr] = tau / self._energy_unit
+                df[lay.qg] = -df[lay.qr]
         else:
-            f, df = self._stiffness_match(R, pt.Jr, kg, M, DM)
+            f, df = self._stiffness_match(R, pt.Jr, kg, M, DM, jac)
         return Evaluation(f, df, ceq, Jeq, cin, Jin)
 
-    def _torsion_spring(self, pt: _Point, kg, w: int):
+    def _torsion_spring(self, pt: _Point, kg, w: int, jac: bool = True):
         """Torsional spring moments f_τ = k_τ a_H · log(R^g_HL R^t_HLᵀ) [N·m], a = m_c (planar:
-        z), shape (n,), with their Jacobians over (rot | q^t | q^g | own γ), shape (n, w + a)."""
+        z), shape (n,), with their Jacobians over (rot | q^t | q^g | own γ), shape (n, w + a)
+        (None without jac)."""
         m, nr, k_tor = self.model.m, self._nr, self.model.k_contact[2]
         kt = pt.kt
         Q = kg.R_HL @ kt.R_HL.transpose(0, 2, 1)
         psi = np.array([so3_log(Qc) for Qc in Q])
-        Jli = np.array([so3_left_jacobian_inverse(p) for p in psi])
         _, aH, daH, daH_g = self._torsion_axes(pt)
         ftau = k_tor * _dots(aH, psi)
+        if not jac:
+            return ftau, None
+        Jli = np.array([so3_left_jacobian_inverse(p) for p in psi])
         aT = aH[:, None, :]
         dftau = np.zeros((len(psi), w + self.surface.dim))
         dftau[:, nr:nr + m] = k_tor * (aT @ (-Jli @ Q @ kt.Jw_HL))[:, 0]
@@ -695,19 +749,13 @@ class GraspNLP:
         (n, q), or None.  kin: the hand's kinematics at the configuration q that transmits them.
 
         Returns (Σ F_c, Σ s_c × F_c + f_τ a_c, the moments' Jacobians dM (n, 3, q), τ (m,), its
-        per-contact Jacobians at fixed q, P (n, m, q), and d τ / d q at fixed forces (m, m)).
+        per-contact Jacobians at fixed q, P (n, m, q), and d τ / d q at fixed forces (m, m));
+        dM, P and that last one are None when dF is (the values alone).
         """
         R, S, DS = pt.R, pt.sp.s, pt.sp.ds
-        nr = self._nr
         SkS = skews(S)
-        dM = SkS @ dF
-        dM[:, :, own] -= skews(F) @ DS
         FH = _rotate(R.T, F)
-        dFH = R.T @ dF
-        dFH[:, :, :nr] += skews(FH) @ pt.Jr
-        P = kin.J_HC.transpose(0, 2, 1) @ dFH
         tau = kin.J_HC.reshape(-1, self.model.m).T @ FH.reshape(-1)
-        Hq = self.hand.contact_hessians_dot(kin, FH)
         Msum = (SkS @ F[:, :, None]).sum(axis=0)[:, 0]  # Σ s_c × F_c
         if ftau is not None:  # torsional moments f_τ a, torques Jw(q)ᵀ f_τ a_H
             axis, aH, daH, daH_g = self._torsion_axes(pt)
@@ -715,6 +763,16 @@ class GraspNLP:
             JwTa = (aH[:, None, :] @ Jw)[:, 0]
             Msum = Msum + ftau @ axis
             tau = tau + ftau @ JwTa
+        if dF is None:
+            return F.sum(axis=0), Msum, None, tau, None, None
+        nr = self._nr
+        dM = SkS @ dF
+        dM[:, :, own] -= skews(F) @ DS
+        dFH = R.T @ dF
+        dFH[:, :, :nr] += skews(FH) @ pt.Jr
+        P = kin.J_HC.transpose(0, 2, 1) @ dFH
+        Hq = self.hand.contact_hessians_dot(kin, FH)
+        if ftau is not None:
             dM += axis[:, :, None] * dftau[:, None, :]
             P += JwTa[:, :, None] * dftau[:, None, :]
             if not self.planar:
@@ -740,99 +798,117 @@ class GraspNLP:
         M, DM = pt.sp.m, pt.sp.dm
         own_g = slice(nr + fd, None)
         pc = model.contact_model != "PC"
+        jac = Jeq is not None
         Yf = y[self._fblock].reshape(n, fd)
+        dF = dfn = dFF = dtau = None
         if pc:
             F = np.zeros((n, 3))
             F[:, : self.dpos] = Yf[:, : self.dpos]
-            dF = self._dF_rigid
+            if jac:
+                dF = self._dF_rigid
         else:  # frictionless: the force is f_n m_c (first force variable)
             F = Yf[:, :1] * M
-            dF = np.zeros((n, 3, nr + fd + DM.shape[2]))
-            dF[:, :, nr] = M
-            dF[:, :, own_g] = Yf[:, 0, None, None] * DM
+            if jac:
+                dF = np.zeros((n, 3, nr + fd + DM.shape[2]))
+                dF[:, :, nr] = M
+                dF[:, :, own_g] = Yf[:, 0, None, None] * DM
         fn = _dots(M, F)
-        dfn = (M[:, None, :] @ dF)[:, 0]
-        dfn[:, own_g] += (F[:, None, :] @ DM)[:, 0]
+        if jac:
+            dfn = (M[:, None, :] @ dF)[:, 0]
+            dfn[:, own_g] += (F[:, None, :] @ DM)[:, 0]
+            dFF = (F[:, None, :] @ dF)[:, 0]
         ftau, dftau = (Yf[:, -1], self._dftau_rigid) if model.torsion else (None, None)
         Fsum, Msum, dM, tau, P, Hq = self._contact_wrenches(pt, pt.kt, F, dF, ftau, dftau, own_g)
 
         rows = self._rows["equilibrium"]
         ceq[rows] = np.concatenate([Fsum, Msum])[self._eq_sel] / self._eq_unit
-        dW = np.concatenate([dF, dM], axis=1)[:, self._eq_sel, nr:]
-        self._put_own(Jeq, "equilibrium", dW / self._eq_unit[:, None])
-        dtau = np.zeros((m, lay.size))
-        dtau[:, lay.rot] = P[:, :, :nr].sum(axis=0)
-        dtau[:, lay.qt] = Hq
-        self._put_own(dtau, "torques", P[:, :, nr:])
+        if jac:
+            dW = np.concatenate([dF, dM], axis=1)[:, self._eq_sel, nr:]
+            self._put_own(Jeq, "equilibrium", dW / self._eq_unit[:, None])
+            dtau = np.zeros((m, lay.size))
+            dtau[:, lay.rot] = P[:, :, :nr].sum(axis=0)
+            dtau[:, lay.qt] = Hq
+            self._put_own(dtau, "torques", P[:, :, nr:])
 
         # ---- friction [10], squeeze
-        dFF = (F[:, None, :] @ dF)[:, 0]
-        self._put_own(Jin, "friction", self._cone_rows(F, fn, dfn, dFF, ftau, dftau, cin)[:, :, nr:])
+        Jc = self._cone_rows(F, fn, dfn, dFF, ftau, dftau, cin)
+        if jac:
+            self._put_own(Jin, "friction", Jc[:, :, nr:])
         if "squeeze" in self._rows:
             cin[self._rows["squeeze"].start] = fn.sum() / F0 - 0.1 * n
-            self._put_own(Jin, "squeeze", dfn[:, None, nr:] / F0)
+            if jac:
+                self._put_own(Jin, "squeeze", dfn[:, None, nr:] / F0)
         if "squeeze_c" in self._rows:
             cin[self._rows["squeeze_c"]] = fn / F0 - self.stage.squeeze
-            self._put_own(Jin, "squeeze_c", dfn[:, None, nr:] / F0)
+            if jac:
+                self._put_own(Jin, "squeeze_c", dfn[:, None, nr:] / F0)
         self._torque_rows(tau, dtau, cin, Jin)
 
-        df = np.zeros(lay.size)
+        df = np.zeros(lay.size) if jac else None
         if self.stage.demand_power > 0 and pc:
             # r = |f_t|² / (f_n² + (0.1 F0)²) (regularised: smooth for any f_n), Σ r^p
             den = fn * fn + (0.1 * F0) ** 2
             ft2 = _dots(F, F) - fn * fn
             r = ft2 / den
-            dr = ((2.0 * dFF - 2.0 * fn[:, None] * dfn) / den[:, None]
-                  - (2.0 * ft2 * fn)[:, None] * dfn / (den**2)[:, None])
             p = self.stage.demand_power
-            self._put_own(df, "objective", ((p * r ** (p - 1))[:, None] * dr)[:, None, nr:])
+            if jac:
+                dr = ((2.0 * dFF - 2.0 * fn[:, None] * dfn) / den[:, None]
+                      - (2.0 * ft2 * fn)[:, None] * dfn / (den**2)[:, None])
+                self._put_own(df, "objective", ((p * r ** (p - 1))[:, None] * dr)[:, None, nr:])
             return Evaluation(float((r**p).sum()), df, ceq, Jeq, cin, Jin)
         K = model.stiffness
         E = 0.5 * float(tau @ (tau / K))
         f = E / self._energy_unit
-        df = (tau / K) @ dtau / self._energy_unit
+        if jac:
+            df = (tau / K) @ dtau / self._energy_unit
         return Evaluation(f, df, ceq, Jeq, cin, Jin)
 
     def _cone_rows(self, F, fn, dfn, dFF, ftau, dftau, cin) -> np.ndarray:
         """Friction cone [10] rows for world forces F, shape (n, 3), with normal parts fn and
         torsional moments ftau, shape (n,): writes the values into cin and returns the rows'
         Jacobians, shape (n, rows per contact, q), from those of f_n, |F|²/2 and f_τ over the
-        same q columns, dfn, dFF, dftau, shape (n, q) each."""
+        same q columns, dfn, dFF, dftau, shape (n, q) each (None when dfn is: values only)."""
         model = self.model
         F0, mu, nu = model.F0, model.mu, model.nu
         rows = self._rows["friction"]
         if model.contact_model == "PC":
             cin[rows] = fn / F0
-            return dfn[:, None, :] / F0
+            return None if dfn is None else dfn[:, None, :] / F0
         ft2 = np.maximum(_dots(F, F) - fn * fn, 0.0)
         sq = np.sqrt(ft2 + (CONE_EPS * F0) ** 2)
-        dft2_half = dFF - fn[:, None] * dfn  # ½ d|f_t|² (the factors 2 are exact)
         if model.torsion:  # two sign-split halves of ||f_t||/μ + |f_τ|/ν ≤ f_n
             cin[rows] = (((fn - sq / mu)[:, None] - _SIGNS * ftau[:, None] / nu) / F0).reshape(-1)
+        else:
+            cin[rows] = (mu * fn - sq) / F0
+        if dfn is None:
+            return None
+        dft2_half = dFF - fn[:, None] * dfn  # ½ d|f_t|² (the factors 2 are exact)
+        if model.torsion:
             rest = dfn - dft2_half / (sq * mu)[:, None]
             return (rest[:, None, :] - _SIGNS[:, None] * dftau[:, None, :] / nu) / F0
-        cin[rows] = (mu * fn - sq) / F0
         return ((mu * dfn - dft2_half / sq[:, None]) / F0)[:, None, :]
 
     def _torque_rows(self, tau, dtau, cin, Jin) -> None:
         """Torque bounds [15, 16] on loaded joints, for torques tau, shape (m,), with Jacobian
         dtau, shape (m, nz).  dtau None: the spring torques K (q^r − q^g), whose rows that do
-        not depend on τ are in the Jacobian template already."""
+        not depend on τ are in the Jacobian template already.  Jin None: the values alone."""
         tau0 = self.model.tau0
         rows, S, b = self._torque_affine
         cin[rows] = (b + S @ tau) / tau0
-        if dtau is not None:
+        if dtau is not None and Jin is not None:
             Jin[rows] = (S @ dtau) / tau0
         lo = self.lower_idx
         if len(lo) and self.stage.signs is None:
             rows = self._rows["torque_lower"]
             cin[rows] = (tau[lo] ** 2 - self._tau_lower2) / tau0**2
-            dtau_lo = self._dtau_spring_lo if dtau is None else dtau[lo]
-            Jin[rows] = (2.0 * tau[lo] / tau0**2)[:, None] * dtau_lo
+            if Jin is not None:
+                dtau_lo = self._dtau_spring_lo if dtau is None else dtau[lo]
+                Jin[rows] = (2.0 * tau[lo] / tau0**2)[:, None] * dtau_lo
 
     # ---------------------------------------------------------------------------------------
-    def _stiffness_match(self, R, Jr, kg, M, DM):
-        """||K_q − J^T K' J||_F at q^g (paper eq. 22), in units of min(K_q); with its gradient.
+    def _stiffness_match(self, R, Jr, kg, M, DM, jac: bool = True):
+        """||K_q − J^T K' J||_F at q^g (paper eq. 22), in units of min(K_q); with its gradient
+        (None without jac).
 
         J stacks the world contact-point Jacobians; K'_c = k_t I + (k_n − k_t) m mᵀ (PCWF) or
         k_n m mᵀ (PC) is the contact stiffness in world coordinates.  Since Jᵀ K' J is
@@ -843,21 +919,23 @@ class GraspNLP:
         m, nz = model.m, lay.size
         k_n, k_t, _ = model.k_contact
         pc = model.contact_model != "PC"
-        Hg = self.hand.contact_hessians(kg)  # (n, 3, m, m): d J_HC[c, :, a] / d q_b
+        Hg = self.hand.contact_hessians(kg) if jac else None  # (n, 3, m, m): dJ_HC[c,:,a]/dq_b
         A = np.diag(model.stiffness).astype(float)
         dA = np.zeros((m, m, nz))
         for c in range(model.n):
             mW, dmW = M[c], DM[c]
             mH = R.T @ mW
+            kt_, kn_ = (k_t, k_n) if pc else (0.0, k_n)
+            Kc = kt_ * np.eye(3) + (kn_ - kt_) * np.outer(mH, mH)
+            J = kg.J_HC[c]
+            A -= J.T @ Kc @ J
+            if not jac:
+                continue
             dmH = np.zeros((3, nz))
             dmH[:, lay.rot] = skew(mH) @ Jr
             gs = lay.gamma[c]
             if gs.stop > gs.start:
                 dmH[:, gs] = R.T @ dmW
-            kt_, kn_ = (k_t, k_n) if pc else (0.0, k_n)
-            Kc = kt_ * np.eye(3) + (kn_ - kt_) * np.outer(mH, mH)
-            J = kg.J_HC[c]
-            A -= J.T @ Kc @ J
             # d(J^T Kc J) = dJ^T Kc J + J^T Kc dJ + J^T dKc J
             H = Hg[c]  # (3, m, m): d J[:, a] / d q_b
             KJ = Kc @ J
@@ -870,17 +948,19 @@ class GraspNLP:
         unit = float(np.min(model.stiffness))
         nrm = math.sqrt(float(np.sum(A * A)))
         f = nrm / unit
+        if not jac:
+            return f, None
         df = np.einsum("ab,abz->z", A, dA) / (max(nrm, 1e-300) * unit)
         return f, df
 
     # ---------------------------------------------------------------------------------------
     def worst_violation(self, z: np.ndarray) -> tuple[str, float]:
         """The most violated constraint group at z and its scaled violation."""
-        v = self.group_violations(self.evaluate(z))
+        v = self.group_violations(self.values(z))
         name = max(v, key=v.get)
         return name, v[name]
 
-    def group_violations(self, ev: Evaluation) -> dict[str, float]:
+    def group_violations(self, ev: Values | Evaluation) -> dict[str, float]:
         """Largest scaled violation per constraint group at an evaluation (for diagnosis)."""
         out = {}
         for g in self.groups:

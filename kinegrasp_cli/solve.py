@@ -249,7 +249,15 @@ class _Run(NamedTuple):
 
 class _Subset:
     """An NLP seen through a subset ``free`` of its variables, the rest fixed at ``z_full``;
-    evaluating past ``deadline`` raises _Timeout."""
+    evaluating past ``deadline`` raises _Timeout.  Calling it evaluates in full (derivatives
+    included); :meth:`values`, the values alone: what an optimizer's trial point needs.
+    SLSQP asks for values first and for derivatives only at the points it accepts: 62% of
+    its points on Example 2 and 42% on Example 1 are trials it rejects, and their values
+    alone cost 0.33-0.48 of a full evaluation.  The same grasps (Examples 1 and 2, 64
+    restarts: identical objectives), in 9% (Example 2, median of 3 paired runs) and about
+    10% (Example 1, 6 runs) less CPU time.  (The trust region and Newton's steps in phase 1
+    are mostly accepted, 37% rejected: there an accepted point would pay for its values
+    twice, and phase 1 evaluates in full.)"""
 
     def __init__(self, nlp: GraspNLP, z_full: np.ndarray, free: np.ndarray, deadline: float):
         self.nlp, self.z_full, self.free, self.deadline = nlp, z_full.copy(), free, deadline
@@ -263,6 +271,11 @@ class _Subset:
         if time.monotonic() > self.deadline:
             raise _Timeout
         return self.nlp.evaluate(self.z(x))
+
+    def values(self, x: np.ndarray):
+        if time.monotonic() > self.deadline:
+            raise _Timeout
+        return self.nlp.values(self.z(x))
 
 
 def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_iter: int,
@@ -285,11 +298,11 @@ def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_
     lo, hi = lo[free], hi[free]
     x0 = np.clip(z0[free], lo, hi)
     # SLSQP: the objective is OBJECTIVE_START at x0 (see there); trust-constr as it is.
-    f0 = max(abs(float(full(x0).f)), 1e-6)
+    f0 = max(abs(float(full.values(x0).f)), 1e-6)
     scale = OBJECTIVE_START / f0 if method == "slsqp" else 1.0
 
     def fun(x):
-        ev = full(x)
+        ev = full.values(x)
         if good_enough is not None and good_enough(full.z(x)):
             raise _Feasible(x.copy())
         if hopeless is not None and hopeless(full.z(x)):
@@ -301,13 +314,13 @@ def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_
         return scale * ev.df[free]
 
     def ceq(x):
-        return full(x).ceq
+        return full.values(x).ceq
 
     def jeq(x):
         return full(x).Jeq[:, free]
 
     def cin(x):
-        return full(x).cin
+        return full.values(x).cin
 
     def jin(x):
         return full(x).Jin[:, free]
@@ -328,7 +341,7 @@ def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_
         # Stop once the best feasible objective has not improved for STALL_ITERATIONS: SLSQP on
         # these problems often creeps along the constraint manifold, or wanders off and back,
         # for hundreds of iterations after it has found its optimum.
-        ev = full(x)
+        ev = full.values(x)
         history.append(ev.f)
         if pilot and len(history) >= pilot:
             raise _Pilot(x, history[-1] / history[0] if history[0] != 0.0 else 1.0)
@@ -382,7 +395,7 @@ def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_
         message = str(res.message)
         iterations = int(getattr(res, "nit", 0) or 0)
         if (good_enough is None and best["x"] is not None
-                and not (np.all(np.isfinite(x)) and violation(full(x)) <= STALL_VIOLATION)):
+                and not (np.all(np.isfinite(x)) and violation(full.values(x)) <= STALL_VIOLATION)):
             # ended off the feasible set (iteration limit, failed line search): the best
             # feasible iterate it passed is the better answer
             x, message = best["x"], message + "; best feasible iterate kept"
@@ -423,6 +436,8 @@ def _phase1(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, deadline: float,
     n0 = nlp.n_evaluations
 
     def residual(x):
+        # (in full: the trust region and Newton's steps are mostly accepted, and an accepted
+        # point's Jacobian is asked for next; the values alone first made Example 1 slower)
         e = ev(x)
         return np.concatenate([e.ceq, np.minimum(e.cin, 0.0)])
 

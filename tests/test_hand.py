@@ -268,6 +268,17 @@ def test_kinematics_without_chains_equal_the_full_call(key):
         np.testing.assert_allclose(getattr(contacts, name), getattr(full, name), rtol=0, atol=1e-15)
 
 
+@pytest.mark.parametrize("key", ["planar_2f", "sah_3f", "mimic_test", "shadow"])
+def test_kinematics_without_jacobians_place_every_point_as_the_full_call(key):
+    h = hand(key)
+    q = random_configurations(h, 1, seed=8)[0]
+    full, bare = h.kinematics(q), h.kinematics(q, jacobians=False)
+    for name in ("p_HC", "R_HL", "u_HC", "p_HR"):
+        np.testing.assert_array_equal(getattr(bare, name), getattr(full, name))
+    assert all(getattr(bare, name) is None
+               for name in ("J_HC", "Jw_HL", "J_HR", "Jj_HC", "Jwj_HL"))
+
+
 # ---------------------------------------------------------------------------- batch = loop
 @pytest.mark.parametrize("key", ["planar_2f", "sah_3f", "mimic_test", "shadow"])
 def test_batch_equals_loop(key):

@@ -72,6 +72,27 @@ def test_jacobians_match_finite_differences(name, make, seed):
         _fd_check(nlp, nlp.z_from_y(y))
 
 
+@pytest.mark.parametrize("name,make", CASES, ids=[c[0] for c in CASES])
+def test_values_alone_are_the_full_evaluation_s(name, make):
+    # GraspNLP.values (an optimizer's trial points) computes no derivatives, and must give
+    # the very numbers evaluate gives, at a fresh point and at one evaluated in full before
+    model, place, y = _random_point(make(), 2)
+    signs = tuple(np.where(np.arange(model.m) % 2 == 0, 1.0, -1.0))
+    for stage in (Stage(touch=True), Stage(rigid=True), Stage(),
+                  Stage(rigid=True, tau_lower_scale=0.0, squeeze=1.0, demand_power=3),
+                  Stage(rigid=True, signs=signs), Stage(signs=signs),
+                  Stage(signs=signs, touch_offset=0.01)):
+        nlp = GraspNLP(model, place.R0, place.align_axes, stage)
+        z = nlp.z_from_y(y)
+        fresh = nlp.values(z)
+        assert nlp.n_values == 1 and nlp.n_evaluations == 0
+        full = nlp.evaluate(z)
+        assert fresh.f == full.f
+        np.testing.assert_array_equal(fresh.ceq, full.ceq)
+        np.testing.assert_array_equal(fresh.cin, full.cin)
+        assert nlp.values(z) is full and nlp.n_values == 1  # from the full evaluation's cache
+
+
 @pytest.mark.parametrize("make", [example1, example2], ids=["ex1", "ex2"])
 def test_touch_offset_is_the_same_problem_in_other_variables(make):
     # q^t = q^g + s x_t: the same point gives the same objective and rows (q^t's joint limits

@@ -133,6 +133,10 @@ class _ScaledObjective:
         ev = self._nlp.evaluate(z)
         return ev._replace(f=self._factor * ev.f, df=self._factor * ev.df)
 
+    def values(self, z):
+        ev = self._nlp.values(z)
+        return ev._replace(f=self._factor * ev.f)
+
 
 def test_slsqp_runs_do_not_depend_on_the_objective_unit(monkeypatch):
     # The optimizer sees the objective rescaled to a fixed value at its start point, so a
@@ -152,6 +156,20 @@ def test_slsqp_runs_do_not_depend_on_the_objective_unit(monkeypatch):
     f = [nlp.evaluate(r.z).f for r in runs]
     assert runs[0].iterations > 6
     np.testing.assert_allclose(f[0], f[1], rtol=1e-4)
+
+
+def test_slsqp_trial_points_evaluated_for_their_values_alone_change_nothing(monkeypatch):
+    _, nlp, z0 = _full_stage_point(monkeypatch)
+    core = np.arange(nlp.layout.n_core)
+    z0, _ = _phase1(nlp, z0, core, deadline=math.inf)
+    n0, v0 = nlp.n_evaluations, nlp.n_values
+    run = _minimize(nlp, z0, core, "slsqp", 200, 1e-6, math.inf)
+    full, values = nlp.n_evaluations - n0, nlp.n_values - v0
+    assert values > 0 and full > 0  # (Example 1: about 40% of SLSQP's points are trials)
+    monkeypatch.setattr(nlp, "values", nlp.evaluate)  # every point in full, as before
+    again = _minimize(nlp, z0, core, "slsqp", 200, 1e-6, math.inf)
+    assert again.iterations == run.iterations
+    np.testing.assert_array_equal(again.z, run.z)
 
 
 def test_minimize_returns_a_feasible_point_no_worse_than_its_feasible_start(monkeypatch):
