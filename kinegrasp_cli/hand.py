@@ -93,6 +93,7 @@ class HandKinematics(NamedTuple):
     Jj_HC, Jwj_HL: shape (n, 3, a), the same Jacobians as J_HC and Jw_HL with one column per
         moving Pinocchio joint (before the mimic coupling, in Pinocchio order), for
         :meth:`HandModel.contact_hessians`.
+    Every Jacobian field is None when computed with ``jacobians=False``.
     """
 
     p_HC: np.ndarray

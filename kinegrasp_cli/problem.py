@@ -251,6 +251,7 @@ class GraspNLP:
         self._cache_key: bytes | None = None
         self._values_key: bytes | None = None
         self._cache: Evaluation | None = None
+        self._values: Values | None = None
         self.n_evaluations = 0
         self.n_values = 0  # evaluations of the values alone (:meth:`values`)
 
@@ -487,8 +488,9 @@ class GraspNLP:
         """The objective and constraint values at z alone, for points whose derivatives may
         never be asked for (an optimizer's trial points).  Cached like :meth:`evaluate`, and
         taken from its cache when z was evaluated in full: either way ``f``, ``ceq`` and
-        ``cin`` are the numbers :meth:`evaluate` gives.  (Example 2: about a third of the cost
-        of a full evaluation; 62% of the points SLSQP evaluates there are such trials.)"""
+        ``cin`` are the numbers :meth:`evaluate` gives.  (0.33-0.48 of the cost of a full
+        evaluation on Examples 1 and 2; 62% of the points SLSQP evaluates on Example 2 are
+        such trials.)"""
         key = z.tobytes()
         if key == self._cache_key:
             return self._cache

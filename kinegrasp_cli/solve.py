@@ -609,10 +609,11 @@ def initial_placement(model: Kinestatic, rng: np.random.Generator,
     others at the neutral configuration, :func:`~kinegrasp_cli.model.opposition_weights`) to
     oppose the rest.  It samples the thumb's site ``p_A`` on the surface (within its region;
     with normal alignment, where a principal axis of the object pierces it), casts a ray along
-    the inward normal to the far side for the site ``p_B`` of the other fingers, turns the palm (random roll about the axis) so that the
-    hand's opposition axis (thumb tip → centroid of the other tips) runs from ``p_A`` to ``p_B``
-    and places it so that the fingertips' midpoint sits between the two sites.  The other fingers'
-    sites are spread around ``p_B`` like their fingertips.  Joints start at a random perturbation
+    the inward normal to the far side for the site ``p_B`` of the other fingers, turns the palm
+    (random roll about the axis) so that the hand's opposition axis (thumb tip → centroid of
+    the other tips) runs from ``p_A`` to ``p_B`` and places it so that the fingertips'
+    midpoint sits between the two sites.  The other fingers' sites are spread around ``p_B``
+    like their fingertips.  Joints start at a random perturbation
     of the neutral configuration (without normal alignment, drawn again while the tips cross:
     :func:`_crossed`).  ``avoid``: principal axes (0, 1, 2) not to pinch across (those whose
     squeeze this restart found short of friction; all three allowed again if it names all).
