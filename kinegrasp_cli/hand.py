@@ -475,33 +475,40 @@ class HandModel:
         X = np.array([_frame_placement(model, data, f).np for f in ids])  # (F, 4, 4)
         n, F = self.n_fingers, len(ids)
         P, R_HL = X[:, :3, 3], X[:n, :3, :3]
-        if not jacobians:
-            if not self._palm_is_root:
-                P, R_HL = P @ self._R_H0.T + self._p_H0, self._R_H0 @ R_HL
-            u_HC = (R_HL @ self.contact_normals_local[:, :, None])[:, :, 0]
-            return HandKinematics(p_HC=P[:n], R_HL=R_HL, u_HC=u_HC, J_HC=None, Jw_HL=None,
-                                  p_HR=P[n:], J_HR=None, Jj_HC=None, Jwj_HL=None)
-        if F <= _FRAME_JACOBIAN_CALLS:  # Pinocchio's, one call per frame
-            Jj = np.array([_frame_jacobian(model, data, f, _LWA) for f in ids])[:, :, self._iv_act]
-            if not self._palm_is_root:
-                Jj = (self._R_H0 @ Jj.reshape(-1, 3, Jj.shape[2])).reshape(Jj.shape)
-        else:  # the same from data.J for all frames at once
-            J0 = data.J[:, self._iv_act]  # (6, a): the active joints' columns
-            if not self._palm_is_root:  # velocities in palm axes
-                J0 = (self._R_H0 @ J0.reshape(2, 3, -1)).reshape(6, -1)
-            P0 = P if self._palm_is_root else P @ self._R_H0.T  # offsets from O, palm axes
-            a = J0.shape[1]
-            Jj = np.empty((F, 6, a))
-            Jj[:, :3] = J0[:3] - (skews(P0).reshape(3 * F, 3) @ J0[3:]).reshape(F, 3, a)
-            Jj[:, 3:] = J0[3:]
-            Jj *= self._support_act[:F]  # zero where a joint does not support the frame
+        if jacobians:
+            Jj = self._frame_jacobians(ids, P)
+            J = Jj.copy() if self._A_is_identity else (Jj.reshape(-1, Jj.shape[2]) @ self._A).reshape(F, 6, -1)
         if not self._palm_is_root:
             P, R_HL = P @ self._R_H0.T + self._p_H0, self._R_H0 @ R_HL
-        J = Jj.copy() if self._A_is_identity else (Jj.reshape(-1, Jj.shape[2]) @ self._A).reshape(F, 6, -1)
         u_HC = (R_HL @ self.contact_normals_local[:, :, None])[:, :, 0]
+        if not jacobians:
+            return HandKinematics(p_HC=P[:n], R_HL=R_HL, u_HC=u_HC, J_HC=None, Jw_HL=None,
+                                  p_HR=P[n:], J_HR=None, Jj_HC=None, Jwj_HL=None)
         return HandKinematics(
             p_HC=P[:n], R_HL=R_HL, u_HC=u_HC, J_HC=J[:n, :3], Jw_HL=J[:n, 3:],
             p_HR=P[n:], J_HR=J[n:, :3], Jj_HC=Jj[:n, :3], Jwj_HL=Jj[:n, 3:])
+
+    def _frame_jacobians(self, ids, P: np.ndarray) -> np.ndarray:
+        """Jacobians (F, 6, a) of the frames ``ids`` over the active Pinocchio joints, palm axes,
+        after ``computeJointJacobians``; P: their positions (F, 3) in the root frame."""
+        model, data = self._model, self._data
+        if len(ids) <= _FRAME_JACOBIAN_CALLS:  # Pinocchio's, one call per frame
+            Jj = np.array([_frame_jacobian(model, data, f, _LWA) for f in ids])[:, :, self._iv_act]
+            if not self._palm_is_root:
+                Jj = (self._R_H0 @ Jj.reshape(-1, 3, Jj.shape[2])).reshape(Jj.shape)
+            return Jj
+        # the same from data.J for all frames at once
+        F = len(ids)
+        J0 = data.J[:, self._iv_act]  # (6, a): the active joints' columns
+        if not self._palm_is_root:  # velocities in palm axes
+            J0 = (self._R_H0 @ J0.reshape(2, 3, -1)).reshape(6, -1)
+        P0 = P if self._palm_is_root else P @ self._R_H0.T  # offsets from O, palm axes
+        a = J0.shape[1]
+        Jj = np.empty((F, 6, a))
+        Jj[:, :3] = J0[:3] - (skews(P0).reshape(3 * F, 3) @ J0[3:]).reshape(F, 3, a)
+        Jj[:, 3:] = J0[3:]
+        Jj *= self._support_act[:F]  # zero where a joint does not support the frame
+        return Jj
 
     def contact_hessians(self, kin: HandKinematics) -> np.ndarray:
         """Second derivatives of the contact points, ``H[c, :, a, b] = d J_HC[c, :, a] / d q_b``.

@@ -1235,11 +1235,10 @@ def _touch(model: Kinestatic, rng: np.random.Generator, method: str, max_iter: i
     return best_touch[1:]
 
 
-def pinch_axis(model: Kinestatic, nlp: GraspNLP, y: np.ndarray) -> int:
+def pinch_axis(nlp: GraspNLP, y: np.ndarray) -> int:
     """The principal object axis (0, 1, 2) that the contact normals in ``y`` line up with most
     (the largest Σ_c |m_c,k|): the axis a pinch squeezes across."""
-    gam = np.stack([np.asarray(g, dtype=float) for g in nlp.gammas(y)])
-    return int(np.argmax(np.sum(np.abs(model.surface.normals(gam)), axis=0)))
+    return int(np.argmax(np.sum(np.abs(nlp.surface_points(y).m), axis=0)))
 
 
 def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence) -> RestartResult:
@@ -1272,7 +1271,7 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
             if failure is None:
                 break
             failed.append((demand, failure, run, place, y))
-            avoid.add(pinch_axis(model, sq, y))
+            avoid.add(pinch_axis(sq, y))
         if failure is not None:
             # no placement balanced within μ: the restart reports the one that needed the
             # least friction (one without an equilibrium, NaN, only if all are)

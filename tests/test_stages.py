@@ -538,7 +538,7 @@ def test_a_restart_does_not_pinch_again_across_an_axis_short_of_friction(monkeyp
     monkeypatch.setattr(solve, "initial_placement", recording)
     _, ends = _squeezes(model, 0, monkeypatch, whole=True)
     assert len(ends) == solve.SQUEEZE_ATTEMPTS
-    ended = [solve.pinch_axis(model, sq, sq.y_from_z(run.z)) for run, sq, _, _ in ends]
+    ended = [solve.pinch_axis(sq, sq.y_from_z(run.z)) for run, sq, _, _ in ends]
     assert placed[0][0] == frozenset() and placed[-1][0] == frozenset(ended[:-1])
     assert len(set(ended[:-1])) == len(ended) - 1 < 3  # (so one axis is left to draw)
     assert all(axis not in avoid for avoid, axis in placed)
