@@ -21,7 +21,10 @@ kinegrasp does the same for every restart (:func:`solve_restart`):
    bound [16] as the linear ``s_j τ_j ≥ τ^l`` from now on (the smooth ``τ² ≥ τ^l²`` has no
    gradient at τ = 0); then the least-energy balancing forces at that geometry
    (:func:`least_energy_forces`).
-5. **Rigid statics** with the torque bounds (feasibility: phase 1 only).
+5. **Rigid statics** with the torque bounds: when the contacts are stiff next to the joints
+   (:func:`stiff_contacts`, probed on the compliant seed of the stage's start), the optimizer
+   minimises the rigid grasp's joint energy, next to which the compliant optimum lies;
+   otherwise feasibility only (phase 1).
 6. **Compliant seed** (:func:`compliant_seed`): contact springs inverted, finger IK for q^g,
    q^r = q^g + K_q⁻¹ Jᵀ W.
 7. **Full problem**: phase 1, the optimizer (SLSQP or trust-constr) on the objective (SLSQP
@@ -1136,6 +1139,18 @@ STIFF_CONTACTS = 0.1
 PILOT_ITERATIONS = 5
 PILOT_DROP = 0.3
 TOUCH_OFFSET = 0.01
+# Optimise the rigid stage's joint energy when the contacts are stiff (stiff_contacts).
+RIGID_OPTIMISE = True
+
+
+def stiff_contacts(model: Kinestatic, lay, y: np.ndarray) -> bool:
+    """Whether the contact springs are stiff next to the joints at the compliant point ``y``
+    (its median |q^g − q^t| over the loaded joints below STIFF_CONTACTS times its median
+    |q^r − q^g|): Example 2 0.004, Allegro 0.02, Example 1 0.23."""
+    loaded = model.loaded
+    deflection = np.abs(y[lay.qg] - y[lay.qt])[loaded]  # contact springs, in the joints
+    reference = np.abs(y[lay.qr] - y[lay.qg])[loaded]  # joint springs
+    return bool(loaded.any() and np.median(deflection) < STIFF_CONTACTS * np.median(reference))
 
 
 def _compliant_stage(model: Kinestatic, full: GraspNLP, y: np.ndarray, free: np.ndarray,
@@ -1147,11 +1162,7 @@ def _compliant_stage(model: Kinestatic, full: GraspNLP, y: np.ndarray, free: np.
     phase-1 point, so a restart that stays with ``full`` ends exactly as it would without the
     pilot (it only costs the pilot's iterations).
     """
-    lay, loaded = full.layout, model.loaded
-    deflection = np.abs(y[lay.qg] - y[lay.qt])[loaded]  # contact springs, in the joints
-    reference = np.abs(y[lay.qr] - y[lay.qg])[loaded]  # joint springs
-    stiff = loaded.any() and np.median(deflection) < STIFF_CONTACTS * np.median(reference)
-    if method != "slsqp" or not stiff:
+    if method != "slsqp" or not stiff_contacts(model, full.layout, y):
         return _stage(full, full.z_from_y(y), free, method, max_iter, tol, deadline)
     z, _ = _phase1(full, full.z_from_y(y), free, deadline)
     pilot = _minimize(full, z, free, method, PILOT_ITERATIONS, tol, deadline,
@@ -1282,19 +1293,24 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
         F = least_energy_forces(model, sq, y, signs, F)
         y = set_forces(sq, y, F)
         rigid = GraspNLP(model, place.R0, place.align_axes, Stage(rigid=True, signs=signs))
-        # Feasibility only: optimising its joint energy took 58 SLSQP iterations per restart
-        # on Example 1 and changed neither the feasible fraction nor the compliant optima.
+        # With stiff contacts the compliant optimum lies next to the rigid one: optimise the
+        # rigid grasp's joint energy here (fewer variables, one configuration).  With soft
+        # ones (Example 1) feasibility only: the compliant stage has to move far from any
+        # rigid grasp, and optimising this one cost it 2.2× the time at 10% more energy.
+        seed = compliant_seed(model, rigid, y, forces_of(rigid, y))
         run = _stage(rigid, rigid.z_from_y(y), free_rigid, "slsqp", max_iter, tol, deadline,
-                     optimise=False)
+                     optimise=RIGID_OPTIMISE and stiff_contacts(model, rigid.layout, seed))
         iterations += run.iterations
-        y = rigid.y_from_z(run.z)
+        y_start, y = y, rigid.y_from_z(run.z)
         worst, value = rigid.worst_violation(run.z)
         if value > RIGID_ABORT:
             # Without a rigid-body squeeze at the touching configuration, the compliant problem
             # practically never becomes feasible: give the time to the next restart.
             raise _Abort(f"rigid-statics stage infeasible ({worst} {value:.2g})", run)
         if run.status != Status.TIMEOUT:
-            y = compliant_seed(model, rigid, y, forces_of(rigid, y))
+            if not np.array_equal(y, y_start):  # (a start feasible already is kept)
+                seed = compliant_seed(model, rigid, y, forces_of(rigid, y))
+            y = seed
             full = GraspNLP(model, place.R0, place.align_axes, Stage(signs=signs))
             run = _compliant_stage(model, full, y, idx[: lay.n_core], method, max_iter, tol,
                                    deadline)

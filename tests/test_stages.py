@@ -595,8 +595,9 @@ def test_stiff_contacts_with_a_flat_pilot_refine_on_the_touch_offset(monkeypatch
 
 
 def test_a_falling_pilot_keeps_the_usual_formulation_and_its_result(monkeypatch):
-    # Example 2 (stiff contacts): its objective falls fast in the pilot; the restart then ends
-    # exactly where it ends without any pilot
+    # Example 2 (stiff contacts) from a rigid stage run to feasibility only: its objective
+    # falls fast in the pilot; the restart then ends exactly where it ends without any pilot
+    monkeypatch.setattr(solve, "RIGID_OPTIMISE", False)
     model = build_kinestatic(load_problem(REPO / "configs" / "example2.yaml"))
     spy = _StageSpy(monkeypatch)
     with_pilot = _restart(model, 5)
@@ -630,3 +631,49 @@ def test_stiff_contact_refinement_on_hands_it_was_not_tuned_on(hand, palm, tips,
     r = _restart(model, 0)
     assert solve.TOUCH_OFFSET in spy.offsets
     assert r.feasible and verify_grasp(model, r.grasp).max_violation <= 1e-6
+
+
+def _rigid_stages(monkeypatch):
+    """Records (optimise, joint energy at the start, at the end) of every rigid-statics stage
+    after the squeeze."""
+    seen = []
+    real = solve._stage
+
+    def spy(nlp, z, free, *args, optimise=True, **kwargs):
+        run = real(nlp, z, free, *args, optimise=optimise, **kwargs)
+        if nlp.stage.rigid and not nlp.stage.squeeze:
+            seen.append((optimise, nlp.evaluate(z).f, nlp.evaluate(run.z).f))
+        return run
+
+    monkeypatch.setattr(solve, "_stage", spy)
+    return seen
+
+
+def test_stiff_contacts_optimise_the_rigid_grasp_first(monkeypatch):
+    # Example 2 (2000 N/m contacts): the rigid stage minimises the joint energy, not only
+    # reaches feasibility, and the compliant stage goes on from there to a verified grasp
+    model = build_kinestatic(load_problem(REPO / "configs" / "example2.yaml"))
+    seen = _rigid_stages(monkeypatch)
+    r = _restart(model, 0)
+    assert len(seen) == 1
+    optimise, start, end = seen[0]
+    assert optimise and end < 0.5 * start
+    assert r.feasible and verify_grasp(model, r.grasp).max_violation <= 1e-6
+
+
+def test_soft_contacts_take_the_rigid_stage_to_feasibility_only(monkeypatch):
+    # Example 1 (100 N/m contacts, deflections of 3-6 mm): no rigid optimum is of use; the
+    # compliant seed probed before the stage is the one the compliant stage starts from
+    model = build_kinestatic(example1(tau_lower=0.005))
+    seen = _rigid_stages(monkeypatch)
+    seeds = []
+    real = solve.compliant_seed
+    monkeypatch.setattr(solve, "compliant_seed", lambda *a: seeds.append(real(*a)) or seeds[-1])
+    starts = []
+    compliant = solve._compliant_stage
+    monkeypatch.setattr(solve, "_compliant_stage",
+                        lambda model_, full, y, *a: starts.append(y) or compliant(model_, full, y, *a))
+    r = _restart(model, 0)
+    assert [optimise for optimise, _, _ in seen] == [False]
+    assert len(seeds) == 1 and starts[0] is seeds[0]
+    assert r.feasible
