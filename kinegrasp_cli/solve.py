@@ -1154,14 +1154,22 @@ def stiff_contacts(model: Kinestatic, lay, y: np.ndarray) -> bool:
 
 
 def _compliant_stage(model: Kinestatic, full: GraspNLP, y: np.ndarray, free: np.ndarray,
-                     method: str, max_iter: int, tol: float, deadline: float) -> _Run:
+                     method: str, max_iter: int, tol: float, deadline: float,
+                     refine: bool = False) -> _Run:
     """Stage 7 from the compliant seed ``y``: returns the run, its ``z`` in ``full``'s variables.
 
-    With stiff contacts, a pilot of a few iterations decides between ``full``'s formulation
-    and the one on q^t relative to q^g (see STIFF_CONTACTS).  Both start from the seed's
-    phase-1 point, so a restart that stays with ``full`` ends exactly as it would without the
-    pilot (it only costs the pilot's iterations).
+    refine: the seed is the compliant image of an optimised rigid grasp (stiff contacts, see
+    RIGID_OPTIMISE), so what is left is a refinement: SLSQP works on q^t relative to q^g from
+    the seed straight away.  (Example 2, seeds 0-3, 32 restarts: 12 / 12 / 1 / 8% less CPU
+    time than with the pilot below, which took that formulation on nearly every such
+    restart, as many verified, paired ratios 1.005 / 1.043 / 0.950 / 1.004; Allegro 7 and
+    20% less, ratios 1.000.)  Otherwise, with stiff contacts, a pilot of a few iterations
+    decides between ``full``'s formulation and the relative one (see STIFF_CONTACTS).  Both
+    start from the seed's phase-1 point, so a restart that stays with ``full`` ends exactly as
+    it would without the pilot (it only costs the pilot's iterations).
     """
+    if method == "slsqp" and refine:
+        return _relative_stage(model, full, y, free, method, max_iter, tol, deadline)
     if method != "slsqp" or not stiff_contacts(model, full.layout, y):
         return _stage(full, full.z_from_y(y), free, method, max_iter, tol, deadline)
     z, _ = _phase1(full, full.z_from_y(y), free, deadline)
@@ -1173,11 +1181,19 @@ def _compliant_stage(model: Kinestatic, full: GraspNLP, y: np.ndarray, free: np.
     if not pilot.drop > PILOT_DROP:  # the objective is falling fast: the usual formulation
         run = _optimise(full, z, free, method, max_iter, tol, deadline)
         return run._replace(iterations=run.iterations + done)
+    run = _relative_stage(model, full, full.y_from_z(z), free, method, max(max_iter - done, 1),
+                          tol, deadline)
+    return run._replace(iterations=run.iterations + done)
+
+
+def _relative_stage(model: Kinestatic, full: GraspNLP, y: np.ndarray, free: np.ndarray,
+                    method: str, max_iter: int, tol: float, deadline: float) -> _Run:
+    """The compliant stage on q^t = q^g + TOUCH_OFFSET · x_t from the point y; the run's ``z``
+    is in ``full``'s variables."""
     rel = GraspNLP(model, full.R0, full.align_axes,
                    dataclasses.replace(full.stage, touch_offset=TOUCH_OFFSET))
-    run = _stage(rel, rel.z_from_y(full.y_from_z(z)), free, method, max(max_iter - done, 1), tol,
-                 deadline)
-    return run._replace(z=full.z_from_y(rel.y_from_z(run.z)), iterations=run.iterations + done)
+    run = _stage(rel, rel.z_from_y(y), free, method, max_iter, tol, deadline)
+    return run._replace(z=full.z_from_y(rel.y_from_z(run.z)))
 
 
 def _squeeze(model: Kinestatic, place: Placement, y: np.ndarray, free: np.ndarray, max_iter: int,
@@ -1298,8 +1314,9 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
         # ones (Example 1) feasibility only: the compliant stage has to move far from any
         # rigid grasp, and optimising this one cost it 2.2× the time at 10% more energy.
         seed = compliant_seed(model, rigid, y, forces_of(rigid, y))
+        optimised = RIGID_OPTIMISE and stiff_contacts(model, rigid.layout, seed)
         run = _stage(rigid, rigid.z_from_y(y), free_rigid, "slsqp", max_iter, tol, deadline,
-                     optimise=RIGID_OPTIMISE and stiff_contacts(model, rigid.layout, seed))
+                     optimise=optimised)
         iterations += run.iterations
         y_start, y = y, rigid.y_from_z(run.z)
         worst, value = rigid.worst_violation(run.z)
@@ -1313,7 +1330,7 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
             y = seed
             full = GraspNLP(model, place.R0, place.align_axes, Stage(signs=signs))
             run = _compliant_stage(model, full, y, idx[: lay.n_core], method, max_iter, tol,
-                                   deadline)
+                                   deadline, refine=optimised)
             iterations += run.iterations
             y = full.y_from_z(run.z)
             if 1e-9 < full.worst_violation(run.z)[1] < 1e-1 and run.status != Status.TIMEOUT:

@@ -584,9 +584,11 @@ def test_soft_contacts_keep_the_usual_formulation_without_a_pilot(monkeypatch):
 
 
 def test_stiff_contacts_with_a_flat_pilot_refine_on_the_touch_offset(monkeypatch):
-    # Allegro on a 40 mm sphere: 2000 N/m fingertips, the seed's forces about right
+    # Allegro on a 40 mm sphere: 2000 N/m fingertips, the seed's forces about right (from a
+    # rigid stage run to feasibility only: an optimised one skips the pilot)
     if not ALLEGRO.exists():
         pytest.skip("third-party hands not available")
+    monkeypatch.setattr(solve, "RIGID_OPTIMISE", False)
     model = build_kinestatic(allegro_sphere())
     spy = _StageSpy(monkeypatch)
     r = _restart(model, 0)
@@ -649,15 +651,26 @@ def _rigid_stages(monkeypatch):
     return seen
 
 
-def test_stiff_contacts_optimise_the_rigid_grasp_first(monkeypatch):
-    # Example 2 (2000 N/m contacts): the rigid stage minimises the joint energy, not only
-    # reaches feasibility, and the compliant stage goes on from there to a verified grasp
+def test_stiff_contacts_optimise_the_rigid_grasp_then_refine_it(monkeypatch):
+    # Example 2 (5000 N/m contacts): the rigid stage minimises the joint energy, not only
+    # reaches feasibility, and the compliant stage refines that grasp on q^t relative to q^g
+    # straight away (no pilot) to a verified grasp
     model = build_kinestatic(load_problem(REPO / "configs" / "example2.yaml"))
     seen = _rigid_stages(monkeypatch)
+    spy = _StageSpy(monkeypatch)
+    pilots = []
+    real = solve._minimize
+
+    def recording(*args, **kwargs):
+        pilots.append(kwargs.get("pilot", 0))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(solve, "_minimize", recording)
     r = _restart(model, 0)
     assert len(seen) == 1
     optimise, start, end = seen[0]
     assert optimise and end < 0.5 * start
+    assert spy.offsets == [solve.TOUCH_OFFSET] and not any(pilots)
     assert r.feasible and verify_grasp(model, r.grasp).max_violation <= 1e-6
 
 
@@ -672,7 +685,8 @@ def test_soft_contacts_take_the_rigid_stage_to_feasibility_only(monkeypatch):
     starts = []
     compliant = solve._compliant_stage
     monkeypatch.setattr(solve, "_compliant_stage",
-                        lambda model_, full, y, *a: starts.append(y) or compliant(model_, full, y, *a))
+                        lambda model_, full, y, *a, **k: starts.append(y)
+                        or compliant(model_, full, y, *a, **k))
     r = _restart(model, 0)
     assert [optimise for optimise, _, _ in seen] == [False]
     assert len(seeds) == 1 and starts[0] is seeds[0]
