@@ -567,10 +567,8 @@ def _restart(model, i, seed=0):
     return solve.solve_restart(model, i, restart_seeds(seed, i + 1)[i])
 
 
-def test_soft_contacts_keep_the_usual_formulation_without_a_pilot(monkeypatch):
-    # Example 1: contact deflections comparable to the joints' (|q^g − q^t| ≈ 0.2 |q^r − q^g|)
-    model = build_kinestatic(example1(tau_lower=0.005))
-    spy = _StageSpy(monkeypatch)
+def _pilots(monkeypatch) -> list[int]:
+    """Records the ``pilot`` argument of every optimizer run."""
     pilots = []
     real = solve._minimize
 
@@ -579,6 +577,14 @@ def test_soft_contacts_keep_the_usual_formulation_without_a_pilot(monkeypatch):
         return real(*args, **kwargs)
 
     monkeypatch.setattr(solve, "_minimize", recording)
+    return pilots
+
+
+def test_soft_contacts_keep_the_usual_formulation_without_a_pilot(monkeypatch):
+    # Example 1: contact deflections comparable to the joints' (|q^g − q^t| ≈ 0.2 |q^r − q^g|)
+    model = build_kinestatic(example1(tau_lower=0.005))
+    spy = _StageSpy(monkeypatch)
+    pilots = _pilots(monkeypatch)
     r = _restart(model, 0)
     assert r.feasible and not spy.offsets and not any(pilots)
 
@@ -658,14 +664,7 @@ def test_stiff_contacts_optimise_the_rigid_grasp_then_refine_it(monkeypatch):
     model = build_kinestatic(load_problem(REPO / "configs" / "example2.yaml"))
     seen = _rigid_stages(monkeypatch)
     spy = _StageSpy(monkeypatch)
-    pilots = []
-    real = solve._minimize
-
-    def recording(*args, **kwargs):
-        pilots.append(kwargs.get("pilot", 0))
-        return real(*args, **kwargs)
-
-    monkeypatch.setattr(solve, "_minimize", recording)
+    pilots = _pilots(monkeypatch)
     r = _restart(model, 0)
     assert len(seen) == 1
     optimise, start, end = seen[0]
