@@ -923,7 +923,7 @@ class GraspNLP:
         pc = model.contact_model != "PC"
         Hg = self.hand.contact_hessians(kg) if jac else None  # (n, 3, m, m): dJ_HC[c,:,a]/dq_b
         A = np.diag(model.stiffness).astype(float)
-        dA = np.zeros((m, m, nz))
+        dA = np.zeros((m, m, nz)) if jac else None
         for c in range(model.n):
             mW, dmW = M[c], DM[c]
             mH = R.T @ mW

@@ -31,9 +31,10 @@ kinegrasp does the same for every restart (:func:`solve_restart`):
    stops at a stall of its best feasible iterate and returns it), a feasibility polish, and a
    longer polish if still short.  From the image of an optimised rigid grasp (stiff
    contacts), or when the contacts are stiff and the objective barely moves in the first
-   iterations, the optimizer works on q^t relative to q^g instead (:func:`_compliant_stage`).  Every phase 1 tries a few Gauss-Newton steps first
-   (:func:`_newton_projection`) when it starts near feasibility, and hands over to them
-   from the trust region once it gets there.
+   iterations, the optimizer works on q^t relative to q^g instead (:func:`_compliant_stage`).
+   Every phase 1 tries a few Gauss-Newton steps first (:func:`_newton_projection`) when it
+   starts near feasibility, and hands over to them from the trust region once it gets
+   there.
 8. **Verification** from scratch (:mod:`kinegrasp_cli.verify`): only a verified point is
    feasible, whatever the optimizer said.
 
