@@ -53,10 +53,10 @@ from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
-from scipy.optimize import Bounds, NonlinearConstraint, least_squares, minimize
+from scipy.optimize import Bounds, NonlinearConstraint, minimize
 
 from .geometry import least_aligned_axis, rotation_aligning, rotation_z, skew, skews, so3_exp
-from .lsq import box_levenberg_marquardt
+from .lsq import box_levenberg_marquardt, trust_region_reflective
 from .model import Kinestatic
 from .problem import GraspNLP, Layout, Stage
 from .verify import Grasp, Verification, verify_grasp
@@ -430,9 +430,10 @@ def _phase1(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, deadline: float,
     Residuals are the equality residuals and the hinge ``min(c, 0)`` of the inequalities
     (bounds are kept as bounds).  A start that is feasible already costs one evaluation; a start
     close to feasibility goes to :func:`_newton_projection` (a few minimum-norm Gauss-Newton
-    steps); whatever that leaves goes to scipy's trust-region reflective least squares, which
-    makes steady progress from far away where SLSQP's line search tends to give up.  Returns
-    the point and the number of evaluations.
+    steps); whatever that leaves goes to the trust-region reflective least squares (scipy's
+    algorithm, :func:`kinegrasp_cli.lsq.trust_region_reflective`), which makes steady progress
+    from far away where SLSQP's line search tends to give up.  Returns the point and the number
+    of evaluations.
     """
     ev = _Subset(nlp, z0, free, deadline)
     lo, hi = nlp.bounds()
@@ -461,20 +462,20 @@ def _phase1(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, deadline: float,
             r = residual(x)
             size = float(np.max(np.abs(r), initial=0.0))
             if size <= PHASE1_ATOL:
-                # feasible to working precision: stop here (least_squares' own tolerances are
+                # feasible to working precision: stop here (the trust region's own tolerances are
                 # relative and would keep iterating on a residual of 1e-15)
                 raise _Feasible(x.copy())
             if size <= handover:
                 raise _Close(x.copy())
             return r
 
-        # least_squares needs a strictly interior start
+        # the trust region works from a strictly interior start
         span = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
         for _ in range(2):
             x = np.clip(x, lo + 1e-9 * span, hi - 1e-9 * span)
             try:
-                x = least_squares(res, x, jac=jacobian, bounds=(lo, hi), method="trf",
-                                  max_nfev=max_nfev, xtol=1e-12, ftol=PHASE1_FTOL, gtol=1e-12).x
+                x = trust_region_reflective(res, jacobian, x, lo, hi, max_nfev=max_nfev,
+                                            xtol=1e-12, ftol=PHASE1_FTOL, gtol=1e-12).x
                 break
             except _Close as close:
                 # near feasibility the trust region converges linearly (a factor of about 4
