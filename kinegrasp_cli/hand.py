@@ -380,6 +380,7 @@ class HandModel:
         self._model = model
         self._data = model.createData()
         self._q_full = pin.neutral(model)  # joints on no chain stay here
+        self._recent: list[tuple[bytes, bool, HandKinematics]] = []  # see kinematics_at
 
         # ---- constant root -> palm transform
         pin.framesForwardKinematics(model, self._data, self._q_full)
@@ -487,6 +488,30 @@ class HandModel:
         return HandKinematics(
             p_HC=P[:n], R_HL=R_HL, u_HC=u_HC, J_HC=J[:n, :3], Jw_HL=J[:n, 3:],
             p_HR=P[n:], J_HR=J[n:, :3], Jj_HC=Jj[:n, :3], Jwj_HL=Jj[:n, 3:])
+
+    # How many configurations kinematics_at remembers: the compliant stage's q^t and q^g.
+    RECENT = 2
+
+    def kinematics_at(self, q: np.ndarray, chains: bool = True,
+                      jacobians: bool = True) -> HandKinematics:
+        """:meth:`kinematics`, remembered for the last RECENT configurations.
+
+        An optimizer asks for the values at a trial point and, once it accepts the point, for
+        its Jacobians (SLSQP on Example 2: 80% of the rigid stage's Jacobian evaluations follow
+        the values at the same point, whose kinematics already had the Jacobians for the
+        torques).  A remembered result serves a request for the same q (bytewise) and chains
+        when it has the Jacobians or none are asked for.  The result is shared between such
+        calls: callers must not modify its arrays (none does), and unlike :meth:`kinematics`
+        this leaves Pinocchio's data as it was when the result was computed.
+        """
+        key = q.tobytes()
+        for k, c, kin in self._recent:
+            if k == key and c == chains and (kin.J_HC is not None or not jacobians):
+                return kin
+        kin = self.kinematics(q, chains=chains, jacobians=jacobians)
+        self._recent = [e for e in self._recent if e[0] != key or e[1] != chains]
+        self._recent = (self._recent + [(key, chains, kin)])[-self.RECENT:]
+        return kin
 
     def _frame_jacobians(self, ids, P: np.ndarray) -> np.ndarray:
         """Jacobians (F, 6, a) of the frames ``ids`` over the active Pinocchio joints, palm axes,

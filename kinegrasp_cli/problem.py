@@ -516,7 +516,7 @@ class GraspNLP:
         t = np.zeros(3)
         t[: self.dpos] = y[lay.trans]
         # (the rigid stage's torques need J(q^t) for their values too)
-        kt = self.hand.kinematics(y[lay.qt], jacobians=jac or self.stage.rigid)
+        kt = self.hand.kinematics_at(y[lay.qt], jacobians=jac or self.stage.rigid)
         p_HR = kt.p_HR if self._all_chains else kt.p_HR[self._chains]
         W = np.concatenate([kt.p_HC, p_HR]) @ R.T
         dW = None
@@ -635,7 +635,7 @@ class GraspNLP:
         R, B, kt = pt.R, pt.B, pt.kt
         M, DM = pt.sp.m, pt.sp.dm
         qg, qr = y[lay.qg], y[lay.qr]
-        kg = self.hand.kinematics(qg, chains=False)  # (its J_HC carries the torques)
+        kg = self.hand.kinematics_at(qg, chains=False)  # (its J_HC carries the torques)
         k_n, k_t, _ = model.k_contact
         kt_ = k_t if model.contact_model != "PC" else 0.0
         jac = Jeq is not None

@@ -315,6 +315,36 @@ def test_kinematics_results_are_independent_arrays():
     assert isinstance(k1, HandKinematics)
 
 
+def test_remembered_kinematics_are_the_computed_ones():
+    """kinematics_at: the same numbers as kinematics; a result is reused only for the same q
+    and chains, and only when it has the Jacobians a request asks for."""
+    h = hand("sah_3f")
+    q1, q2, q3 = random_configurations(h, 3, seed=6)
+
+    def same(a, b):
+        for x, y in zip(a, b):
+            if x is None or y is None:
+                assert x is None and y is None
+            else:
+                np.testing.assert_array_equal(x, y)
+
+    bare = h.kinematics_at(q1, jacobians=False)
+    assert bare.J_HC is None
+    full = h.kinematics_at(q1)  # Jacobians asked for: computed, not the bare result
+    same(full, h.kinematics(q1))
+    assert h.kinematics_at(q1) is full and h.kinematics_at(q1, jacobians=False) is full
+    assert h.kinematics_at(q1.copy()) is full  # the same configuration, another array
+    contacts = h.kinematics_at(q1, chains=False)
+    assert contacts is not full and contacts.p_HR.shape == (0, 3)
+    same(contacts, h.kinematics(q1, chains=False))
+    # the last HandModel.RECENT requests are remembered: q1 (chains) is forgotten after two more
+    h.kinematics_at(q2)
+    k3 = h.kinematics_at(q3)
+    assert h.kinematics_at(q1) is not full
+    same(h.kinematics_at(q1), full)
+    same(k3, h.kinematics(q3))
+
+
 def test_neutral_is_mid_range():
     h = hand("sah_3f")
     np.testing.assert_allclose(h.neutral(), 0.5 * (h.lower + h.upper))
