@@ -113,7 +113,8 @@ def trust_region_reflective(fun: Callable[[np.ndarray], np.ndarray],
     while True:
         v, dv = _coleman_li(x, g, lo, hi)
         g_norm = float(np.max(np.abs(g * v), initial=0.0))
-        if g_norm < gtol or status is not None or nfev >= max_nfev:
+        # (a zero scaled gradient admits no step, whatever gtol: scipy's would divide by zero)
+        if g_norm < gtol or g_norm == 0.0 or status is not None or nfev >= max_nfev:
             break
         d = np.sqrt(v)
         diag_h = g * dv  # ≥ 0: dv has g's sign where it is not zero

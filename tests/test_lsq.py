@@ -139,3 +139,11 @@ def test_trust_region_budget_and_exceptions():
     with pytest.raises(Stop):
         trust_region_reflective(stop_at_third, lambda x: _Rosenbrock()(x)[1], np.array([-1.2, 1.0]),
                                 np.full(2, -np.inf), np.full(2, np.inf))
+
+
+def test_trust_region_stops_on_a_zero_gradient_whatever_gtol():
+    # a stationary start (r = x² at x = 0) is returned as it is, even with gtol = 0
+    fit = trust_region_reflective(lambda x: x * x, lambda x: np.diag(2.0 * x), np.zeros(2),
+                                  np.full(2, -1.0), np.full(2, 1.0), ftol=0.0, xtol=0.0, gtol=0.0)
+    np.testing.assert_array_equal(fit.x, [0.0, 0.0])
+    assert fit.nfev == 1
