@@ -1,9 +1,14 @@
-"""Small dense least squares within a box: projected Levenberg-Marquardt (pure numpy).
+"""Small dense least squares within a box (pure numpy), where scipy's ``least_squares`` costs
+more per iteration than the functions it fits.
 
-For the restarts' inner fits on a handful of joint variables (the placement's hand shape,
-the compliant seed's finger IK), where scipy's ``least_squares`` costs more per iteration
-than the kinematics it fits: on Example 2's placement its trust-region reflective method
-spent about 0.5 ms of its own per evaluation against 30 µs for the forward kinematics.
+- :func:`box_levenberg_marquardt`: projected Levenberg-Marquardt, for the restarts' inner
+  fits on a handful of joint variables (the placement's hand shape, the compliant seed's
+  finger IK): on Example 2's placement scipy's trust-region reflective method spent about
+  0.5 ms of its own per evaluation against 30 µs for the forward kinematics.
+- :func:`trust_region_reflective`: scipy's trust-region reflective algorithm itself, step for
+  step, for phase 1 (the constraint-violation least squares of every stage), without the
+  machinery around it (219 -> 169 µs of its own per evaluation on Example 1, 356 -> 280 µs
+  on Example 2).
 """
 
 from __future__ import annotations
