@@ -42,7 +42,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))
 
 from kinegrasp_cli.batch import _limit_threads as limit_threads
-from kinegrasp_cli.batch import restart_seeds, run_batch
+from kinegrasp_cli.batch import learned_prior, prior_restarts, restart_seeds, run_batch
 from kinegrasp_cli.config import load_problem
 from kinegrasp_cli.model import build_kinestatic
 from kinegrasp_cli.problem import GraspNLP, Stage
@@ -118,13 +118,19 @@ def _g(x) -> str:
 
 
 def run_one_worker(model, restarts: int, seed: int = 0):
+    """The restarts as run_batch runs them (the later ones with the pinch-axis prior that the
+    first learned), one at a time in this process, each timed."""
     seeds = restart_seeds(seed, restarts)
     walls, iters, objectives = [], [], []
+    first, results, prior = prior_restarts(model, restarts), [], None
     c0 = time.process_time()
     for i in range(restarts):
+        if first and i == first:
+            prior = learned_prior(results)
         t = time.perf_counter()
-        r = solve_restart(model, i, seeds[i])
+        r = solve_restart(model, i, seeds[i], prior)
         walls.append(time.perf_counter() - t)
+        results.append(r)
         iters.append(r.iterations)
         if r.feasible and verify_grasp(model, r.grasp).max_violation <= model.spec.solver.tolerance:
             objectives.append(r.objective)

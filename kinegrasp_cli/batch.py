@@ -1,8 +1,11 @@
 """Many restarts: seeds, the process pool, ranking, and the arrays a results file holds.
 
 Reproducibility: restart ``i`` always gets child ``i`` of ``SeedSequence(seed).spawn(N)``, and a
-restart depends on nothing else, so the same seed gives identical ranked results with any
-number of workers.  Ranking is by (objective, restart index) among verified-feasible restarts.
+restart depends on nothing else but, when placements pinch across an object axis, the axis
+weights that restarts 0 to PRIOR_RESTARTS - 1 learned (:func:`kinegrasp_cli.solve.axis_prior`):
+those run first, and the rest after them.  So the same seed gives identical ranked results with
+any number of workers (and restart i the same result in any run of more than i restarts).
+Ranking is by (objective, restart index) among verified-feasible restarts.
 
 Each worker builds its own Pinocchio model from the (picklable) problem spec in its
 initializer, with BLAS limited to one thread; models are never pickled.  Worker processes ignore
@@ -27,7 +30,8 @@ from typing import NamedTuple
 import numpy as np
 
 from .model import Kinestatic, build_kinestatic
-from .solve import STATUS_NAMES, RestartResult, Status, solve_restart
+from .solve import (PRIOR_RESTARTS, STATUS_NAMES, RestartResult, Status, axis_prior,
+                    pinches_across_axes, solve_restart)
 from .specs import ProblemSpec
 
 
@@ -36,6 +40,7 @@ class BatchResult(NamedTuple):
 
     ranked: restart indices of verified-feasible restarts, best first.
     interrupted: True when Ctrl-C stopped the run; ``results`` then holds the finished restarts.
+    prior: the pinch-axis weights the restarts from PRIOR_RESTARTS on drew by (None: uniform).
     """
 
     results: list[RestartResult]
@@ -43,6 +48,7 @@ class BatchResult(NamedTuple):
     interrupted: bool
     wall_time: float
     workers: int
+    prior: tuple[float, float, float] | None = None
 
 
 def restart_seeds(seed: int, restarts: int) -> list[np.random.SeedSequence]:
@@ -80,10 +86,11 @@ def _init_worker(spec: ProblemSpec) -> None:
     _WORKER_MODEL = build_kinestatic(spec)
 
 
-def _safe_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence) -> RestartResult:
+def _safe_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence,
+                  prior=None) -> RestartResult:
     t0 = time.monotonic()
     try:
-        return solve_restart(model, restart, seed)
+        return solve_restart(model, restart, seed, prior)
     except Exception as exc:  # a bug or a pathological point: record it, keep the run going
         return crashed_result(restart, seed, f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}",
                               time.monotonic() - t0)
@@ -94,11 +101,23 @@ def _safe_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
 FAULT_ENV = "KINEGRASP_FAULT_CRASH_RESTART"
 
 
-def _task(restart: int, seed: np.random.SeedSequence) -> RestartResult:
+def _task(restart: int, seed: np.random.SeedSequence, prior=None) -> RestartResult:
     assert _WORKER_MODEL is not None, "worker not initialised"
     if os.environ.get(FAULT_ENV, "") == str(restart):
         os._exit(70)
-    return _safe_restart(_WORKER_MODEL, restart, seed)
+    return _safe_restart(_WORKER_MODEL, restart, seed, prior)
+
+
+def prior_restarts(model: Kinestatic, restarts: int) -> int:
+    """How many of a problem's first restarts run before the others (they learn the
+    pinch-axis prior): PRIOR_RESTARTS when placements pinch across axes and more restarts
+    follow, else 0 (no prior, no wait)."""
+    return PRIOR_RESTARTS if pinches_across_axes(model) and restarts > PRIOR_RESTARTS else 0
+
+
+def learned_prior(results: Iterable[RestartResult]):
+    """:func:`~kinegrasp_cli.solve.axis_prior` of the restarts below PRIOR_RESTARTS."""
+    return axis_prior([r for r in results if r.restart < PRIOR_RESTARTS])
 
 
 def crashed_result(restart: int, seed: np.random.SeedSequence, message: str, wall: float = 0.0) -> RestartResult:
@@ -111,51 +130,79 @@ def crashed_result(restart: int, seed: np.random.SeedSequence, message: str, wal
 
 def run_restarts(spec: ProblemSpec, restarts: Iterable[int], seeds: list[np.random.SeedSequence],
                  workers: int, progress: Callable[[RestartResult], None] | None = None,
-                 model: Kinestatic | None = None) -> tuple[list[RestartResult], bool]:
-    """Run the given restart indices; returns (results in completion order, interrupted)."""
+                 model: Kinestatic | None = None
+                 ) -> tuple[list[RestartResult], bool, tuple[float, float, float] | None]:
+    """Run the given restart indices; returns (results in completion order, interrupted, the
+    pinch-axis prior the later restarts drew by or None).
+
+    When the problem learns a prior (:func:`prior_restarts`), the given restarts below
+    PRIOR_RESTARTS run first and the others after them, with :func:`learned_prior` of the
+    first: a run of ``range(N)`` gives every restart the result it has in any other such run.
+    """
     todo = list(restarts)
+    model = model if model is not None else build_kinestatic(spec)
+    k = prior_restarts(model, len(todo))
+    phases = [[i for i in todo if i < k], [i for i in todo if i >= k]] if k else [todo]
     done: list[RestartResult] = []
-    interrupted = False
+    prior = None
     if workers <= 1:
         # In-process, with the same single-threaded BLAS as the workers so that results are
         # bitwise identical to a pool run.
         from threadpoolctl import threadpool_limits
 
-        model = model if model is not None else build_kinestatic(spec)
         with threadpool_limits(1):
             try:
-                for i in todo:
-                    _record(done, progress, _safe_restart(model, i, seeds[i]))
+                for n, phase in enumerate(phases):
+                    prior = learned_prior(done) if n else None
+                    for i in phase:
+                        _record(done, progress, _safe_restart(model, i, seeds[i], prior))
             except KeyboardInterrupt:
-                interrupted = True
-        return done, interrupted
+                return done, True, prior
+        return done, False, prior
 
     ctx = worker_context()
-    pool = _pool(ctx, min(workers, len(todo)), spec)
-    futures = {pool.submit(_task, i, seeds[i]): i for i in todo}
-    survivors: list[int] = []
+    size = min(workers, len(todo))
+    pool = _pool(ctx, size, spec)
     try:
-        pending = set(futures)
-        while pending:
-            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for f in finished:
-                i = futures[f]
-                try:
-                    r = f.result()
-                except BrokenProcessPool:
-                    # A worker died (not an exception: those are CRASHED results already);
-                    # every restart still in flight fails with it.  Re-run those one at a time.
-                    survivors.append(i)
-                    continue
-                _record(done, progress, r)
+        for n, phase in enumerate(phases):
+            prior = learned_prior(done) if n else None
+            survivors = _run_phase(pool, phase, seeds, prior, done, progress)
+            if survivors:
+                # a worker died: the pool is broken; re-run the restarts it took with it one
+                # at a time, then go on in a new pool
+                pool.shutdown(wait=False, cancel_futures=True)
+                more, interrupted = _run_serially(ctx, spec, sorted(survivors), seeds, progress,
+                                                  prior)
+                done += more
+                if interrupted:
+                    return done, True, prior
+                pool = _pool(ctx, size, spec)
     except KeyboardInterrupt:
         _terminate(pool)
-        return done, True
-    pool.shutdown(wait=not survivors, cancel_futures=True)
-    if survivors:
-        more, interrupted = _run_serially(ctx, spec, sorted(survivors), seeds, progress)
-        done += more
-    return done, interrupted
+        return done, True, prior
+    pool.shutdown(wait=True)
+    return done, False, prior
+
+
+def _run_phase(pool: ProcessPoolExecutor, todo: list[int], seeds, prior, done: list, progress
+               ) -> list[int]:
+    """Run ``todo`` in ``pool``, recording into ``done``; returns the restarts lost with a
+    worker that died (an exception in a restart is a CRASHED result, not a loss)."""
+    futures = {pool.submit(_task, i, seeds[i], prior): i for i in todo}
+    survivors: list[int] = []
+    pending = set(futures)
+    while pending:
+        finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+        for f in finished:
+            i = futures[f]
+            try:
+                r = f.result()
+            except BrokenProcessPool:
+                # every restart still in flight fails with the worker
+                survivors.append(i)
+                continue
+            _record(done, progress, r)
+    return survivors
 
 
 def worker_context() -> mp.context.BaseContext:
@@ -189,7 +236,7 @@ def _terminate(pool: ProcessPoolExecutor) -> None:
     pool.shutdown(wait=False, cancel_futures=True)
 
 
-def _run_serially(ctx, spec: ProblemSpec, todo: list[int], seeds, progress
+def _run_serially(ctx, spec: ProblemSpec, todo: list[int], seeds, progress, prior=None
                   ) -> tuple[list[RestartResult], bool]:
     """Restarts that were in flight when a worker died, one at a time in a one-worker pool,
     so that the restart that kills its worker is identified and recorded as CRASHED."""
@@ -198,7 +245,7 @@ def _run_serially(ctx, spec: ProblemSpec, todo: list[int], seeds, progress
     try:
         for i in todo:
             try:
-                r = pool.submit(_task, i, seeds[i]).result()
+                r = pool.submit(_task, i, seeds[i], prior).result()
             except BrokenProcessPool:
                 r = crashed_result(i, seeds[i], "worker process died while running this restart")
                 pool.shutdown(wait=False, cancel_futures=True)
@@ -221,10 +268,11 @@ def run_batch(spec: ProblemSpec, restarts: int | None = None, workers: int | Non
     workers = default_workers(s.workers if workers is None else workers)
     seeds = restart_seeds(seed, restarts)
     t0 = time.monotonic()
-    done, interrupted = run_restarts(spec, range(restarts), seeds, workers, progress, model)
+    model = model if model is not None else build_kinestatic(spec)
+    done, interrupted, prior = run_restarts(spec, range(restarts), seeds, workers, progress, model)
     results = sorted(done, key=lambda r: r.restart)
-    L = model.L if model is not None else float(spec.object.size)
-    return BatchResult(results, rank(results, L), interrupted, time.monotonic() - t0, workers)
+    return BatchResult(results, rank(results, model.L), interrupted, time.monotonic() - t0,
+                       workers, prior)
 
 
 # Two verified grasps are the same grasp when every joint angle [rad] of the three

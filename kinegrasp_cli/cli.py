@@ -298,6 +298,12 @@ def format_solve_summary(outcome, top: int = 10) -> str:
         f"{1e3 * float(np.median(times)):.0f} ms per restart",
         f"solver statuses: {statuses}",
     ]
+    if batch.prior is not None:
+        from .solve import PRIOR_RESTARTS
+
+        lines.append("pinch axes (x, y, z) drawn with weights "
+                     + " / ".join(f"{w:.2f}" for w in batch.prior)
+                     + f" from restart {PRIOR_RESTARTS} on (learned from the first {PRIOR_RESTARTS})")
     if batch.interrupted:
         lines.append("interrupted: the results cover the restarts that finished")
     if n_ok:

@@ -103,7 +103,9 @@ def write_batch(spec: ProblemSpec, model: Kinestatic, batch: BatchResult,
         seed_entropy=int(spec.solver.seed),
         command=command,
         attrs={"interrupted": bool(batch.interrupted), "workers": int(batch.workers),
-               "wall_time": float(batch.wall_time), "restarts_requested": int(spec.solver.restarts)},
+               "wall_time": float(batch.wall_time), "restarts_requested": int(spec.solver.restarts),
+               **({"pinch_axis_prior": np.asarray(batch.prior, dtype=float)}
+                  if batch.prior is not None else {})},
     )
     return spec.output.path
 

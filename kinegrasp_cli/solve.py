@@ -86,6 +86,8 @@ class RestartResult(NamedTuple):
     reached an equilibrium).
     stage_violations: per constraint group, the
     NLP's scaled violation at the final point (for the infeasibility diagnosis).
+    pinches: (principal axis the placement pinched across, whether its squeeze balanced
+    within μ) for each squeeze, when placements pinch across an axis (:func:`axis_prior`).
     """
 
     restart: int
@@ -101,6 +103,7 @@ class RestartResult(NamedTuple):
     verification: Verification | None
     stage_violations: dict
     friction_demand: float = float("nan")
+    pinches: tuple[tuple[int, bool], ...] = ()
 
 
 # Fresh-Hessian restarts of SLSQP after a failed line search (exit mode 8).
@@ -604,10 +607,42 @@ class Placement(NamedTuple):
     R0: np.ndarray  # (3, 3)
     y0: np.ndarray  # full physical vector (q^g, q^r copied from q^t)
     align_axes: np.ndarray  # (n, 3)
+    axis: int = -1  # the principal axis it pinches across (-1: none drawn)
+
+
+def pinches_across_axes(model: Kinestatic) -> bool:
+    """Whether placements pinch across a principal axis of the object drawn at random (normal
+    alignment, a spatial object, a thumb opposing two or more fingers, a site not fixed)."""
+    return (model.alignment and not model.planar and model.n >= 3
+            and any(g is None for g in model.gamma_fixed))
+
+
+# The restarts that learn which pinch axes balance (:func:`axis_prior`): restarts 0 to
+# PRIOR_RESTARTS - 1 of a problem draw the axis uniformly, and the later ones by what those
+# found.  On Example 2 the axis decides most outcomes: of 109 squeezes (64 restarts, seed 0)
+# those ending across the 80 mm axis balanced within μ 55 times in 64, across the thin axis
+# never in 45.
+PRIOR_RESTARTS = 8
+
+
+def axis_prior(results) -> tuple[float, float, float] | None:
+    """Weights for drawing the pinch axis, from the squeezes of ``results`` (RestartResult,
+    normally the first PRIOR_RESTARTS restarts): ``(s_k + 1/2) / (n_k + 1)`` for axis k (n_k
+    squeezes across it, s_k of them within μ), normalised; None when none pinched.
+    Example 2 (seeds 0 and 1): (0.15, 0.72, 0.13) and (0.18, 0.69, 0.13)."""
+    n, ok = np.zeros(3), np.zeros(3)
+    for r in results:
+        for k, balanced in r.pinches:
+            n[k] += 1
+            ok[k] += balanced
+    if not n.any():
+        return None
+    w = (ok + 0.5) / (n + 1.0)
+    return tuple(float(x) for x in w / w.sum())
 
 
 def initial_placement(model: Kinestatic, rng: np.random.Generator,
-                      avoid: frozenset = frozenset()) -> Placement:
+                      avoid: frozenset = frozenset(), prior=None) -> Placement:
     """Stage 1: contact sites that oppose each other, and a palm pose that reaches for them.
 
     Each restart draws an opposing finger (a "thumb"; weights favour fingertips far from the
@@ -622,6 +657,7 @@ def initial_placement(model: Kinestatic, rng: np.random.Generator,
     of the neutral configuration (without normal alignment, drawn again while the tips cross:
     :func:`_crossed`).  ``avoid``: principal axes (0, 1, 2) not to pinch across (those whose
     squeeze this restart found short of friction; all three allowed again if it names all).
+    ``prior``: weights of the three axes (:func:`axis_prior`), None for a uniform draw.
     """
     hand, surface, planar, table = model.hand, model.surface, model.planar, model.table
     lo, hi = hand.lower, hand.upper
@@ -651,6 +687,7 @@ def initial_placement(model: Kinestatic, rng: np.random.Generator,
     # Sites: the thumb's within its region, the others' across the object.
     cand = table.candidates(model.gamma_bounds[A], model.gamma_fixed[A], surface)
     axis_pinch = model.alignment and not planar and len(B) > 1
+    k_ax = -1
     if axis_pinch:
         # Head-on pads balance best across a principal axis of the object: put the opposing
         # site where the inward normal is (close to) ∓e_k.  Every placement does so since the
@@ -659,8 +696,12 @@ def initial_placement(model: Kinestatic, rng: np.random.Generator,
         # failed, 4 of 28 across the 80 mm axis).  Example 2, 64 restarts, seeds 0-3: 57, 49,
         # 49, 44 verified instead of 51, 46, 45, 47, at 1.38, 1.28, 1.15, 1.10 instead of 1.20,
         # 1.11, 1.07, 1.18 grasps per CPU-s, paired ratios of the optima 0.90, 1.04, 1.05, 0.76.
-        if avoid:  # axes whose pinch this restart has squeezed short of friction already
-            k_ax = int(rng.choice([k for k in range(3) if k not in avoid] or [0, 1, 2]))
+        allowed = [k for k in range(3) if k not in avoid] or [0, 1, 2]
+        w = np.array([prior[k] for k in allowed]) if prior is not None else None
+        if w is not None and w.sum() > 0.0:
+            k_ax = int(allowed[int(rng.choice(len(allowed), p=w / w.sum()))])
+        elif avoid:  # axes whose pinch this restart has squeezed short of friction already
+            k_ax = int(rng.choice(allowed))
         else:
             k_ax = int(rng.integers(3))
         want = np.zeros(3)
@@ -702,7 +743,7 @@ def initial_placement(model: Kinestatic, rng: np.random.Generator,
         t = p_A - R @ tip_A
         # the other fingers' sites: nearest to where their tips are, normals matching the pads
         return _placement(model, rng, A, B, qt, kin, R, t, g_A, R @ mid_B + t,
-                          theta if planar else 0.0)
+                          theta if planar else 0.0)._replace(axis=k_ax)
     if planar:
         theta = math.atan2(axis[1], axis[0]) - math.atan2(opp_H[1], opp_H[0])
         R = rotation_z(theta)
@@ -1227,16 +1268,16 @@ def _squeeze(model: Kinestatic, place: Placement, y: np.ndarray, free: np.ndarra
 
 
 def _touch(model: Kinestatic, rng: np.random.Generator, method: str, max_iter: int, tol: float,
-           deadline: float, avoid: frozenset = frozenset()
+           deadline: float, avoid: frozenset = frozenset(), prior=None
            ) -> tuple[Placement, np.ndarray, GraspNLP]:
-    """Stages 1-2: placements (pinching across no axis in ``avoid``) until one reaches a
-    touching configuration (at most TOUCH_ATTEMPTS; if none does, the closest).  Returns
-    (placement, y, the touch NLP)."""
+    """Stages 1-2: placements (pinching across no axis in ``avoid``, axes drawn by ``prior``)
+    until one reaches a touching configuration (at most TOUCH_ATTEMPTS; if none does, the
+    closest).  Returns (placement, y, the touch NLP)."""
     best_touch = None
     for _attempt in range(TOUCH_ATTEMPTS):
         # A touching configuration is cheap next to what follows: if the placement does not
         # lead to one, draw another (same restart, same random stream: still deterministic).
-        place = initial_placement(model, rng, avoid)
+        place = initial_placement(model, rng, avoid, prior)
         touch = GraspNLP(model, place.R0, place.align_axes, Stage(touch=True))
         lay = touch.layout
         idx = np.arange(lay.size)
@@ -1270,8 +1311,12 @@ def pinch_axis(nlp: GraspNLP, y: np.ndarray) -> int:
     return int(np.argmax(np.sum(np.abs(nlp.surface_points(y).m), axis=0)))
 
 
-def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence) -> RestartResult:
-    """Run one restart end to end; never raises for a numerical failure (it is a status)."""
+def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence,
+                  prior: tuple[float, float, float] | None = None) -> RestartResult:
+    """Run one restart end to end; never raises for a numerical failure (it is a status).
+
+    prior: weights for drawing the placements' pinch axis (:func:`axis_prior`; None: uniform).
+    """
     t_start = time.monotonic()
     spec = model.spec.solver
     deadline = t_start + spec.time_limit
@@ -1281,18 +1326,21 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
     iterations = 0
     final = None
     demand = float("nan")
+    pinches: list[tuple[int, bool]] = []
     try:
         failed = []  # (demand, failure, run, place, y) of each squeeze short of μ
         avoid: set[int] = set()  # the pinch axes (pinch_axis) of those: not drawn again
         for _attempt in range(SQUEEZE_ATTEMPTS):
             place, y, touch = _touch(model, rng, method, max_iter, tol, deadline,
-                                     frozenset(avoid))
+                                     frozenset(avoid), prior)
             lay = touch.layout
             idx = np.arange(lay.size)
             free_touch = np.concatenate([idx[lay.pose], idx[lay.qt], *[idx[g] for g in lay.gamma]])
             free_rigid = np.concatenate([free_touch, *[idx[f] for f in lay.force]])
             run, sq, demand, failure = _squeeze(model, place, y, free_rigid, max_iter, tol,
                                                 deadline)
+            if place.axis >= 0:
+                pinches.append((place.axis, failure is None))
             iterations += run.iterations
             y = sq.y_from_z(run.z)
             if run.status == Status.TIMEOUT:
@@ -1366,6 +1414,7 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence)
         verification=ver,
         stage_violations=full.group_violations(ev),
         friction_demand=demand,
+        pinches=tuple(pinches),
     )
 
 

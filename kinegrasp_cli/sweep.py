@@ -88,6 +88,8 @@ from .batch import (
     _safe_restart,
     crashed_result,
     default_workers,
+    learned_prior,
+    prior_restarts,
     rank,
     restart_seeds,
     worker_context,
@@ -166,9 +168,10 @@ def _model_for(spec: ProblemSpec) -> Kinestatic:
     return model
 
 
-def restart_task(spec: ProblemSpec, restart: int, seed: np.random.SeedSequence
-                 ) -> RestartResult:
-    """Run restart ``restart`` of ``spec`` in this process (a pool or Dask worker).
+def restart_task(spec: ProblemSpec, restart: int, seed: np.random.SeedSequence,
+                 prior=None) -> RestartResult:
+    """Run restart ``restart`` of ``spec`` in this process (a pool or Dask worker), drawing
+    pinch axes by ``prior`` (:func:`kinegrasp_cli.batch.learned_prior`; None: uniform).
 
     Never raises for a failing restart: a crash (also while building the model) becomes a
     CRASHED result, as in :func:`kinegrasp_cli.batch.run_batch`.
@@ -183,7 +186,7 @@ def restart_task(spec: ProblemSpec, restart: int, seed: np.random.SeedSequence
     except Exception as exc:  # noqa: BLE001 - a bad point is a CRASHED restart, not a dead sweep
         return crashed_result(restart, seed, f"building the model: {type(exc).__name__}: {exc}",
                               time.monotonic() - t0)
-    return _safe_restart(model, restart, seed)
+    return _safe_restart(model, restart, seed, prior)
 
 
 def _init_pool_worker() -> None:
@@ -227,12 +230,13 @@ class _LocalPool:
                                                 initializer=_init_pool_worker)
         return self._pool
 
-    def submit(self, spec: ProblemSpec, restart: int, seed: np.random.SeedSequence) -> cf.Future:
+    def submit(self, spec: ProblemSpec, restart: int, seed: np.random.SeedSequence,
+               prior=None) -> cf.Future:
         try:
-            return self._ensure().submit(restart_task, spec, restart, seed)
+            return self._ensure().submit(restart_task, spec, restart, seed, prior)
         except BrokenProcessPool:
             self._drop()
-            return self._ensure().submit(restart_task, spec, restart, seed)
+            return self._ensure().submit(restart_task, spec, restart, seed, prior)
 
     def wait_any(self, futures) -> set:
         done, _ = cf.wait(futures, return_when=cf.FIRST_COMPLETED)
@@ -277,9 +281,9 @@ class _InProcess:
         self._limits = threadpool_limits(1)
         self._queue: dict[cf.Future, tuple] = {}
 
-    def submit(self, spec, restart, seed) -> cf.Future:
+    def submit(self, spec, restart, seed, prior=None) -> cf.Future:
         f: cf.Future = cf.Future()
-        self._queue[f] = (spec, restart, seed)
+        self._queue[f] = (spec, restart, seed, prior)
         return f
 
     def wait_any(self, futures) -> set:
@@ -322,8 +326,8 @@ class _Dask:
         threads = sum(self.client.nthreads().values())
         self.workers = max(1, threads)
 
-    def submit(self, spec, restart, seed):
-        return self.client.submit(restart_task, spec, restart, seed, pure=False)
+    def submit(self, spec, restart, seed, prior=None):
+        return self.client.submit(restart_task, spec, restart, seed, prior, pure=False)
 
     def wait_any(self, futures) -> set:
         with self.client.as_current():
@@ -618,6 +622,11 @@ def run_sweep(sweep: SweepSpec, points: Sequence[tuple[dict, ProblemSpec]], *,
     seeds = {i: restart_seeds(points[i][1].solver.seed, points[i][1].solver.restarts)
              for i in todo}
     done: dict[int, dict[int, RestartResult]] = {i: {} for i in todo}
+    # A point's restarts from prior_restarts(...) on wait for its first ones, whose pinches give
+    # their axis prior, exactly as kinegrasp solve runs them (batch.run_restarts).
+    first = {i: _first_restarts(points[i][1]) for i in todo}
+    priors: dict[int, Any] = {}
+    held: dict[int, list[tuple[int, int]]] = collections.defaultdict(list)
     started: dict[int, float] = {}
     attempts: collections.Counter[tuple[int, int]] = collections.Counter()
     inflight: dict[Any, tuple[int, int]] = {}
@@ -626,8 +635,21 @@ def run_sweep(sweep: SweepSpec, points: Sequence[tuple[dict, ProblemSpec]], *,
     interrupted = False
 
     def submit(i: int, r: int) -> None:
+        if r >= first[i] and i not in priors:
+            if first[i] == 0:
+                priors[i] = None
+            else:  # the point's first restarts are still running
+                held[i].append((i, r))
+                return
         started.setdefault(i, time.monotonic())
-        inflight[backend.submit(points[i][1], r, seeds[i][r])] = (i, r)
+        inflight[backend.submit(points[i][1], r, seeds[i][r], priors.get(i))] = (i, r)
+
+    def release(i: int) -> None:
+        """The point's first restarts are done: its prior, and the restarts held for it."""
+        if i in priors or first[i] == 0 or any(r not in done[i] for r in range(first[i])):
+            return
+        priors[i] = learned_prior(done[i].values())
+        queue.extendleft(reversed(held.pop(i, [])))
 
     try:
         while queue or retry or inflight:
@@ -650,10 +672,11 @@ def run_sweep(sweep: SweepSpec, points: Sequence[tuple[dict, ProblemSpec]], *,
                         continue
                     res = crashed_result(r, seeds[i][r], str(exc))
                 done[i][r] = res
+                release(i)
                 spec = points[i][1]
                 if len(done[i]) == spec.solver.restarts:
                     rows[i] = _write_point(spec, done.pop(i), time.monotonic() - started[i],
-                                           n_workers, command)
+                                           n_workers, command, priors.get(i))
                     computed += 1
                     columns = write_idx()
                     if on_point:
@@ -670,14 +693,23 @@ def run_sweep(sweep: SweepSpec, points: Sequence[tuple[dict, ProblemSpec]], *,
                         computed, interrupted, time.monotonic() - t0, n_workers, backend.name)
 
 
+def _first_restarts(spec: ProblemSpec) -> int:
+    """:func:`~kinegrasp_cli.batch.prior_restarts` of a point (0 for a point whose model
+    cannot be built: its restarts are CRASHED results, in any order)."""
+    try:
+        return prior_restarts(_model_for(spec), spec.solver.restarts)
+    except Exception:  # noqa: BLE001 - restart_task reports it, restart by restart
+        return 0
+
+
 def _write_point(spec: ProblemSpec, by_restart: dict[int, RestartResult], wall: float,
-                 workers: int, command: str) -> dict[str, Any]:
+                 workers: int, command: str, prior=None) -> dict[str, Any]:
     """Assemble one finished point exactly as ``kinegrasp solve`` would, write it, index it."""
     from .jobs import write_batch
 
     results = [by_restart[r] for r in sorted(by_restart)]
     model = build_kinestatic(spec)
-    batch = BatchResult(results, rank(results, model.L), False, wall, workers)
+    batch = BatchResult(results, rank(results, model.L), False, wall, workers, prior)
     path = write_batch(spec, model, batch, command)
     return index_row(read_results(path))
 

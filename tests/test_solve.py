@@ -7,7 +7,7 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 import pytest
-from helpers import ALLEGRO, HANDS, allegro_sphere, example1
+from helpers import ALLEGRO, HANDS, allegro_sphere, example1, example2
 
 from kinegrasp_cli.batch import restart_seeds, run_batch
 from kinegrasp_cli.model import build_kinestatic
@@ -58,6 +58,22 @@ def test_same_seed_same_ranking_for_any_worker_count():
         assert a.restart == b.restart and a.status == b.status
         np.testing.assert_array_equal(a.grasp.q_ref, b.grasp.q_ref)
         np.testing.assert_array_equal(a.grasp.palm_pose, b.grasp.palm_pose)
+
+
+@pytest.mark.slow
+def test_same_seed_same_ranking_with_a_learned_pinch_prior():
+    # Example 2: restarts from PRIOR_RESTARTS on draw their pinch axes by what the first ones
+    # found, on one worker as on two
+    from kinegrasp_cli.solve import PRIOR_RESTARTS
+
+    spec = example2(friction=0.45, restarts=PRIOR_RESTARTS + 2)
+    one = run_batch(spec, workers=1)
+    two = run_batch(spec, workers=2)
+    assert one.prior is not None and one.prior == two.prior
+    assert one.ranked == two.ranked
+    for a, b in zip(one.results, two.results):
+        assert a.restart == b.restart and a.status == b.status and a.pinches == b.pinches
+        np.testing.assert_array_equal(a.grasp.q_ref, b.grasp.q_ref)
 
 
 def _scaled_urdf(src, dst, factor):

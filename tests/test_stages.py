@@ -529,8 +529,8 @@ def test_a_restart_does_not_pinch_again_across_an_axis_short_of_friction(monkeyp
     placed = []  # (avoid, the axis the placement pinches across)
     real = solve.initial_placement
 
-    def recording(model_, rng, avoid=frozenset()):
-        place = real(model_, rng, avoid)
+    def recording(model_, rng, avoid=frozenset(), prior=None):
+        place = real(model_, rng, avoid, prior)
         lay = GraspNLP(model, place.R0, place.align_axes, solve.Stage(touch=True)).layout
         M = np.abs(model.surface.normals(np.stack([place.y0[g] for g in lay.gamma])))
         placed.append((avoid, int(np.argmax(M.max(axis=0)))))  # the thumb's site: ±e_k

@@ -190,7 +190,7 @@ def fake_restarts(monkeypatch):
     """Restarts that 'crash' instantly; ``calls`` counts them, ``interrupt_at`` raises ^C."""
     state = {"calls": 0, "interrupt_at": None}
 
-    def fake(spec, restart, seed):
+    def fake(spec, restart, seed, prior=None):
         state["calls"] += 1
         if state["calls"] == state["interrupt_at"]:
             raise KeyboardInterrupt
@@ -327,6 +327,47 @@ def test_run_sweep_raises_sweep_error_not_exit(tmp_path, fake_restarts):
     run_sweep(sweep, points, workers=1)
     with pytest.raises(SweepError, match="pass --resume"):
         run_sweep(sweep, points, workers=1)
+
+
+def test_a_points_later_restarts_wait_for_its_prior(tmp_path, monkeypatch):
+    """Example 2 (its placements pinch across axes), 2 points × 11 restarts, fake restarts:
+    each point's restarts from PRIOR_RESTARTS on run after its first ones, with their prior,
+    as kinegrasp solve runs them; the file records the prior."""
+    from kinegrasp_cli.batch import learned_prior
+    from kinegrasp_cli.solve import PRIOR_RESTARTS
+
+    calls = []
+
+    def fake(spec, restart, seed, prior=None):
+        calls.append((spec.contacts.friction, restart, prior))
+        pinches = tuple((k % 3, (restart + k) % 3 == 1) for k in range(restart % 3 + 1))
+        return crashed_result(restart, seed, "fake restart")._replace(pinches=pinches)
+
+    monkeypatch.setattr(sweep_mod, "restart_task", fake)
+    base = yaml.safe_load((CONFIGS / "example2.yaml").read_text())
+    base["hand"]["urdf"] = str((CONFIGS / base["hand"]["urdf"]).resolve())
+    base["solver"].update(restarts=PRIOR_RESTARTS + 3, workers=1)
+    base["output"] = None
+    (tmp_path / "base.yaml").write_text(yaml.safe_dump(base, sort_keys=False))
+    (tmp_path / "sweep.yaml").write_text(yaml.safe_dump(
+        {"name": "pinch", "base": "base.yaml", "grid": {"contacts.friction": [0.45, 0.5]},
+         "output": "out"}, sort_keys=False))
+    sweep, points = loaded(tmp_path / "sweep.yaml")
+    run_sweep(sweep, points, workers=1)
+    for mu, (_, spec) in zip((0.45, 0.5), points):
+        mine = [(r, prior) for m, r, prior in calls if m == mu]
+        order = [r for r, _ in mine]
+        assert sorted(order) == list(range(PRIOR_RESTARTS + 3))
+        assert max(order.index(r) for r in range(PRIOR_RESTARTS)) < min(
+            order.index(r) for r in range(PRIOR_RESTARTS, PRIOR_RESTARTS + 3))
+        res = read_results(spec.output.path)
+        expected = learned_prior(
+            crashed_result(r, np.random.SeedSequence(0), "")._replace(
+                pinches=tuple((k % 3, (r + k) % 3 == 1) for k in range(r % 3 + 1)))
+            for r in range(PRIOR_RESTARTS))
+        assert all(prior is None for r, prior in mine if r < PRIOR_RESTARTS)
+        assert all(prior == expected for r, prior in mine if r >= PRIOR_RESTARTS)
+        np.testing.assert_array_equal(res.attrs["pinch_axis_prior"], expected)
 
 
 # -- index columns -----------------------------------------------------------------------------
