@@ -627,9 +627,13 @@ PRIOR_RESTARTS = 8
 
 def axis_prior(results) -> tuple[float, float, float] | None:
     """Weights for drawing the pinch axis, from the squeezes of ``results`` (RestartResult,
-    normally the first PRIOR_RESTARTS restarts): ``(s_k + 1/2) / (n_k + 1)`` for axis k (n_k
-    squeezes across it, s_k of them within μ), normalised; None when none pinched.
-    Example 2 (seeds 0 and 1): (0.15, 0.72, 0.13) and (0.18, 0.69, 0.13)."""
+    normally the first PRIOR_RESTARTS restarts): the square of ``(s_k + 1/2) / (n_k + 1)``
+    for axis k (n_k squeezes across it, s_k of them within μ: the estimate of its chance to
+    balance), normalised; None when none pinched.  Example 2, seeds 0-3: (0.04, 0.93, 0.03),
+    (0.06, 0.91, 0.03), (0.10, 0.88, 0.02), (0.15, 0.83, 0.02).  Squared, against the
+    estimates themselves ((0.15, 0.72, 0.13) on seed 0), 64 restarts, one worker, seeds 0-3:
+    228 instead of 219 verified (uniform draws: 205), 1.86 instead of 1.74 grasps per CPU-s
+    (1.60); seeds 10 and 11, squared against uniform: 115 against 109, 1.89 against 1.65."""
     n, ok = np.zeros(3), np.zeros(3)
     for r in results:
         for k, balanced in r.pinches:
@@ -637,7 +641,7 @@ def axis_prior(results) -> tuple[float, float, float] | None:
             ok[k] += balanced
     if not n.any():
         return None
-    w = (ok + 0.5) / (n + 1.0)
+    w = ((ok + 0.5) / (n + 1.0)) ** 2
     return tuple(float(x) for x in w / w.sum())
 
 

@@ -44,8 +44,8 @@ def test_axis_prior_weighs_each_axis_by_its_balanced_squeezes():
     r = crashed_result(0, np.random.SeedSequence(0), "")
     rs = [r._replace(pinches=((1, True), (2, False))), r._replace(pinches=((1, True),)),
           r._replace(pinches=((0, False),))]
-    # (s + 1/2) / (n + 1): axis 0 0.5/2, axis 1 2.5/3, axis 2 0.5/2
-    w = np.array([0.25, 2.5 / 3, 0.25])
+    # ((s + 1/2) / (n + 1))²: axis 0 (0.5/2)², axis 1 (2.5/3)², axis 2 (0.5/2)²
+    w = np.array([0.25, 2.5 / 3, 0.25]) ** 2
     np.testing.assert_allclose(axis_prior(rs), w / w.sum(), rtol=1e-15)
     assert axis_prior([r, r]) is None  # no squeeze across an axis: no prior
 
