@@ -5,9 +5,10 @@ kinegrasp does the same for every restart (:func:`solve_restart`):
 
 1. **Placement** (:func:`initial_placement`): an opposing finger and two opposing surface
    sites; the palm spans them from outside the object (with normal alignment, the hand is first
-   shaped so that the pads face each other, :func:`facing_shape`).  Up to ``TOUCH_ATTEMPTS``
-   placements are drawn until one leads to a touching configuration (if none does, the
-   closest goes on).
+   shaped so that the pads face each other, :func:`facing_shape`, and the sites pinch across
+   a principal axis of the object, drawn by the weights the problem's first restarts learned:
+   :func:`axis_prior`).  Up to ``TOUCH_ATTEMPTS`` placements are drawn until one leads to a
+   touching configuration (if none does, the closest goes on).
 2. **Touch**: least squares (phase 1) of reachability, alignment and non-penetration [1-4],
    palm and fingers at once.
 3. **Squeeze**: rigid statics at q^t with free contact forces, every contact pushing, no torque
@@ -621,7 +622,8 @@ def pinches_across_axes(model: Kinestatic) -> bool:
 # PRIOR_RESTARTS - 1 of a problem draw the axis uniformly, and the later ones by what those
 # found.  On Example 2 the axis decides most outcomes: of 109 squeezes (64 restarts, seed 0)
 # those ending across the 80 mm axis balanced within μ 55 times in 64, across the thin axis
-# never in 45.
+# never in 45.  (8: about 14 squeezes on Example 2, enough to tell its balancing axis, for an
+# eighth of its 64 restarts drawn uniformly; not tuned.)
 PRIOR_RESTARTS = 8
 
 
