@@ -42,11 +42,11 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))
 
 from kinegrasp_cli.batch import _limit_threads as limit_threads
-from kinegrasp_cli.batch import learned_prior, prior_restarts, restart_seeds, run_batch
+from kinegrasp_cli.batch import restart_seeds, run_batch, run_restarts
 from kinegrasp_cli.config import load_problem
 from kinegrasp_cli.model import build_kinestatic
 from kinegrasp_cli.problem import GraspNLP, Stage
-from kinegrasp_cli.solve import grasp_from_y, initial_placement, solve_restart
+from kinegrasp_cli.solve import grasp_from_y, initial_placement
 from kinegrasp_cli.verify import verify_grasp
 
 
@@ -118,24 +118,18 @@ def _g(x) -> str:
 
 
 def run_one_worker(model, restarts: int, seed: int = 0):
-    """The restarts as run_batch runs them (the later ones with the pinch-axis prior that the
-    first learned), one at a time in this process, each timed."""
+    """The restarts as run_batch runs them (batch.run_restarts on one worker: the later ones
+    with the pinch-axis prior that the first learned), in this process, each timed."""
     seeds = restart_seeds(seed, restarts)
-    walls, iters, objectives = [], [], []
-    first, results, prior = prior_restarts(model, restarts), [], None
     c0 = time.process_time()
-    for i in range(restarts):
-        if first and i == first:
-            prior = learned_prior(results)
-        t = time.perf_counter()
-        r = solve_restart(model, i, seeds[i], prior)
-        walls.append(time.perf_counter() - t)
-        results.append(r)
-        iters.append(r.iterations)
-        if r.feasible and verify_grasp(model, r.grasp).max_violation <= model.spec.solver.tolerance:
-            objectives.append(r.objective)
+    results, _, _ = run_restarts(model.spec, range(restarts), seeds, 1, model=model)
+    tol = model.spec.solver.tolerance
+    objectives = [r.objective for r in results
+                  if r.feasible and verify_grasp(model, r.grasp).max_violation <= tol]
     cpu = time.process_time() - c0
-    return len(objectives), cpu, np.array(walls), np.array(iters), np.array(objectives)
+    walls = np.array([r.wall_time for r in results])
+    iters = np.array([r.iterations for r in results])
+    return len(objectives), cpu, walls, iters, np.array(objectives)
 
 
 def naive_reference(model, restarts: int, seed: int = 0, max_iter: int = 200):

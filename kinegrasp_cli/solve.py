@@ -611,11 +611,16 @@ class Placement(NamedTuple):
     axis: int = -1  # the principal axis it pinches across (-1: none drawn)
 
 
+def _axis_pinch(model: Kinestatic) -> bool:
+    """Whether placements put the thumb's site on a principal axis of the object (normal
+    alignment, a spatial object, a thumb opposing two or more fingers)."""
+    return model.alignment and not model.planar and model.n >= 3
+
+
 def pinches_across_axes(model: Kinestatic) -> bool:
-    """Whether placements pinch across a principal axis of the object drawn at random (normal
-    alignment, a spatial object, a thumb opposing two or more fingers, a site not fixed)."""
-    return (model.alignment and not model.planar and model.n >= 3
-            and any(g is None for g in model.gamma_fixed))
+    """Whether the axis a placement pinches across is a random draw that matters: an axis
+    pinch (:func:`_axis_pinch`) with a site that is not fixed."""
+    return _axis_pinch(model) and any(g is None for g in model.gamma_fixed)
 
 
 # The restarts that learn which pinch axes balance (:func:`axis_prior`): restarts 0 to
@@ -692,7 +697,7 @@ def initial_placement(model: Kinestatic, rng: np.random.Generator,
 
     # Sites: the thumb's within its region, the others' across the object.
     cand = table.candidates(model.gamma_bounds[A], model.gamma_fixed[A], surface)
-    axis_pinch = model.alignment and not planar and len(B) > 1
+    axis_pinch = _axis_pinch(model)  # (B then holds two fingers or more)
     k_ax = -1
     if axis_pinch:
         # Head-on pads balance best across a principal axis of the object: put the opposing

@@ -625,7 +625,7 @@ def run_sweep(sweep: SweepSpec, points: Sequence[tuple[dict, ProblemSpec]], *,
     # A point's restarts from prior_restarts(...) on wait for its first ones, whose pinches give
     # their axis prior, exactly as kinegrasp solve runs them (batch.run_restarts).
     first = {i: _first_restarts(points[i][1]) for i in todo}
-    priors: dict[int, Any] = {}
+    priors: dict[int, Any] = {i: None for i in todo if first[i] == 0}  # known priors
     held: dict[int, list[tuple[int, int]]] = collections.defaultdict(list)
     started: dict[int, float] = {}
     attempts: collections.Counter[tuple[int, int]] = collections.Counter()
@@ -635,18 +635,15 @@ def run_sweep(sweep: SweepSpec, points: Sequence[tuple[dict, ProblemSpec]], *,
     interrupted = False
 
     def submit(i: int, r: int) -> None:
-        if r >= first[i] and i not in priors:
-            if first[i] == 0:
-                priors[i] = None
-            else:  # the point's first restarts are still running
-                held[i].append((i, r))
-                return
+        if r >= first[i] and i not in priors:  # the point's first restarts are still running
+            held[i].append((i, r))
+            return
         started.setdefault(i, time.monotonic())
         inflight[backend.submit(points[i][1], r, seeds[i][r], priors.get(i))] = (i, r)
 
     def release(i: int) -> None:
         """The point's first restarts are done: its prior, and the restarts held for it."""
-        if i in priors or first[i] == 0 or any(r not in done[i] for r in range(first[i])):
+        if i in priors or any(r not in done[i] for r in range(first[i])):
             return
         priors[i] = learned_prior(done[i].values())
         queue.extendleft(reversed(held.pop(i, [])))

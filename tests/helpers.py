@@ -96,3 +96,9 @@ def allegro_sphere(restarts: int = 8, tau_lower: float = 0.005, **solver) -> Pro
         contacts=ContactSpec("PCWF", 0.5, (2000.0, 2000.0, 2000.0)),
         solver=SolverSpec(restarts=restarts, max_iter=500, **solver),
     )
+
+
+def fake_pinches(restart: int) -> tuple[tuple[int, bool], ...]:
+    """A fake restart's squeezes (axis, balanced): a deterministic mix of axes and outcomes,
+    for the tests of the pinch-axis prior's scheduling."""
+    return tuple((k % 3, (restart + k) % 3 == 1) for k in range(restart % 3 + 1))

@@ -30,14 +30,9 @@ def test_workers_fork_only_from_a_single_threaded_parent():
         other.join()
 
 
-def _pinches(restart: int):
-    """A fake restart's squeezes: a deterministic mix of axes and outcomes."""
-    return tuple((k % 3, (restart + k) % 3 == 1) for k in range(restart % 3 + 1))
-
-
 def fake_restart(model, restart, seed, prior=None):
     """Instant: records the prior it was given in its message."""
-    return crashed_result(restart, seed, repr(prior))._replace(pinches=_pinches(restart))
+    return crashed_result(restart, seed, repr(prior))._replace(pinches=helpers.fake_pinches(restart))
 
 
 def test_axis_prior_weighs_each_axis_by_its_balanced_squeezes():

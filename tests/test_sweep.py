@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+import helpers
 from typer.testing import CliRunner
 
 from kinegrasp_cli import sweep as sweep_mod
@@ -340,8 +341,8 @@ def test_a_points_later_restarts_wait_for_its_prior(tmp_path, monkeypatch):
 
     def fake(spec, restart, seed, prior=None):
         calls.append((spec.contacts.friction, restart, prior))
-        pinches = tuple((k % 3, (restart + k) % 3 == 1) for k in range(restart % 3 + 1))
-        return crashed_result(restart, seed, "fake restart")._replace(pinches=pinches)
+        return crashed_result(restart, seed, "fake restart")._replace(
+            pinches=helpers.fake_pinches(restart))
 
     monkeypatch.setattr(sweep_mod, "restart_task", fake)
     base = yaml.safe_load((CONFIGS / "example2.yaml").read_text())
@@ -363,7 +364,7 @@ def test_a_points_later_restarts_wait_for_its_prior(tmp_path, monkeypatch):
         res = read_results(spec.output.path)
         expected = learned_prior(
             crashed_result(r, np.random.SeedSequence(0), "")._replace(
-                pinches=tuple((k % 3, (r + k) % 3 == 1) for k in range(r % 3 + 1)))
+                pinches=helpers.fake_pinches(r))
             for r in range(PRIOR_RESTARTS))
         assert all(prior is None for r, prior in mine if r < PRIOR_RESTARTS)
         assert all(prior == expected for r, prior in mine if r >= PRIOR_RESTARTS)
