@@ -60,6 +60,7 @@ from .geometry import least_aligned_axis, rotation_aligning, rotation_z, skew, s
 from .lsq import box_levenberg_marquardt, trust_region_reflective
 from .model import Kinestatic
 from .problem import GraspNLP, Layout, Stage
+from .sqp import slsqp
 from .verify import Grasp, Verification, verify_grasp
 
 
@@ -370,24 +371,20 @@ def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_
     try:
         if method == "slsqp":
             ftol = SLSQP_FTOL * min(f0, 1.0) * scale
-            cons = []
-            if nlp.n_eq:
-                cons.append({"type": "eq", "fun": ceq, "jac": jeq})
-            if nlp.n_in:
-                cons.append({"type": "ineq", "fun": cin, "jac": jin})
-            res = minimize(fun, x0, jac=jac, method="SLSQP", bounds=bounds, constraints=cons,
-                           callback=remember, options={"maxiter": max_iter, "ftol": ftol})
-            nit = int(res.nit)
+            eq = (ceq, jeq) if nlp.n_eq else (None, None)
+            ineq = (cin, jin) if nlp.n_in else (None, None)
+            res = slsqp(fun, jac, x0, lo, hi, *eq, *ineq, maxiter=max_iter, ftol=ftol,
+                        callback=remember)
+            nit = res.nit
             # A failed line search usually means a stale quasi-Newton Hessian: restart from the
             # last iterate with a fresh one (a few times at most).
             for _ in range(SLSQP_RESTARTS):
-                if int(res.status) != 8 or nit >= max_iter or not np.all(np.isfinite(res.x)):
+                if res.status != 8 or nit >= max_iter or not np.all(np.isfinite(res.x)):
                     break
-                res = minimize(fun, np.clip(res.x, lo, hi), jac=jac, method="SLSQP", bounds=bounds,
-                               constraints=cons, callback=remember,
-                               options={"maxiter": max_iter - nit, "ftol": ftol})
-                nit += int(res.nit)
-            res.nit = nit
+                res = slsqp(fun, jac, np.clip(res.x, lo, hi), lo, hi, *eq, *ineq,
+                            maxiter=max_iter - nit, ftol=ftol, callback=remember)
+                nit += res.nit
+            res = res._replace(nit=nit)
             status = _slsqp_status(res)
         else:
             cons = []
@@ -1066,11 +1063,12 @@ def least_energy_forces(model: Kinestatic, nlp: GraspNLP, y: np.ndarray, signs, 
         return mu * fn - sq, J
 
     f0 = (F[:, :dims] / F0).reshape(-1)
-    cons = [{"type": "eq", "fun": lambda f: W @ f, "jac": lambda f: W},
-            {"type": "ineq", "fun": lambda f: np.concatenate([cones(f)[0], G @ f - h]),
-             "jac": lambda f: np.vstack([cones(f)[1], G])}]
-    res = minimize(lambda f: energy(f)[0], f0, jac=lambda f: energy(f)[1], method="SLSQP",
-                   constraints=cons, options={"maxiter": ENERGY_ITERATIONS, "ftol": 1e-10})
+    free = np.full(f0.size, np.inf)
+    res = slsqp(lambda f: energy(f)[0], lambda f: energy(f)[1], f0, -free, free,
+                lambda f: W @ f, lambda f: W,
+                lambda f: np.concatenate([cones(f)[0], G @ f - h]),
+                lambda f: np.vstack([cones(f)[1], G]),
+                maxiter=ENERGY_ITERATIONS, ftol=1e-10)
     f = np.asarray(res.x, dtype=float)
     ok = (np.all(np.isfinite(f)) and float(np.max(np.abs(W @ f), initial=0.0)) <= 1e-9
           and float(np.min(np.concatenate([cones(f)[0], G @ f - h]), initial=0.0)) >= -1e-9
