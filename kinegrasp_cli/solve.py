@@ -1186,7 +1186,7 @@ def _optimise(nlp: GraspNLP, z: np.ndarray, free: np.ndarray, method: str, max_i
 # (64, seeds 0-3; stiff, but its objectives fall 6-30× in five iterations): as many verified,
 # paired 0.999 / 1.039 / 1.000 / 1.000, ±3% CPU; Example 1 (soft contacts: ratio 0.23)
 # unchanged.  Alone, the relative formulation made Example 2's optima 26% worse and Example 1
-# 1.7× slower (README, "Tried").
+# 1.7× slower (docs/speed.md, "Tried").
 STIFF_CONTACTS = 0.1
 PILOT_ITERATIONS = 5
 PILOT_DROP = 0.3
