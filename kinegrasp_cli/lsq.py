@@ -13,6 +13,7 @@ more per iteration than the functions it fits.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -112,7 +113,7 @@ def trust_region_reflective(fun: Callable[[np.ndarray], np.ndarray],
     cost = 0.5 * float(f @ f)
     g = J.T @ f
     v, dv = _coleman_li(x, g, lo, hi)
-    Delta = float(np.linalg.norm(x / np.sqrt(v))) or 1.0
+    Delta = _norm(x / np.sqrt(v)) or 1.0
     alpha = 0.0  # the Levenberg-Marquardt parameter of the subproblem, carried over
     status = None
     while True:
@@ -137,7 +138,7 @@ def trust_region_reflective(fun: Callable[[np.ndarray], np.ndarray],
             x_new = _strictly_feasible(x + step, lo, hi, 0.0)
             f_new = np.asarray(fun(x_new), dtype=float)
             nfev += 1
-            step_h_norm = float(np.linalg.norm(step_h))
+            step_h_norm = _norm(step_h)
             if not np.all(np.isfinite(f_new)):
                 Delta = 0.25 * step_h_norm
                 continue
@@ -154,8 +155,7 @@ def trust_region_reflective(fun: Callable[[np.ndarray], np.ndarray],
             else:
                 Delta_new = Delta
             ftol_met = actual < ftol * cost and ratio > 0.25
-            xtol_met = (float(np.linalg.norm(step))
-                        < xtol * (xtol + float(np.linalg.norm(x))))
+            xtol_met = _norm(step) < xtol * (xtol + _norm(x))
             if ftol_met or xtol_met:
                 status = 1
                 break
@@ -166,6 +166,12 @@ def trust_region_reflective(fun: Callable[[np.ndarray], np.ndarray],
             J = np.asarray(jac(x), dtype=float)
             g = J.T @ f
     return BoxFit(x, cost, nfev)
+
+
+def _norm(v: np.ndarray) -> float:
+    """|v| of a vector, computed as ``np.linalg.norm`` computes it (sqrt of v·v), without its
+    argument handling."""
+    return math.sqrt(v.dot(v))
 
 
 def _coleman_li(x, g, lo, hi):
@@ -208,15 +214,15 @@ def _trust_region_step(m: int, n: int, uf, s, Vt, Delta: float, alpha: float,
     full_rank = m >= n and s[-1] > _EPS * m * s[0]
     if full_rank:
         p = -Vt.T @ (uf / s)
-        if float(np.linalg.norm(p)) <= Delta:
+        if _norm(p) <= Delta:
             return p, 0.0
 
     def phi(a):
         denom = s * s + a
-        p_norm = float(np.linalg.norm(suf / denom))
-        return p_norm - Delta, -float(np.sum(suf * suf / denom ** 3)) / p_norm
+        p_norm = _norm(suf / denom)
+        return p_norm - Delta, -float((suf * suf / denom ** 3).sum()) / p_norm
 
-    alpha_upper = float(np.linalg.norm(suf)) / Delta
+    alpha_upper = _norm(suf) / Delta
     if full_rank:
         value, slope = phi(0.0)
         alpha_lower = -value / slope
@@ -236,7 +242,7 @@ def _trust_region_step(m: int, n: int, uf, s, Vt, Delta: float, alpha: float,
         if abs(value) < rtol * Delta:
             break
     p = -Vt.T @ (suf / (s * s + alpha))
-    p *= Delta / float(np.linalg.norm(p))
+    p *= Delta / _norm(p)
     return p, alpha
 
 
@@ -269,7 +275,8 @@ def _select_step(x, J_h, diag_h, g_h, p, p_h, d, Delta: float, lo, hi, theta: fl
     otherwise the best of that step cut back at the bound, its reflection off the bound and
     the scaled gradient step (scipy's ``select_step``).  Returns (step, hat step, predicted
     reduction)."""
-    if np.all((x + p >= lo) & (x + p <= hi)):
+    xp = x + p
+    if ((xp >= lo) & (xp <= hi)).all():
         return p, p_h, -_quadratic(J_h, g_h, diag_h, p_h)
     p_stride, hits = _to_bound(x, p, lo, hi)
     r_h = p_h.copy()
@@ -304,7 +311,7 @@ def _select_step(x, J_h, diag_h, g_h, p, p_h, d, Delta: float, lo, hi, theta: fl
     # the scaled gradient step
     ag_h = -g_h
     ag = d * ag_h
-    to_tr = Delta / float(np.linalg.norm(ag_h))
+    to_tr = Delta / _norm(ag_h)
     to_bound, _ = _to_bound(x, ag, lo, hi)
     ag_stride = theta * to_bound if to_bound < to_tr else to_tr
     Ja = J_h @ ag_h
