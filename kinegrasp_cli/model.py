@@ -17,7 +17,7 @@ as the same problem in m.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -60,6 +60,10 @@ class Kinestatic:
     opposition: np.ndarray
     min_separation: float = 0.0
     chain_points: np.ndarray | None = None
+    # What GraspNLP builds for a stage that does not depend on the restart (index arrays,
+    # Jacobian templates), per Stage; read-only once built.  Not an init field, so that
+    # dataclasses.replace() gives a changed model a cache of its own.
+    nlp_constants: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @property
     def planar(self) -> bool:

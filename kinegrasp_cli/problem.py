@@ -69,6 +69,9 @@ _SIGNS = np.array([1.0, -1.0])  # the two sign-split halves of the SF cone
 
 # Smoothing of ||f_t|| in the friction cone, as a fraction of F0 (conservative).
 CONE_EPS = 1e-3
+# Stages whose constants a model keeps (GraspNLP._build; one per torque-sign pattern and
+# stage kind: a handful per problem), the oldest dropped first.
+NLP_CONSTANTS_KEPT = 64
 
 
 class Layout:
@@ -211,12 +214,34 @@ class GraspNLP:
     """
 
     def __init__(self, model: Kinestatic, R0: np.ndarray, align_axes: np.ndarray, stage: Stage):
+        self.R0 = np.asarray(R0, dtype=float)
+        self.align_axes = np.asarray(align_axes, dtype=float)
+        shared = model.nlp_constants.get(stage)
+        if shared is None:
+            self._build(model, stage)
+            shared = {k: v for k, v in vars(self).items() if k not in ("R0", "align_axes")}
+            if len(model.nlp_constants) >= NLP_CONSTANTS_KEPT:
+                del model.nlp_constants[next(iter(model.nlp_constants))]
+            model.nlp_constants[stage] = shared
+        else:
+            vars(self).update(shared)
+        self._align_skews = skews(self.align_axes)  # [e]× of the tangent-basis axes
+        self._cache_key: bytes | None = None
+        self._values_key: bytes | None = None
+        self._cache: Evaluation | None = None
+        self._values: Values | None = None
+        self.n_evaluations = 0
+        self.n_values = 0  # evaluations of the values alone (:meth:`values`)
+
+    def _build(self, model: Kinestatic, stage: Stage) -> None:
+        """Everything that depends on the model and the stage alone (not on R0 or the
+        alignment axes): a restart builds several NLPs per stage, and every restart the same
+        ones, so these are built once per (model, stage) and shared (read-only) through
+        ``model.nlp_constants``."""
         self.model = model
         self.hand = model.hand
         self.surface = model.surface
         self.stage = stage
-        self.R0 = np.asarray(R0, dtype=float)
-        self.align_axes = np.asarray(align_axes, dtype=float)
         self.planar = model.planar
         dims = tuple(0 if g is not None else model.surface.dim for g in model.gamma_fixed)
         self.layout = Layout(self.planar, model.m, dims, model.torsion)
@@ -248,12 +273,6 @@ class GraspNLP:
         self._energy_unit = model.tau0**2 / float(np.min(model.stiffness))
         self._build_groups()
         self._build_constants()
-        self._cache_key: bytes | None = None
-        self._values_key: bytes | None = None
-        self._cache: Evaluation | None = None
-        self._values: Values | None = None
-        self.n_evaluations = 0
-        self.n_values = 0  # evaluations of the values alone (:meth:`values`)
 
     # ----------------------------------------------------------------------------------------
     def _build_groups(self) -> None:
@@ -318,7 +337,6 @@ class GraspNLP:
         self._dftau_rigid = np.zeros((n, nr + fd + a))
         self._dftau_rigid[:, nr + fd - 1] = 1.0
         self._ez = np.tile(_Z, (n, 1))
-        self._align_skews = skews(self.align_axes)  # [e]× of the tangent-basis axes
         self._zeros_own = np.zeros((n, 3, a))  # d Δ / d γ: Δ = x^g − x^t does not depend on γ
         self._pair_idx = (np.array([c for c, _ in self.pairs], dtype=int),
                           np.array([d for _, d in self.pairs], dtype=int))

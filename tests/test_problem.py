@@ -175,3 +175,55 @@ def test_non_penetration_skips_a_chain_point_at_the_contact():
     assert sorted(set(range(hand.k)) - set(model.chain_points.tolist())) == last
     k = hand.kinematics(hand.neutral())
     np.testing.assert_allclose(k.p_HR[last], k.p_HC, atol=1e-12)
+
+
+def _snapshot(shared: dict) -> dict:
+    return {k: v.copy() for k, v in shared.items() if isinstance(v, np.ndarray)}
+
+
+def test_nlps_of_one_stage_share_constants_and_evaluate_as_if_built_afresh():
+    """GraspNLP builds what depends on (model, stage) once per model: an NLP from the shared
+    constants evaluates bit for bit as one built on a fresh model, whatever its own R0 and
+    alignment axes, and evaluating never changes the shared arrays."""
+    spec = example2()
+    model, place_a, y = _random_point(spec, 4)
+    place_b = initial_placement(model, np.random.default_rng(5))
+    fresh_model = build_kinestatic(spec)
+    signs = tuple(np.where(np.arange(model.m) % 2 == 0, 1.0, -1.0))
+    for stage in (Stage(touch=True), Stage(rigid=True, signs=signs), Stage(signs=signs),
+                  Stage(signs=signs, touch_offset=0.01), Stage()):
+        first = GraspNLP(model, place_a.R0, place_a.align_axes, stage)
+        before = _snapshot(model.nlp_constants[stage])
+        shared = GraspNLP(model, place_b.R0, place_b.align_axes, stage)
+        afresh = GraspNLP(fresh_model, place_b.R0, place_b.align_axes, stage)
+        assert shared._Jeq0 is first._Jeq0 and afresh._Jeq0 is not first._Jeq0
+        z = shared.z_from_y(y)
+        for nlp in (first, shared):
+            nlp.evaluate(z)
+            nlp.values(z * (1.0 + 1e-3))
+        a, b = shared.evaluate(z), afresh.evaluate(z)
+        assert a.f == b.f
+        for field in ("df", "ceq", "Jeq", "cin", "Jin"):
+            np.testing.assert_array_equal(getattr(a, field), getattr(b, field), err_msg=field)
+        after = _snapshot(model.nlp_constants[stage])
+        assert before.keys() == after.keys()
+        for k in before:
+            np.testing.assert_array_equal(before[k], after[k], err_msg=k)
+
+
+def test_a_changed_model_builds_its_own_constants():
+    import dataclasses
+
+    from kinegrasp_cli import problem
+
+    model, place, y = _random_point(example1(), 6)
+    GraspNLP(model, place.R0, place.align_axes, Stage())
+    stiffer = dataclasses.replace(model, stiffness=2.0 * model.stiffness)
+    assert stiffer.nlp_constants == {} and model.nlp_constants
+    nlp = GraspNLP(stiffer, place.R0, place.align_axes, Stage())
+    np.testing.assert_array_equal(nlp._K_diag, np.diag(2.0 * model.stiffness))
+    # the cache is bounded: the oldest stages go first
+    for k in range(problem.NLP_CONSTANTS_KEPT + 3):
+        GraspNLP(model, place.R0, place.align_axes, Stage(tau_lower_scale=1.0 + k))
+    assert len(model.nlp_constants) == problem.NLP_CONSTANTS_KEPT
+    assert Stage() not in model.nlp_constants
