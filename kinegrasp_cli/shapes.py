@@ -92,6 +92,10 @@ CYLINDER_EXPONENTS = (0.1, 1.0)
 """(ε1, ε2) of a rounded cylinder whose exponents are not given (or given as (1, 1))."""
 
 _WEIGHT_GRID = 20000  # directions used to bound the area weight in sample_gammas
+# Rejection rounds of sample_gammas before it resamples by weight instead: the shipped and
+# test surfaces accept within a few rounds, but a very elongated one (semi-axes 1e30 and
+# 0.04 m) accepts almost nothing, and the loop would not end.
+_SAMPLE_ROUNDS = 50
 
 
 class SurfacePoint(NamedTuple):
@@ -236,7 +240,9 @@ class Surface(ABC):
         Rejection sampling of radially projected uniform directions û, weighted by the area
         element of the radial map, ρ² / (n̂·û) (planar: ρ / (n̂·û)), ρ = 1/r(û).  The weight bound
         is taken on a fixed grid of directions (with a margin), so the result is uniform up to that
-        bound's accuracy.  Returns shape (n, a), canonical (as :meth:`wrap`).
+        bound's accuracy.  A surface so elongated that _SAMPLE_ROUNDS rounds leave samples
+        missing gets the rest by weighted resampling of random directions (approximately
+        uniform, and always done).  Returns shape (n, a), canonical (as :meth:`wrap`).
         """
         if n <= 0:
             return np.empty((0, self.dim))
@@ -245,13 +251,21 @@ class Surface(ABC):
         w_max = self._weight_max
         chosen: list[np.ndarray] = []
         have = 0
-        while have < n:
+        for _ in range(_SAMPLE_ROUNDS):
+            if have >= n:
+                break
             u = self._random_directions(rng, max(2 * (n - have), 64))
             w = self._area_weight(u)
             w_max = max(w_max, float(np.max(w)))
             keep = u[rng.random(len(u)) * w_max < w]
             chosen.append(keep)
             have += len(keep)
+        if have < n:
+            u = self._random_directions(rng, 20 * (n - have))
+            w = np.nan_to_num(self._area_weight(u), nan=0.0, posinf=0.0, neginf=0.0)
+            w = np.maximum(w, 0.0)
+            p = w / w.sum() if w.sum() > 0.0 else None
+            chosen.append(u[rng.choice(len(u), size=n - have, p=p)])
         u = np.concatenate(chosen)[:n]
         return self.gamma_from_point(self.radial_projection(u))
 
