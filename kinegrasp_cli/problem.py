@@ -230,6 +230,8 @@ class GraspNLP:
         self._values_key: bytes | None = None
         self._cache: Evaluation | None = None
         self._values: Values | None = None
+        self._surface_key: bytes | None = None
+        self._surface: SurfacePoint | None = None
         self.n_evaluations = 0
         self.n_values = 0  # evaluations of the values alone (:meth:`values`)
 
@@ -455,8 +457,16 @@ class GraspNLP:
 
     def surface_points(self, y: np.ndarray) -> SurfacePoint:
         """The contacts' surface points at y (s, m and their derivatives; fields shaped
-        (n, 3) and (n, 3, a)), computed as every evaluation computes them."""
-        return self.surface.evaluate_each(self.gamma_array(y))
+        (n, 3) and (n, 3, a)), computed as every evaluation computes them.
+
+        The last result is remembered (an optimizer asks for a point's values, then its
+        Jacobians; the squeeze's friction demand asks again: a third of the calls on
+        Examples 1 and 2) and shared: callers must not modify its arrays (none does)."""
+        gam = self.gamma_array(y)
+        key = gam.tobytes()
+        if key != self._surface_key:
+            self._surface_key, self._surface = key, self.surface.evaluate_each(gam)
+        return self._surface
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Bounds on z: joint limits on q^t, q^g [4, 14], region bounds on γ.

@@ -227,3 +227,18 @@ def test_a_changed_model_builds_its_own_constants():
         GraspNLP(model, place.R0, place.align_axes, Stage(tau_lower_scale=1.0 + k))
     assert len(model.nlp_constants) == problem.NLP_CONSTANTS_KEPT
     assert Stage() not in model.nlp_constants
+
+
+def test_surface_points_remember_the_last_point_only():
+    model, place, y = _random_point(example2(), 7)
+    nlp = GraspNLP(model, place.R0, place.align_axes, Stage())
+    y2 = y.copy()
+    y2[nlp.layout.gamma[0]] += 0.1
+    a = nlp.surface_points(y)
+    assert nlp.surface_points(y.copy()) is a  # the same γ: remembered
+    b = nlp.surface_points(y2)
+    assert not np.array_equal(b.s, a.s)
+    for got, gam in ((nlp.surface_points(y), nlp.gamma_array(y)), (b, nlp.gamma_array(y2))):
+        want = model.surface.evaluate_each(gam)
+        for field in ("s", "ds", "m", "dm"):
+            np.testing.assert_array_equal(getattr(got, field), getattr(want, field))
