@@ -123,10 +123,9 @@ def run_one_worker(model, restarts: int, seed: int = 0):
     seeds = restart_seeds(seed, restarts)
     c0 = time.process_time()
     results, _, _ = run_restarts(model.spec, range(restarts), seeds, 1, model=model)
-    tol = model.spec.solver.tolerance
-    objectives = [r.objective for r in results
-                  if r.feasible and verify_grasp(model, r.grasp).max_violation <= tol]
     cpu = time.process_time() - c0
+    # (a restart is feasible when kinegrasp's verification passed at its end point)
+    objectives = [r.objective for r in results if r.feasible]
     walls = np.array([r.wall_time for r in results])
     iters = np.array([r.iterations for r in results])
     return len(objectives), cpu, walls, iters, np.array(objectives)

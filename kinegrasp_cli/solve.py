@@ -367,7 +367,6 @@ def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_
                 and len(history) - best["improved"] >= STALL_ITERATIONS):
             raise _Stalled(best["x"])
 
-    bounds = Bounds(lo, hi)
     try:
         if method == "slsqp":
             ftol = SLSQP_FTOL * min(f0, 1.0) * scale
@@ -392,7 +391,8 @@ def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_
                 cons.append(NonlinearConstraint(ceq, 0.0, 0.0, jac=jeq))
             if nlp.n_in:
                 cons.append(NonlinearConstraint(cin, 0.0, np.inf, jac=jin))
-            res = minimize(fun, x0, jac=jac, method="trust-constr", bounds=bounds, constraints=cons,
+            res = minimize(fun, x0, jac=jac, method="trust-constr", bounds=Bounds(lo, hi),
+                           constraints=cons,
                            options={"maxiter": max_iter, "gtol": tol, "xtol": tol * 1e-3,
                                     "verbose": 0})
             status = _trust_status(res)
@@ -1063,8 +1063,8 @@ def least_energy_forces(model: Kinestatic, nlp: GraspNLP, y: np.ndarray, signs, 
         return mu * fn - sq, J
 
     f0 = (F[:, :dims] / F0).reshape(-1)
-    free = np.full(f0.size, np.inf)
-    res = slsqp(lambda f: energy(f)[0], lambda f: energy(f)[1], f0, -free, free,
+    unbounded = np.full(f0.size, np.inf)
+    res = slsqp(lambda f: energy(f)[0], lambda f: energy(f)[1], f0, -unbounded, unbounded,
                 lambda f: W @ f, lambda f: W,
                 lambda f: np.concatenate([cones(f)[0], G @ f - h]),
                 lambda f: np.vstack([cones(f)[1], G]),

@@ -705,7 +705,7 @@ def _write_point(spec: ProblemSpec, by_restart: dict[int, RestartResult], wall: 
     from .jobs import write_batch
 
     results = [by_restart[r] for r in sorted(by_restart)]
-    model = build_kinestatic(spec)
+    model = _model_for(spec)  # (built already for _first_restarts, as a rule)
     batch = BatchResult(results, rank(results, model.L), False, wall, workers, prior)
     path = write_batch(spec, model, batch, command)
     return index_row(read_results(path))
