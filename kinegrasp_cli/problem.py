@@ -9,7 +9,8 @@ The palm pose is ``(x, y, θ)`` for planar problems and ``(t, φ)`` otherwise, w
 Contacts with a fixed region point have no γ variables.
 
 The optimizer works on the scaled vector ``z = y / scale`` (translations in units of the object
-size ``L``, everything else as is) and sees residuals in natural units (lengths / L, forces / F0,
+size ``L``, the rigid stage's contact forces in units of ``force_unit · F0``, everything else as
+is) and sees residuals in natural units (lengths / L, forces / F0,
 moments / (F0 L), torques / τ0); see :mod:`kinegrasp_cli.model`.
 
 Everything at one point is computed once (:meth:`GraspNLP.evaluate`, cached on ``z``): SLSQP asks
@@ -211,9 +212,15 @@ class GraspNLP:
     align_axes: shape (n, 3), per contact a world axis far from the expected normal, used to build
         a smooth tangent basis ``t1 = normalize(e × m)``, ``t2 = m × t1`` for the alignment
         equations (avoids the pole singularity of any one global tangent field).
+    force_unit: the rigid stage's force variables (and torsional moments) are in units of
+        ``force_unit`` times F0 (resp. F0 L) in z.  The problem is the same; only the
+        optimizer's view of it changes (SLSQP's first quasi-Newton step and phase 1's trust
+        region treat every variable of z alike).  :func:`kinegrasp_cli.solve.solve_restart`
+        gives its rigid stage the start's largest contact force.
     """
 
-    def __init__(self, model: Kinestatic, R0: np.ndarray, align_axes: np.ndarray, stage: Stage):
+    def __init__(self, model: Kinestatic, R0: np.ndarray, align_axes: np.ndarray, stage: Stage,
+                 force_unit: float = 1.0):
         self.R0 = np.asarray(R0, dtype=float)
         self.align_axes = np.asarray(align_axes, dtype=float)
         shared = model.nlp_constants.get(stage)
@@ -225,6 +232,10 @@ class GraspNLP:
             model.nlp_constants[stage] = shared
         else:
             vars(self).update(shared)
+        if force_unit != 1.0:  # (the shared scale is read-only: this NLP gets its own)
+            self.scale = self.scale.copy()
+            for sl in self.layout.force:
+                self.scale[sl] *= force_unit
         self._align_skews = skews(self.align_axes)  # [e]× of the tangent-basis axes
         self._cache_key: bytes | None = None
         self._values_key: bytes | None = None

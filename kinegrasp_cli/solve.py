@@ -1007,6 +1007,25 @@ ENERGY_UPPER = 0.9
 ENERGY_ITERATIONS = 100
 
 
+def force_unit(model: Kinestatic, F: np.ndarray) -> float:
+    """The rigid stage's force unit in F0 (:class:`GraspNLP`'s ``force_unit``): the root mean
+    square of the start's contact forces F (n, 3), at least F0.
+
+    In units of F0 the start forces of Example 2 are 20–45 (its lower torque bounds, over the
+    SAH's short distal levers) while every other variable of z is of order 1, so SLSQP's
+    identity first Hessian and phase 1's trust region take steps in the forces that are tiny
+    next to the rest.  In units of their own size, on the same restarts (one worker, 64
+    restarts, seeds 0–3): as many verified (55, 50, 49, 51), rigid-stage iterations 192 /
+    200 / 198 / 173 → 136 / 104 / 103 / 99 per run, 7–37% more grasps per CPU-s, optima
+    restart by restart 0.94–1.00 of the old (geometric means of the ratios); the largest force
+    instead of the RMS: 14–31% and 0.92–1.04.  Allegro (32 restarts, seeds 0, 1; unit about
+    6): 32 of 32 either way, 10–11% more grasps per CPU-s, ratios 0.999 and 1.024.  Example 1's
+    start forces are below F0 (unit 1: unchanged).
+    """
+    rms = math.sqrt(float(np.mean(np.sum(F * F, axis=1)))) / model.F0
+    return max(1.0, rms) if math.isfinite(rms) else 1.0
+
+
 def least_energy_forces(model: Kinestatic, nlp: GraspNLP, y: np.ndarray, signs, F: np.ndarray
                         ) -> np.ndarray:
     """The contact forces (n, 3), world [N], that balance the object at the touching
@@ -1367,7 +1386,8 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence,
         signs, F = torque_signs_and_forces(model, sq, y)
         F = least_energy_forces(model, sq, y, signs, F)
         y = set_forces(sq, y, F)
-        rigid = GraspNLP(model, place.R0, place.align_axes, Stage(rigid=True, signs=signs))
+        rigid = GraspNLP(model, place.R0, place.align_axes, Stage(rigid=True, signs=signs),
+                         force_unit=force_unit(model, F))
         # With stiff contacts the compliant optimum lies next to the rigid one: optimise the
         # rigid grasp's joint energy here (fewer variables, one configuration).  With soft
         # ones (Example 1) feasibility only: the compliant stage has to move far from any

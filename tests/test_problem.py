@@ -242,3 +242,37 @@ def test_surface_points_remember_the_last_point_only():
         want = model.surface.evaluate_each(gam)
         for field in ("s", "ds", "m", "dm"):
             np.testing.assert_array_equal(getattr(got, field), getattr(want, field))
+
+
+@pytest.mark.parametrize("name,make", [c for c in CASES if c[0] in ("ex1-PCWF", "ex2-PCWF", "ex2-SF")],
+                         ids=["ex1-PCWF", "ex2-PCWF", "ex2-SF"])
+def test_a_force_unit_is_the_same_problem_in_other_units(name, make):
+    # the rigid stage's forces (SF: and moments) in units of u F0: at the same point y the
+    # same values; the force columns of every Jacobian u times those in units of F0, the
+    # others equal; the bounds and variable maps consistent; the shared scale untouched
+    model, place, y = _random_point(make(), 8)
+    signs = tuple(np.where(np.arange(model.m) % 2 == 0, 1.0, -1.0))
+    stage = Stage(rigid=True, signs=signs)
+    plain = GraspNLP(model, place.R0, place.align_axes, stage)
+    shared_scale = model.nlp_constants[stage]["scale"].copy()
+    u = 7.5
+    scaled = GraspNLP(model, place.R0, place.align_axes, stage, force_unit=u)
+    force = np.concatenate([np.arange(s.start, s.stop) for s in plain.layout.force])
+    assert force.size
+    np.testing.assert_array_equal(model.nlp_constants[stage]["scale"], shared_scale)
+    np.testing.assert_array_equal(plain.scale, shared_scale)
+    ratio = np.ones(plain.layout.size)
+    ratio[force] = u
+    np.testing.assert_allclose(scaled.scale, plain.scale * ratio, rtol=1e-15)
+    z1, zu = plain.z_from_y(y), scaled.z_from_y(y)
+    np.testing.assert_allclose(scaled.y_from_z(zu), y, rtol=1e-14, atol=1e-300)
+    np.testing.assert_allclose(zu * ratio, z1, rtol=1e-14)
+    a, b = plain.evaluate(z1), scaled.evaluate(zu)
+    np.testing.assert_allclose(b.f, a.f, rtol=1e-12)
+    np.testing.assert_allclose(b.ceq, a.ceq, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(b.cin, a.cin, rtol=1e-12, atol=1e-12)
+    for fa, fb in ((a.df, b.df), (a.Jeq, b.Jeq), (a.Jin, b.Jin)):
+        np.testing.assert_allclose(fb, fa * ratio, rtol=1e-12, atol=1e-12)
+    for lo_hi_a, lo_hi_b in zip(plain.bounds(), scaled.bounds()):
+        np.testing.assert_allclose(lo_hi_b * ratio, lo_hi_a, rtol=1e-15)
+    _fd_check(scaled, zu)
