@@ -228,20 +228,3 @@ def test_the_rigid_stage_force_unit_is_the_rms_start_force_at_least_f0():
     assert force_unit(model, np.zeros((model.n, 3))) == 1.0
     assert force_unit(model, np.full((model.n, 3), np.nan)) == 1.0
 
-
-def test_an_example_2_restart_optimises_its_rigid_stage_in_the_start_forces_unit(monkeypatch):
-    from kinegrasp_cli import solve
-
-    units = []
-    real = solve.GraspNLP
-
-    def spy(model, R0, axes, stage, force_unit=1.0):
-        if stage.rigid and not stage.squeeze:
-            units.append(force_unit)
-        return real(model, R0, axes, stage, force_unit=force_unit)
-
-    monkeypatch.setattr(solve, "GraspNLP", spy)
-    model = build_kinestatic(example2(friction=0.45))  # (the shipped μ)
-    r = solve_restart(model, 0, restart_seeds(0, 1)[0])
-    assert r.status != solve.Status.CRASHED and len(units) == 1, r.message
-    assert units[0] > 10.0, units  # Example 2's start forces are 20-45 F0

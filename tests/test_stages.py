@@ -546,16 +546,18 @@ def test_a_restart_does_not_pinch_again_across_an_axis_short_of_friction(monkeyp
 
 
 class _StageSpy:
-    """Records the stage of every GraspNLP that ``solve`` builds."""
+    """Records the stage (and force unit) of every GraspNLP that ``solve`` builds."""
 
     def __init__(self, monkeypatch):
         self.stages = []
+        self.force_units = []
         spy = self
 
         class Recording(GraspNLP):
-            def __init__(self, model, R0, axes, stage):
+            def __init__(self, model, R0, axes, stage, force_unit=1.0):
                 spy.stages.append(stage)
-                super().__init__(model, R0, axes, stage)
+                spy.force_units.append(force_unit)
+                super().__init__(model, R0, axes, stage, force_unit=force_unit)
 
         monkeypatch.setattr(solve, "GraspNLP", Recording)
 
@@ -672,6 +674,12 @@ def test_stiff_contacts_optimise_the_rigid_grasp_then_refine_it(monkeypatch):
     assert optimise and end < 0.5 * start
     assert spy.offsets == [solve.TOUCH_OFFSET] and not any(pilots)
     assert r.feasible and verify_grasp(model, r.grasp).max_violation <= 1e-6
+    # its forces in units of the start's (20-45 F0 on Example 2), every other NLP's in F0
+    units = {st.rigid and not st.squeeze: [] for st in spy.stages}
+    for st, u in zip(spy.stages, spy.force_units):
+        units[st.rigid and not st.squeeze].append(u)
+    assert len(units[True]) == 1 and units[True][0] > 10.0
+    assert set(units[False]) == {1.0}
 
 
 def test_soft_contacts_take_the_rigid_stage_to_feasibility_only(monkeypatch):
