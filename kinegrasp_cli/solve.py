@@ -25,7 +25,8 @@ kinegrasp does the same for every restart (:func:`solve_restart`):
 5. **Rigid statics** with the torque bounds: when the contacts are stiff next to the joints
    (:func:`stiff_contacts`, probed on the compliant seed of the stage's start), the optimizer
    minimises the rigid grasp's joint energy, next to which the compliant optimum lies;
-   otherwise feasibility only (phase 1).
+   otherwise feasibility only (phase 1).  Its forces are in units of the start's
+   (:func:`force_unit`).
 6. **Compliant seed** (:func:`compliant_seed`): contact springs inverted, finger IK for q^g,
    q^r = q^g + K_q⁻¹ Jᵀ W.
 7. **Full problem**: phase 1, the optimizer (SLSQP or trust-constr) on the objective (SLSQP
