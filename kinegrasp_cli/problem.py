@@ -216,7 +216,8 @@ class GraspNLP:
         ``force_unit`` times F0 (resp. F0 L) in z.  The problem is the same; only the
         optimizer's view of it changes (SLSQP's first quasi-Newton step and phase 1's trust
         region treat every variable of z alike).  :func:`kinegrasp_cli.solve.solve_restart`
-        gives its rigid stage the start's largest contact force.
+        gives its rigid stage the root mean square of the start's contact forces
+        (:func:`kinegrasp_cli.solve.force_unit`).
     """
 
     def __init__(self, model: Kinestatic, R0: np.ndarray, align_axes: np.ndarray, stage: Stage,

@@ -1019,9 +1019,11 @@ def force_unit(model: Kinestatic, F: np.ndarray) -> float:
     restarts, seeds 0–3): as many verified (55, 50, 49, 51), rigid-stage iterations 192 /
     200 / 198 / 173 → 136 / 104 / 103 / 99 per run, 7–37% more grasps per CPU-s, optima
     restart by restart 0.94–1.00 of the old (geometric means of the ratios); the largest force
-    instead of the RMS: 14–31% and 0.92–1.04.  Allegro (32 restarts, seeds 0, 1; unit about
-    6): 32 of 32 either way, 10–11% more grasps per CPU-s, ratios 0.999 and 1.024.  Example 1's
-    start forces are below F0 (unit 1: unchanged).
+    instead of the RMS: 14–31% and 0.92–1.04.  Allegro (32 restarts, seeds 0–5; unit about
+    6): 32 of 32 every time, 2–19% more grasps per CPU-s, ratios 0.991–1.031 (about 1% higher
+    optima on average).  Example 1's start forces are below F0 (unit 1: bitwise unchanged).
+    The squeeze keeps F0: its forces start at SQUEEZE_START F0, and in these units it was
+    slower with higher optima (docs/speed.md).
     """
     rms = math.sqrt(float(np.mean(np.sum(F * F, axis=1)))) / model.F0
     return max(1.0, rms) if math.isfinite(rms) else 1.0
