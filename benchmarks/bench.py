@@ -9,6 +9,10 @@ median and best objective of the verified grasps (the physical objective, J for 
 speed bought with worse optima shows there); then the same restarts with 2 workers
 (wall-clock throughput, pool start included, and scaling factor).
 
+Before every problem's runs a probe times a fixed small-array numpy workload that uses no
+kinegrasp code (:func:`machine_step`): the machine's speed drifts by up to 1.4× between hours,
+and the probe tells a slow hour from a slower kinegrasp.
+
 ``--repeat N`` runs every measurement N times and reports the medians of the timings (the
 scaling is the ratio of the median throughputs); the counts and objectives, which do not depend
 on timing, come from the first run, and the JSON records whether every run agreed on them and
@@ -90,6 +94,21 @@ def evaluation_time(model, n: int = 300) -> float:
     for k in range(n):
         nlp.evaluate(z + dz[k])
     return (time.perf_counter() - t) / n
+
+
+def machine_step(n: int = 20000) -> float:
+    """CPU seconds of one step of a fixed small-array workload that uses no kinegrasp code (a
+    3×3 matrix-vector product, a dot product and a division, as numpy runs them on the tiny
+    arrays of an NLP evaluation).  The machine's speed drifts between runs, and with it every
+    timing of this benchmark; this probe changes only with the machine (and numpy), so runs
+    of different hours or commits can be told apart from changes of kinegrasp's speed."""
+    A = np.arange(9.0).reshape(3, 3) / 10.0
+    v = np.ones(3)
+    t = time.process_time()
+    for _ in range(n):
+        v = A @ v
+        v = v / (1.0 + float(v @ v))
+    return (time.process_time() - t) / n
 
 
 def _evaluation_loop(job) -> float:
@@ -211,13 +230,14 @@ def main() -> None:
             model = build_kinestatic(spec)
             timings, outcomes = [], []
             for _ in range(args.repeat):
+                probe_s = machine_step()
                 t_eval = evaluation_time(model)
                 ok, cpu, walls, iters, objectives = run_one_worker(model, n)
                 t0 = time.perf_counter()
                 b2 = run_batch(spec, restarts=n, workers=2, seed=0)
                 wall2 = time.perf_counter() - t0
                 ok2 = sum(r.feasible for r in b2.results)
-                timings.append({"evaluation_s": t_eval, "cpu_s": cpu,
+                timings.append({"machine_step_s": probe_s, "evaluation_s": t_eval, "cpu_s": cpu,
                                 "grasps_per_cpu_s": ok / cpu if cpu > 0 else 0.0,
                                 "median_wall_s": float(np.median(walls)),
                                 "p90_wall_s": float(np.percentile(walls, 90)),
@@ -229,6 +249,7 @@ def main() -> None:
             rate1, rate2 = med["grasps_per_cpu_s"], med["two_workers_grasps_per_s"]
             t_eval = med["evaluation_s"]
             row = {"problem": name, "restarts": n, "feasible": ok, "feasible_fraction": ok / n,
+                   "machine_step_s": med["machine_step_s"],
                    "median_wall_s": med["median_wall_s"], "p90_wall_s": med["p90_wall_s"],
                    "cpu_s": med["cpu_s"], "grasps_per_cpu_s": rate1,
                    "median_iterations": float(np.median(iters)), "evaluation_s": t_eval,
@@ -269,6 +290,11 @@ def main() -> None:
                   f"more than {naive['speedup_lower_bound']:.0f}× (naive found none)")
             print(f"naive FD SLSQP reference (example1 τl 0.005): {ok}/{args.naive} feasible in "
                   f"{cpu:.1f} CPU-s = {ok / cpu:.3f} grasps/CPU-s; kinegrasp speed-up {sp}")
+    steps = [t["machine_step_s"] for r in rows for t in r["runs"]]
+    info["machine_step_s"] = float(np.median(steps))
+    print(f"machine speed probe (a fixed 3×3 numpy step, no kinegrasp code; slower hours read "
+          f"higher): {1e6 * np.median(steps):.2f} µs, range {1e6 * min(steps):.2f}–"
+          f"{1e6 * max(steps):.2f} over the run's {len(steps)} probes")
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps({"machine": info, "problems": rows, "naive": naive}, indent=2))
     print(f"wrote {args.out}")

@@ -31,5 +31,10 @@ def test_bench_quick_writes_every_problem_and_the_naive_reference(tmp_path):
         assert p["feasible"] == 0 or p["best_objective"] <= p["median_objective"]
     assert data["problems"][0]["feasible"] > 0  # Example 1 finds grasps even in 8 restarts
     assert data["naive"]["restarts"] == 1 and len(data["machine"]["two_process_scaling"]) == 3
+    # the machine-speed probe: before every problem's run, and its median in the machine info
+    steps = [t["machine_step_s"] for p in data["problems"] for t in p["runs"]]
+    assert len(steps) == len(names) and all(0 < x < 1e-3 for x in steps)
+    assert min(steps) <= data["machine"]["machine_step_s"] <= max(steps)
+    assert "machine speed probe" in run.stdout
     for name in names:
         assert name in run.stdout  # the printed table has a row per problem
