@@ -244,8 +244,10 @@ def test_surface_points_remember_the_last_point_only():
             np.testing.assert_array_equal(getattr(got, field), getattr(want, field))
 
 
-@pytest.mark.parametrize("name,make", [c for c in CASES if c[0] in ("ex1-PCWF", "ex2-PCWF", "ex2-SF")],
-                         ids=["ex1-PCWF", "ex2-PCWF", "ex2-SF"])
+UNIT_CASES = [c for c in CASES if c[0] in ("ex1-PCWF", "ex2-PCWF", "ex2-SF")]
+
+
+@pytest.mark.parametrize("name,make", UNIT_CASES, ids=[c[0] for c in UNIT_CASES])
 def test_a_force_unit_is_the_same_problem_in_other_units(name, make):
     # the rigid stage's forces (SF: and moments) in units of u F0: at the same point y the
     # same values; the force columns of every Jacobian u times those in units of F0, the

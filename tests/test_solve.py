@@ -227,4 +227,3 @@ def test_the_rigid_stage_force_unit_is_the_rms_start_force_at_least_f0():
     assert force_unit(model, 0.1 * F0 * np.ones((model.n, 3))) == 1.0  # small: F0 stays
     assert force_unit(model, np.zeros((model.n, 3))) == 1.0
     assert force_unit(model, np.full((model.n, 3), np.nan)) == 1.0
-

@@ -675,11 +675,10 @@ def test_stiff_contacts_optimise_the_rigid_grasp_then_refine_it(monkeypatch):
     assert spy.offsets == [solve.TOUCH_OFFSET] and not any(pilots)
     assert r.feasible and verify_grasp(model, r.grasp).max_violation <= 1e-6
     # its forces in units of the start's (20-45 F0 on Example 2), every other NLP's in F0
-    units = {st.rigid and not st.squeeze: [] for st in spy.stages}
-    for st, u in zip(spy.stages, spy.force_units):
-        units[st.rigid and not st.squeeze].append(u)
-    assert len(units[True]) == 1 and units[True][0] > 10.0
-    assert set(units[False]) == {1.0}
+    rigid = [u for st, u in zip(spy.stages, spy.force_units) if st.rigid and not st.squeeze]
+    others = [u for st, u in zip(spy.stages, spy.force_units) if not (st.rigid and not st.squeeze)]
+    assert len(rigid) == 1 and rigid[0] > 10.0
+    assert set(others) == {1.0}
 
 
 def test_soft_contacts_take_the_rigid_stage_to_feasibility_only(monkeypatch):
