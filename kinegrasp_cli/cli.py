@@ -112,6 +112,7 @@ class Prepared(NamedTuple):
 def prepare(spec: ProblemSpec) -> Prepared:
     """Build the hand and the surface and resolve the per-joint values (raises on bad input)."""
     from .hand import HandModel  # Pinocchio is slow to import: only when needed
+    from .model import natural_units
     from .shapes import make_surface
 
     failures: list[KinegraspError] = []
@@ -129,6 +130,7 @@ def prepare(spec: ProblemSpec) -> Prepared:
     if failures:  # report both at once
         raise KinegraspError([line for exc in failures for line in exc.problems]) from failures[0]
     arrays = resolve_problem_arrays(spec, hand.joint_names)
+    natural_units(spec, hand, arrays)  # (raises for scales the solver cannot work in)
     return Prepared(spec, hand, surface, arrays)
 
 

@@ -1344,7 +1344,6 @@ def expand_sweep(sweep: SweepSpec) -> list[tuple[dict[str, Any], ProblemSpec]]:
     base_raw = _read_mapping(base, "problem file")
     _inline_object(base_raw, base.parent)
     base_spec = parse_problem(base_raw, str(base), base.parent)
-    sections = {k: "grid" for k, _ in sweep.grid} | {k: "zip" for k, _ in sweep.zip}
     width = max(4, len(str(sweep.size - 1)))
     out: list[tuple[dict[str, Any], ProblemSpec]] = []
     failures: dict[tuple[str, str], list[int]] = {}
@@ -1358,22 +1357,33 @@ def expand_sweep(sweep: SweepSpec) -> list[tuple[dict[str, Any], ProblemSpec]]:
         raw["output"]["path"] = str(Path(sweep.output) / f"{i:0{width}d}.h5")
         spec, problems = _parse_collect(raw, str(base), base.parent)
         for p in problems:
-            related = [k for k in point if k == p.path or k.startswith(p.path + ".")
-                       or p.path.startswith(k + ".") or p.path.startswith(k + "[")]
-            where = ", ".join(f"{sections[k]}.{k} = {_yaml_inline(point[k])}"
-                              for k in (related or list(point)))
-            failures.setdefault((where, f"{p.path}: {p.text}" if p.path else p.text),
-                                []).append(i)
+            failures.setdefault((point_where(sweep, point, p.path),
+                                 f"{p.path}: {p.text}" if p.path else p.text), []).append(i)
         if spec is not None:
             out.append((point, spec))
     if failures:
-        lines = []
-        for (where, text), idx in failures.items():
-            shown = ", ".join(map(str, idx[:5])) + (", ..." if len(idx) > 5 else "")
-            lines.append(f"{sweep.source or sweep.name}: {where}: {text} "
-                         f"(point{'s' if len(idx) > 1 else ''} {shown})")
-        raise ConfigError(lines)
+        raise ConfigError(point_failures(sweep, failures))
     return out
+
+
+def point_where(sweep: SweepSpec, point: dict[str, Any], path: str) -> str:
+    """The grid or zip values of ``point`` that a problem at key ``path`` comes from (all of
+    the point's values when none is related), as ``grid.key = value, ...``."""
+    sections = {k: "grid" for k, _ in sweep.grid} | {k: "zip" for k, _ in sweep.zip}
+    related = [k for k in point if k == path or k.startswith(path + ".")
+               or path.startswith(k + ".") or path.startswith(k + "[")]
+    return ", ".join(f"{sections[k]}.{k} = {_yaml_inline(point[k])}"
+                     for k in (related or list(point)))
+
+
+def point_failures(sweep: SweepSpec, failures: dict[tuple[str, str], list[int]]) -> list[str]:
+    """One line per (where, problem) of the sweep's points, with the points it holds for."""
+    lines = []
+    for (where, text), idx in failures.items():
+        shown = ", ".join(map(str, idx[:5])) + (", ..." if len(idx) > 5 else "")
+        lines.append(f"{sweep.source or sweep.name}: {where}: {text} "
+                     f"(point{'s' if len(idx) > 1 else ''} {shown})")
+    return lines
 
 
 def _yaml_inline(value: Any) -> str:

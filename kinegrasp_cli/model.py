@@ -8,7 +8,8 @@ Natural units (SPEC §1.5) used to nondimensionalise the solver's variables and 
 
 - length ``L``: the object's largest semi-axis [m];
 - torque ``tau0``: the largest lower torque bound, or a tenth of the smallest finite upper bound
-  when there is no lower bound, or ``min(K_q)·0.1 rad`` when neither exists [N·m];
+  when there is no lower bound (or a negligible one), or ``min(K_q)·0.1 rad`` when there is
+  no finite upper bound either [N·m] (:func:`torque_unit`);
 - force ``F0 = tau0 / L`` [N] and moment ``F0·L`` [N·m].
 
 All of them scale consistently with the unit system, so a problem written in mm solves exactly
@@ -21,7 +22,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .config import resolve_problem_arrays
+from .config import ProblemArrays, resolve_problem_arrays
+from .errors import ConfigError
 from .hand import HandModel
 from .shapes import Surface, make_surface
 from .specs import ProblemSpec
@@ -86,6 +88,99 @@ class Kinestatic:
         return self.contact_model == "SF"
 
 
+# A lower torque bound serves as the torque unit only when it is at least TORQUE_UNIT_FLOOR of
+# the problem's smallest other torque scale (a tenth of its smallest finite upper bound, or
+# min K_q · 0.1 rad); a smaller one is negligible as a scale, and the unit is the one the
+# problem has without a lower bound.  As the unit, a bound far below the problem's other
+# torques made the contact-spring rows ill-conditioned (k_n L² / τ0 grows as the bound
+# shrinks) and the solver's absolute tolerances meaningless: Example 1 verified 3 of 4
+# restarts at τ^l = 1e-11 N·m and 1 of 4 at 3e-12; Example 2 6, 2 and 0 of 8 at 1e-6, 1e-8 and
+# 1e-10 (its bound 1e-4 still 7 of 8); at 1e-300 the energy unit τ0²/K underflowed to zero
+# and every restart crashed.  With the floor: Example 1 4 of 4 at 1e-11, 3e-12 and 1e-300,
+# Example 2 6 of 8 at each of 1e-6, 1e-8 and 1e-10 (the bound still holds as a row).  The
+# shipped problems' bounds are 0.17-6 times that smallest scale.
+TORQUE_UNIT_FLOOR = 1e-3
+
+
+def torque_unit(tau_lower: np.ndarray, tau_upper: np.ndarray, stiffness: np.ndarray) -> float:
+    """The torque unit τ0 [N·m] of joints with these bounds (the loaded joints') and joint
+    stiffnesses: the largest lower bound, unless that is negligible (TORQUE_UNIT_FLOOR);
+    otherwise a tenth of the smallest finite upper bound, or min K_q · 0.1 rad without one."""
+    upper = tau_upper[np.isfinite(tau_upper)]
+    joint = 0.1 * float(np.min(stiffness))
+    without_lower = 0.1 * float(np.min(upper)) if upper.size else joint
+    lower = float(np.max(tau_lower, initial=0.0))
+    return lower if lower >= TORQUE_UNIT_FLOOR * min(without_lower, joint) else without_lower
+
+
+# The solver works in natural units (module docstring): a problem's length L and torque unit
+# τ0 must lie within UNIT_RANGE of 1 in SI, and every stiffness and finite upper torque bound
+# within SCALE_RANGE of 1 in those units, for its residuals, their squares and its Jacobians to
+# stay finite and meaningful in double precision.  Outside them (an object of 1e-150 m, contact
+# springs of 1e300 N/m, an upper bound of 1e300 N·m) every restart divided by zero or
+# overflowed; now the problem is refused with a line naming the key.  The shipped problems'
+# scales are within 1e4 of 1 (Example 2's contact springs: 1.8e3 in units of τ0/L²).
+UNIT_RANGE = 1e100
+SCALE_RANGE = 1e12
+
+
+def loaded_joints(hand: HandModel) -> np.ndarray:
+    """Shape (m,) bool: the joints that move at least one contact link (eqs. 13, 15, 16)."""
+    loaded = np.zeros(hand.m, dtype=bool)
+    for idx in hand.finger_joints:
+        loaded[np.asarray(idx, dtype=int)] = True
+    return loaded
+
+
+def natural_units(spec: ProblemSpec, hand: HandModel, arrays: ProblemArrays) -> tuple[float, float]:
+    """The problem's length L [m] and torque unit τ0 [N·m] (module docstring), after checking
+    that its scales are ones the solver can work in: raises ConfigError, one line per scale
+    that is not (see SCALE_RANGE)."""
+    L, tau0, problems = scale_problems(spec, hand, arrays)
+    if problems:
+        src = f"{spec.source}: " if spec.source else ""
+        raise ConfigError([f"{src}{key}: {text}" for key, text in problems])
+    return L, tau0
+
+
+def scale_problems(spec: ProblemSpec, hand: HandModel, arrays: ProblemArrays
+                   ) -> tuple[float, float, list[tuple[str, str]]]:
+    """(L, τ0, the (key, text) of each scale outside UNIT_RANGE or SCALE_RANGE)."""
+    loaded = loaded_joints(hand)
+    stiffness = np.asarray(arrays.stiffness, dtype=float)
+    upper = np.asarray(arrays.torque_upper, dtype=float)[loaded]
+    L = float(spec.object.size)
+    tau0 = torque_unit(np.asarray(arrays.torque_lower, dtype=float)[loaded], upper, stiffness)
+    problems = []
+    for key, what, value, unit in (("object", "a size L", L, "m"),
+                                   ("hand.torque_limits", "a torque unit τ0", tau0, "N·m")):
+        if not 1.0 / UNIT_RANGE <= value <= UNIT_RANGE:
+            problems.append((key, f"expected {what} between {1.0 / UNIT_RANGE:g} and "
+                                  f"{UNIT_RANGE:g} {unit}, got {value:g} {unit}"))
+    if problems:
+        return L, tau0, problems
+
+    def within(key: str, what: str, values, unit: float, unit_text: str) -> None:
+        values = np.asarray(values, dtype=float)
+        for v in values[(values > 0) & np.isfinite(values)]:  # (0: no such term)
+            if not 1.0 / SCALE_RANGE <= v / unit <= SCALE_RANGE:
+                problems.append((key, f"expected {what} within {1.0 / SCALE_RANGE:g} to "
+                                      f"{SCALE_RANGE:g} times the problem's unit {unit_text} = "
+                                      f"{unit:.3g}, got {v:g} ({v / unit:.3g} times it)"))
+                return
+
+    c = spec.contacts
+    k = [float(x) for x in c.stiffness]
+    within("contacts.stiffness", "linear contact stiffnesses", k[:2] if c.model != "PC" else k[:1],
+           tau0 / L**2, "τ0/L² [N/m]")
+    if c.model == "SF":
+        within("contacts.stiffness", "a torsional contact stiffness", k[-1:], tau0, "τ0 [N·m/rad]")
+    within("hand.stiffness", "joint stiffnesses", stiffness, tau0, "τ0 [N·m/rad]")
+    within("hand.torque_limits", "finite upper torque bounds (.inf for none)", upper, tau0,
+           "τ0 [N·m]")
+    return L, tau0, problems
+
+
 def build_kinestatic(spec: ProblemSpec, hand: HandModel | None = None) -> Kinestatic:
     """Resolve a problem spec into numbers (loads the URDF unless ``hand`` is given)."""
     hand = hand if hand is not None else HandModel(spec.hand, planar=spec.planar)
@@ -98,10 +193,8 @@ def build_kinestatic(spec: ProblemSpec, hand: HandModel | None = None) -> Kinest
         if longest in surface.pole_axes and longest != surface.pole_axis:
             surface = make_surface(spec.object, pole_axis=longest)
     arrays = resolve_problem_arrays(spec, hand.joint_names)
-    m = hand.m
-    loaded = np.zeros(m, dtype=bool)
-    for idx in hand.finger_joints:
-        loaded[np.asarray(idx, dtype=int)] = True
+    L, tau0 = natural_units(spec, hand, arrays)
+    loaded = loaded_joints(hand)
 
     c = spec.contacts
     k = list(c.stiffness)
@@ -126,12 +219,6 @@ def build_kinestatic(spec: ProblemSpec, hand: HandModel | None = None) -> Kinest
     tau_lower = np.asarray(arrays.torque_lower, dtype=float)
     tau_upper = np.asarray(arrays.torque_upper, dtype=float)
     stiffness = np.asarray(arrays.stiffness, dtype=float)
-    if np.any(tau_lower[loaded] > 0):
-        tau0 = float(np.max(tau_lower[loaded]))
-    elif np.any(np.isfinite(tau_upper[loaded])):
-        tau0 = 0.1 * float(np.min(tau_upper[loaded][np.isfinite(tau_upper[loaded])]))
-    else:
-        tau0 = 0.1 * float(np.min(stiffness))
 
     return Kinestatic(
         spec=spec,
@@ -148,12 +235,12 @@ def build_kinestatic(spec: ProblemSpec, hand: HandModel | None = None) -> Kinest
         alignment=bool(c.normal_alignment),
         gamma_fixed=tuple(gamma_fixed),
         gamma_bounds=tuple(gamma_bounds),
-        L=float(spec.object.size),
+        L=L,
         tau0=tau0,
         table=SurfaceTable.build(surface),
         opposition=opposition_weights(hand),
         min_separation=float(c.min_separation),
-        chain_points=distinct_chain_points(hand, float(spec.object.size)),
+        chain_points=distinct_chain_points(hand, L),
     )
 
 

@@ -94,9 +94,17 @@ from .batch import (
     restart_seeds,
     worker_context,
 )
-from .config import SweepSpec, dump_problem, parse_problem_text
-from .errors import KinegraspError, StoreError
-from .model import Kinestatic, build_kinestatic
+from .config import (
+    SweepSpec,
+    dump_problem,
+    parse_problem_text,
+    point_failures,
+    point_where,
+    resolve_problem_arrays,
+)
+from .errors import ConfigError, KinegraspError, StoreError
+from .hand import HandModel
+from .model import Kinestatic, build_kinestatic, scale_problems
 from .solve import RestartResult
 from .specs import ProblemSpec
 from .store import Results, read_results, write_index
@@ -560,6 +568,31 @@ def _read_manifest(path: Path) -> dict | None:
 # The sweep
 
 
+def check_points(sweep: SweepSpec, points: Sequence[tuple[dict, ProblemSpec]]) -> None:
+    """Raise ConfigError for the points whose hand or scales no solver could work with (what
+    ``kinegrasp validate`` checks beyond the file itself: the URDF, the natural units), one
+    line per grid value and problem, before anything is written.  Each distinct hand is loaded
+    once."""
+    hands: dict[tuple, HandModel | KinegraspError] = {}
+    failures: dict[tuple[str, str], list[int]] = {}
+    for i, (point, spec) in enumerate(points):
+        key = (spec.hand, spec.planar)
+        if key not in hands:
+            try:
+                hands[key] = HandModel(spec.hand, planar=spec.planar)
+            except KinegraspError as exc:
+                hands[key] = exc
+        hand = hands[key]
+        if isinstance(hand, KinegraspError):
+            found = [("hand", line) for line in hand.problems]
+        else:
+            found = scale_problems(spec, hand, resolve_problem_arrays(spec, hand.joint_names))[2]
+        for path, text in found:
+            failures.setdefault((point_where(sweep, point, path), f"{path}: {text}"), []).append(i)
+    if failures:
+        raise ConfigError(point_failures(sweep, failures))
+
+
 def run_sweep(sweep: SweepSpec, points: Sequence[tuple[dict, ProblemSpec]], *,
               workers: int | None = None, scheduler: str | None = None, resume: bool = False,
               command: str = "kinegrasp sweep",
@@ -577,6 +610,7 @@ def run_sweep(sweep: SweepSpec, points: Sequence[tuple[dict, ProblemSpec]], *,
     """
     t0 = time.monotonic()
     out = Path(sweep.output)
+    check_points(sweep, points)
     # Connect first: an unreachable scheduler must leave no trace in OUT.
     dask = _Dask(scheduler) if scheduler else None
     try:

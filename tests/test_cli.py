@@ -10,6 +10,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+import pytest
 import yaml
 from typer.testing import CliRunner
 
@@ -305,6 +306,29 @@ def test_debug_shows_the_traceback(tmp_path):
 # -- the other commands reject bad input with exit 2 -----------------------------------------
 
 
+@pytest.mark.parametrize("edit, fragment", [
+    (lambda d: d["object"].update(semi_axes=[1e150, 1e150]),
+     "object: expected a size L between 1e-100 and 1e+100 m, got 1e+150 m"),
+    (lambda d: d["contacts"].update(stiffness=[1e300, 1e300]),
+     "contacts.stiffness: expected linear contact stiffnesses within 1e-12 to 1e+12 times the "
+     "problem's unit τ0/L² [N/m] = 15.6, got 1e+300"),
+    (lambda d: d["hand"].update(stiffness=1e-300),
+     "hand.stiffness: expected joint stiffnesses within 1e-12 to 1e+12 times the problem's unit "
+     "τ0 [N·m/rad] = 0.001, got 1e-300"),
+    (lambda d: d["hand"].update(torque_limits={"lower": 0.001, "upper": 1e300}),
+     "hand.torque_limits: expected finite upper torque bounds (.inf for none) within 1e-12 to "
+     "1e+12 times the problem's unit τ0 [N·m] = 0.001, got 1e+300"),
+], ids=["object-size", "contact-stiffness", "joint-stiffness", "upper-bound"])
+def test_scales_the_solver_cannot_work_in_are_refused(tmp_path, edit, fragment):
+    """Values each valid alone but out of floating-point reach in the solver's natural units
+    (every restart divided by zero or overflowed): exit 2 before any solving, no output."""
+    path = write_problem(tmp_path, edited(edit))
+    assert_bad_input(invoke("validate", path), fragment)
+    out = tmp_path / "r.h5"
+    assert_bad_input(invoke("solve", path, "-o", out), fragment)
+    assert not out.exists()
+
+
 def test_solve_bad_problem(tmp_path):
     path = write_problem(tmp_path, edited(lambda d: d["contacts"].update(friction=-1)))
     assert_bad_input(invoke("solve", path), "contacts.friction")
@@ -346,6 +370,17 @@ def test_sweep_bad_file(tmp_path):
     sweep.write_text(yaml.safe_dump({"base": "base.yaml", "grid": {"solver.restart": [1, 2]}}))
     assert_bad_input(invoke("sweep", sweep),
                      "grid.solver.restart: unknown sweep key (did you mean 'solver.restarts'?)")
+
+
+def test_sweep_point_out_of_scale_is_refused_before_anything_is_written(tmp_path):
+    write_problem(tmp_path, problem(), "base.yaml")
+    sweep = tmp_path / "s.yaml"
+    sweep.write_text(yaml.safe_dump({"schema": 1, "base": "base.yaml", "output": "out",
+                                     "grid": {"contacts.stiffness": [[100, 100], [1e300, 1e300]]}}))
+    assert_bad_input(invoke("sweep", sweep),
+                     "s.yaml: grid.contacts.stiffness = [1.0e+300, 1.0e+300]: contacts.stiffness: "
+                     "expected linear contact stiffnesses within 1e-12", "(point 1)")
+    assert not (tmp_path / "out").exists()
 
 
 # -- the real entry point --------------------------------------------------------------------

@@ -227,3 +227,31 @@ def test_the_rigid_stage_force_unit_is_the_rms_start_force_at_least_f0():
     assert force_unit(model, 0.1 * F0 * np.ones((model.n, 3))) == 1.0  # small: F0 stays
     assert force_unit(model, np.zeros((model.n, 3))) == 1.0
     assert force_unit(model, np.full((model.n, 3), np.nan)) == 1.0
+
+
+def test_a_negligible_lower_torque_bound_is_not_the_torque_unit():
+    """τ0 is the largest lower bound unless that is below 1e-3 of the problem's smallest other
+    torque scale; then it is the unit the problem has without one."""
+    assert build_kinestatic(example1(tau_lower=0.005)).tau0 == 0.005
+    assert build_kinestatic(example2()).tau0 == 0.01
+    without = build_kinestatic(example1(tau_lower=0.0)).tau0
+    assert without == pytest.approx(0.01)  # a tenth of the upper bound
+    # the smallest other scale is min K_q · 0.1 rad = 0.001: the floor is 1e-6
+    assert build_kinestatic(example1(tau_lower=1e-6)).tau0 == 1e-6
+    for tiny in (9e-7, 1e-11, 1e-300):
+        assert build_kinestatic(example1(tau_lower=tiny)).tau0 == without
+    spec = example1(tau_lower=0.0)  # no finite upper bound either: the joints' own scale
+    spec = dataclasses.replace(spec, hand=dataclasses.replace(spec.hand, torque_upper=np.inf))
+    assert build_kinestatic(spec).tau0 == pytest.approx(0.001)
+
+
+def test_a_negligible_lower_torque_bound_still_solves_and_holds():
+    """τ^l = 1e-300 N·m: as the unit, its energy unit τ0²/K underflowed to zero and every restart
+    crashed (ZeroDivisionError); 1e-11 verified 3 of 4 restarts."""
+    for tiny in (1e-300, 1e-11):
+        model = build_kinestatic(example1(tau_lower=tiny))
+        seeds = restart_seeds(0, 2)
+        for k in range(2):
+            r = solve_restart(model, k, seeds[k])
+            assert r.feasible, (tiny, k, r.message)
+            assert np.min(np.abs(r.grasp.q_ref - r.grasp.q_grasp) * model.stiffness) >= tiny
