@@ -147,6 +147,9 @@ def _parse_joints(text: str, where: str) -> list[_UrdfJoint]:
         raise HandModelError(f"{where}: hand.urdf: expected a <robot> root element, "
                              f"got <{root.tag}>")
     joints = []
+    problems = _joint_problems(root, where)
+    if problems:
+        raise HandModelError(problems)
     for el in root.findall("joint"):
         mimic = None
         mel = el.find("mimic")
@@ -159,6 +162,36 @@ def _parse_joints(text: str, where: str) -> list[_UrdfJoint]:
                                      f"and offset must be numbers") from None
         joints.append(_UrdfJoint(el.get("name", ""), mimic))
     return joints
+
+
+def _joint_problems(root: ET.Element, where: str) -> list[str]:
+    """What urdfdom accepts but no kinematics can use: a movable joint's zero <axis> (its
+    normalisation divides by zero) and a <limit> whose lower end is above its upper end (which
+    the limits' folding below would silently swap)."""
+    problems = []
+    for el in root.findall("joint"):
+        kind, name = el.get("type", ""), el.get("name", "")
+        if kind not in ("revolute", "continuous", "prismatic"):
+            continue
+        axis = el.find("axis")
+        text = axis.get("xyz", "1 0 0") if axis is not None else "1 0 0"
+        try:
+            norm = float(np.linalg.norm([float(v) for v in text.split()]))
+        except ValueError:
+            continue  # (urdfdom reports what is not a number)
+        if not norm > 1e-9:
+            problems.append(f"{where}: joint '{name}': expected a nonzero <axis>, got "
+                            f"xyz=\"{text}\"")
+        limit = el.find("limit")
+        if kind != "continuous" and limit is not None:
+            try:
+                lo, hi = float(limit.get("lower", 0.0)), float(limit.get("upper", 0.0))
+            except ValueError:
+                continue
+            if lo > hi:
+                problems.append(f"{where}: joint '{name}': expected <limit> lower <= upper, "
+                                f"got lower {lo:g} > upper {hi:g}")
+    return problems
 
 
 def _load(spec: HandSpec) -> tuple[str, str, list[_UrdfJoint], pin.Model]:

@@ -190,6 +190,29 @@ def test_unparsable_urdf(tmp_path):
     assert_bad_input(invoke("validate", path), "broken.urdf", "hand.urdf")
 
 
+@pytest.mark.parametrize("old, new, fragment", [
+    ('<axis xyz="0 0 1"/>', '<axis xyz="0 0 0"/>',
+     "h.urdf: joint 'right_proximal_joint': expected a nonzero <axis>, got xyz=\"0 0 0\""),
+    ('lower="0" upper="1.5707963267948966"', 'lower="2" upper="1"',
+     "h.urdf: joint 'right_proximal_joint': expected <limit> lower <= upper, got lower 2 > "
+     "upper 1"),
+    ('<origin xyz="0.01 0 0" rpy="0 0 0"/>', '<origin xyz="1e300 0 0" rpy="0 0 0"/>',
+     "hand.urdf: expected a hand within 1e-12 to 1e+12 times the object's size L = 0.008 m, "
+     "got one whose contact points reach inf m from the palm"),
+], ids=["zero-axis", "inverted-limit", "overflowing-origin"])
+def test_urdf_that_parses_but_no_kinematics_can_use(tmp_path, old, new, fragment):
+    """Joints urdfdom accepts: a zero axis, an inverted limit (silently swapped before), an
+    origin that overflows (every restart crashed)."""
+    text = PLANAR_URDF.read_text()
+    assert old in text
+    (tmp_path / "h.urdf").write_text(text.replace(old, new, 1))
+    path = write_problem(tmp_path, edited(lambda d: d["hand"].update(urdf="h.urdf")))
+    assert_bad_input(invoke("validate", path), fragment)
+    out = tmp_path / "r.h5"
+    assert_bad_input(invoke("solve", path, "-o", out), fragment)
+    assert not out.exists()
+
+
 def test_empty_file(tmp_path):
     path = write_problem(tmp_path, "# nothing here\n")
     assert_bad_input(invoke("validate", path),
