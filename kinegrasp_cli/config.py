@@ -247,27 +247,32 @@ def _read_yaml(path: Path, what: str, key: str = "") -> Any:
                           f"{exc.start}") from None
     except OSError as exc:
         raise ConfigError(f"{path}: {where}expected a readable {what}, got {exc.strerror}") from None
+    return _yaml_document(text, str(path))
+
+
+def _yaml_document(text: str, source: str) -> Any:
+    """The one YAML document in ``text``; bad YAML and duplicate keys raise ConfigError, one
+    line each (located by line and column where the parser knows them)."""
     loader = _Loader(text)
     try:
         node = loader.get_single_node()
         if node is None:
-            data = None
-        else:
-            dups: list[str] = []
-            _duplicate_keys(node, "", str(path), dups)
-            if dups:
-                raise ConfigError(dups)
-            data = loader.construct_document(node)
+            return None
+        dups: list[str] = []
+        _duplicate_keys(node, "", source, dups)
+        if dups:
+            raise ConfigError(dups)
+        return loader.construct_document(node)
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
         loc = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
         problem = exc.problem or exc.context or "a syntax error"
-        raise ConfigError(f"{path}: {loc}expected valid YAML, got {problem}") from None
+        raise ConfigError(f"{source}: {loc}expected valid YAML, got {problem}") from None
     except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: expected valid YAML, got {exc}") from None
+        detail = " ".join(str(exc).split())  # (one line)
+        raise ConfigError(f"{source}: expected valid YAML, got {detail}") from None
     finally:
         loader.dispose()
-    return data
 
 
 def _read_mapping(path: Path, what: str, key: str = "") -> dict:
@@ -1101,20 +1106,7 @@ _Dumper.add_representer(list, _represent_list)
 def parse_problem_text(text: str, source: str, base_dir: str | Path, *,
                        check_files: bool = True) -> ProblemSpec:
     """Parse a problem from YAML text (e.g. a results file's ``/problem/yaml``)."""
-    loader = _Loader(text)
-    try:
-        node = loader.get_single_node()
-        dups: list[str] = []
-        if node is not None:
-            _duplicate_keys(node, "", source, dups)
-        if dups:
-            raise ConfigError(dups)
-        data = None if node is None else loader.construct_document(node)
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{source}: expected valid YAML, got {exc}") from None
-    finally:
-        loader.dispose()
-    return parse_problem(data, source, base_dir, check_files=check_files)
+    return parse_problem(_yaml_document(text, source), source, base_dir, check_files=check_files)
 
 
 # --------------------------------------------------------------------------------------------

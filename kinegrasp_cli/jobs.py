@@ -141,6 +141,8 @@ class CheckRow(NamedTuple):
 
 def check_results(results: Results, spec: ProblemSpec) -> list[CheckRow]:
     """Re-verify every stored solution from the stored problem (and URDF)."""
+    results.require(("palm_pose", "q_touch", "q_grasp", "q_ref", "gamma", "restart",
+                     "max_violation"))
     model = build_kinestatic(spec)
     natural = make_surface(spec.object)
     sol = results.solutions

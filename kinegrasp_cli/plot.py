@@ -178,6 +178,10 @@ def scene_from_results(results: Results, spec: ProblemSpec, rank: int = 0,
     if not 0 <= rank < n_sol:
         raise KinegraspError(f"rank: expected 0..{n_sol - 1} ({n_sol} stored solutions), "
                              f"got {rank}")
+    # (what cannot be drawn is bad input: a NaN configuration made matplotlib raise)
+    results.require(("palm_pose", "q_touch", "q_grasp", "q_ref", "contact_wrenches",
+                     "contact_normals", "contact_points", "fingertip_points_grasp",
+                     "joint_torques", "objective", "max_violation"), finite_at=rank)
     if hand is None or surface is None:
         h, s = _runtime(spec)
         hand, surface = hand or h, surface or s

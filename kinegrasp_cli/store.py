@@ -32,7 +32,7 @@ import datetime as _dt
 import hashlib
 import os
 import secrets
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -96,6 +96,53 @@ class Results:
     def n_solutions(self) -> int:
         obj = self.solutions.get("objective")
         return 0 if obj is None else int(obj.shape[0])
+
+    def require(self, names: Iterable[str], finite_at: int | None = None) -> None:
+        """Raise StoreError unless every /solutions dataset in ``names`` is present (their
+        shapes were checked on reading) and, with ``finite_at``, finite in that row (gamma's
+        unused entries are NaN by design: it is not to be named here)."""
+        problems = [f"{self.path}: /solutions/{name}: expected it in a {FORMAT} file, got "
+                    f"nothing" for name in names if name not in self.solutions]
+        if not problems and finite_at is not None:
+            problems = [f"{self.path}: /solutions/{name}[{finite_at}]: expected finite values, "
+                        f"got {_nonfinite(self.solutions[name][finite_at])}" for name in names
+                        if not np.all(np.isfinite(np.asarray(self.solutions[name][finite_at],
+                                                             dtype=float)))]
+        if problems:
+            raise StoreError(problems)
+
+
+# The /solutions datasets (SPEC §4), each's shape after its first dimension N: "m" the
+# hand's joints, "n" its fingers.
+SOLUTION_SHAPES: dict[str, tuple] = {
+    "objective": (), "max_violation": (), "restart": (), "q_touch": ("m",), "q_grasp": ("m",),
+    "q_ref": ("m",), "palm_pose": (4, 4), "gamma": ("n", 2), "contact_points": ("n", 3),
+    "contact_normals": ("n", 3), "fingertip_points_grasp": ("n", 3),
+    "contact_wrenches": ("n", 6), "joint_torques": ("m",),
+}
+
+
+def _nonfinite(values) -> str:
+    a = np.asarray(values, dtype=float)
+    return "NaN" if np.any(np.isnan(a)) else "inf"
+
+
+def _solution_shape_problems(path: Path, solutions: Mapping[str, np.ndarray], m: int,
+                             n: int) -> list[str]:
+    """One line per /solutions dataset whose shape is not (N, *SOLUTION_SHAPES[name])."""
+    N = next((np.shape(solutions[k])[0] for k in ("objective", *solutions)
+              if k in solutions and np.ndim(solutions[k]) > 0), 0)
+    sizes = {"m": m, "n": n}
+    problems = []
+    for name, tail in SOLUTION_SHAPES.items():
+        if name not in solutions:
+            continue
+        want = (N, *(sizes.get(d, d) for d in tail))
+        got = np.shape(solutions[name])
+        if got != want:
+            problems.append(f"{path}: /solutions/{name}: expected shape {want} (N = {N} "
+                            f"solutions, m = {m} joints, n = {n} fingers), got {got}")
+    return problems
 
 
 class Index(NamedTuple):
@@ -386,17 +433,23 @@ def read_results(path: str | Path) -> Results:
             raise StoreError([f"{p}: /{name}: expected it in a {FORMAT} file, got nothing"
                               for name in missing])
         attrs = {k: _attr_out(v) for k, v in f.attrs.items()}
+        joint_names = tuple(str(x) for x in np.atleast_1d(_read_array(f["hand/joint_names"])))
+        finger_links = tuple(str(x) for x in np.atleast_1d(_read_array(f["hand/finger_links"])))
+        solutions = {k: _read_array(ds) for k, ds in f["solutions"].items()}
+        problems = _solution_shape_problems(p, solutions, len(joint_names), len(finger_links))
+        if problems:
+            raise StoreError(problems)
         entropy = attrs.get("seed_entropy", 0)
         status_names = _attr_out(f["restarts"].attrs.get("status_names", np.array([], str)))
         return Results(
             path=str(p),
             problem_yaml=_read_array(f["problem/yaml"]),
             urdf_text=_read_array(f["problem/urdf"]),
-            joint_names=tuple(str(x) for x in _read_array(f["hand/joint_names"])),
-            finger_links=tuple(str(x) for x in _read_array(f["hand/finger_links"])),
+            joint_names=joint_names,
+            finger_links=finger_links,
             contact_points_local=_read_array(f["hand/contact_points_local"]),
             contact_normals_local=_read_array(f["hand/contact_normals_local"]),
-            solutions={k: _read_array(ds) for k, ds in f["solutions"].items()},
+            solutions=solutions,
             restarts={k: _read_array(ds) for k, ds in f["restarts"].items()},
             status_names=tuple(str(x) for x in np.atleast_1d(status_names)),
             seed_entropy=int(entropy),

@@ -387,6 +387,66 @@ def test_show_rank_out_of_range(tmp_path):
                      "-o: expected a figure file")
 
 
+@pytest.fixture(scope="module")
+def solved(tmp_path_factory) -> Path:
+    """A real results file of the small planar problem (2 restarts, both verified)."""
+    tmp = tmp_path_factory.mktemp("solved")
+    out = tmp / "r.h5"
+    result = invoke("solve", write_problem(tmp, problem()), "--restarts", "2", "--workers", "1",
+                    "-o", out)
+    assert result.exit_code == 0, result.output
+    return out
+
+
+def corrupted(solved: Path, tmp_path: Path, edit: Callable) -> Path:
+    import shutil
+
+    import h5py
+
+    path = tmp_path / "bad.h5"
+    shutil.copy(solved, path)
+    with h5py.File(path, "a") as f:
+        edit(f)
+    return path
+
+
+def _replace(f, name: str, value) -> None:
+    del f[name]
+    f.create_dataset(name, data=value)
+
+
+def test_results_file_with_misshapen_solutions(solved, tmp_path):
+    """A /solutions dataset of the wrong shape (an IndexError traceback before)."""
+    path = corrupted(solved, tmp_path, lambda f: _replace(f, "solutions/q_ref", [[1.0]]))
+    for command in (("check", path), ("show", path, "-o", tmp_path / "f.png")):
+        assert_bad_input(invoke(*command), "bad.h5: /solutions/q_ref: expected shape (2, 4) "
+                                           "(N = 2 solutions, m = 4 joints, n = 2 fingers), "
+                                           "got (1, 1)")
+    assert not (tmp_path / "f.png").exists()
+
+
+def test_results_file_with_a_nan_solution(solved, tmp_path):
+    """check reports it as failing verification (exit 1); show cannot draw it: bad input
+    (matplotlib's ValueError traceback before)."""
+    def nan(f):
+        f["solutions/q_ref"][0, 0] = np.nan
+
+    path = corrupted(solved, tmp_path, nan)
+    result = invoke("check", path)
+    assert result.exit_code == 1, result.output
+    assert "FAILS" in result.output.splitlines()[1] and "ok" in result.output.splitlines()[2]
+    assert_bad_input(invoke("show", path, "-o", tmp_path / "f.png"),
+                     "bad.h5: /solutions/q_ref[0]: expected finite values, got NaN")
+    assert invoke("show", path, "--rank", "1", "-o", tmp_path / "f.png").exit_code == 0
+
+
+def test_results_file_with_bad_stored_yaml_is_one_line(solved, tmp_path):
+    path = corrupted(solved, tmp_path, lambda f: _replace(f, "problem/yaml", "schema: ["))
+    lines = assert_bad_input(invoke("check", path),
+                             "bad.h5:/problem/yaml: line 1, column 10: expected valid YAML")
+    assert len(lines) == 1 and len(invoke("check", path).output.strip().splitlines()) == 1
+
+
 def test_sweep_bad_file(tmp_path):
     write_problem(tmp_path, problem(), "base.yaml")
     sweep = tmp_path / "s.yaml"
