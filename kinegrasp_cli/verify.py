@@ -61,6 +61,15 @@ class Verification(NamedTuple):
     joint_torques: np.ndarray
 
 
+def angles_between(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Angles [rad] between the rows of u and v (shape (k, 3) each), as atan2(|u × v|, u · v).
+
+    (arccos of the dot product cannot resolve angles below sqrt(2 eps) = 2.1e-8 rad: it made
+    every aligned grasp of Example 2 verify at 1.5e-8 to 3e-8 however exactly it was aligned,
+    and a tolerance of 1e-10 verified 1 of 8 restarts instead of 7.)"""
+    return np.arctan2(np.linalg.norm(np.cross(u, v), axis=1), np.sum(u * v, axis=1))
+
+
 def verify_grasp(model: Kinestatic, grasp: Grasp) -> Verification:
     hand, surface = model.hand, model.surface
     n, L = model.n, model.L
@@ -81,9 +90,7 @@ def verify_grasp(model: Kinestatic, grasp: Grasp) -> Verification:
     # Feasibility of the touching configuration [1-4].
     viol["reach"] = float(np.max(np.abs(xt - s))) / L
     if model.alignment:
-        u = kt.u_HC @ R.T
-        cosang = np.clip(np.sum(u * mW, axis=1), -1.0, 1.0)
-        viol["align"] = float(np.max(np.arccos(cosang)))
+        viol["align"] = float(np.max(angles_between(kt.u_HC @ R.T, mW)))
     r = kt.p_HR @ R.T + t
     fingers = np.asarray(hand.chain_finger, dtype=int)
     depth = np.sum(mW[fingers] * (s[fingers] - r), axis=1)

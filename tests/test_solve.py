@@ -255,3 +255,31 @@ def test_a_negligible_lower_torque_bound_still_solves_and_holds():
             r = solve_restart(model, k, seeds[k])
             assert r.feasible, (tiny, k, r.message)
             assert np.min(np.abs(r.grasp.q_ref - r.grasp.q_grasp) * model.stiffness) >= tiny
+
+
+def test_verification_resolves_alignment_angles_below_arccos_precision():
+    """The alignment angle from atan2(|u × m|, u · m) is exact down to tiny angles, where
+    arccos(u · m) gives 0 or about 1.5e-8 (its floor is sqrt(2 eps))."""
+    from kinegrasp_cli.verify import angles_between
+
+    rng = np.random.default_rng(0)
+    for angle in (1e-13, 1e-10, 1e-7, 0.3, 3.0):
+        u = rng.normal(size=(4, 3))
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        w = np.cross(u, rng.normal(size=(4, 3)))  # perpendicular to u
+        w /= np.linalg.norm(w, axis=1, keepdims=True)
+        v = np.cos(angle) * u + np.sin(angle) * w
+        np.testing.assert_allclose(angles_between(u, v), angle, rtol=1e-6, atol=1e-15)
+
+
+@pytest.mark.slow
+def test_aligned_grasps_verify_to_a_tight_tolerance():
+    """Example 2's grasps verified at 1.5e-8 to 3e-8 (the align group) while aligned to
+    1e-12; now every verified restart of these verifies well below 1e-10 too."""
+    model = build_kinestatic(example2(friction=0.45))
+    seeds = restart_seeds(0, 4)
+    verified = [r for r in (solve_restart(model, k, seeds[k]) for k in range(4)) if r.feasible]
+    assert verified
+    for r in verified:
+        assert r.verification.violations["align"] < 1e-10, r.verification.violations
+        assert r.max_violation < 1e-10, r.verification.violations
