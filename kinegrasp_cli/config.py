@@ -54,7 +54,7 @@ contacts.regions                    no        null; or a list with one entry per
 objective                           no        joint_energy | stiffness_match
 solver.method                       no        slsqp | trust-constr
 solver.restarts / workers / seed    no        64 (≥ 1) / 0 = all cores (≥ 0) / 0 (≥ 0)
-solver.max_iter / tolerance         no        500 (≥ 1) / 1e-6 (> 0)
+solver.max_iter / tolerance         no        500 (≥ 1) / 1e-6 (1e-14 .. 1e-2)
 solver.time_limit                   no        60 [s] per restart (> 0, .inf allowed)
 output.path                         no        results/<name>.h5 (relative to the problem file)
 output.keep                         no        32 (≥ 1)
@@ -161,6 +161,11 @@ _HAND_KEYS = ("urdf", "palm_link", "stiffness", "torque_limits", "fingers")
 _FINGER_KEYS = ("name", "link", "contact_point", "contact_normal")
 _CONTACT_KEYS = ("model", "friction", "torsional_friction", "stiffness", "normal_alignment",
                  "regions", "min_separation")
+# The verification tolerance a problem may ask for: verified grasps reach violations of 1e-16
+# to 1e-12 (Example 1 at 1e-12: 13 of 16 restarts verified, at 1e-13 8 of 16), so a smaller
+# one verifies by chance; a larger one than 1e-2 calls a grasp whose springs or equilibrium
+# are off by more than a percent feasible.
+TOLERANCE_RANGE = (1e-14, 1e-2)
 _SOLVER_KEYS = ("method", "restarts", "workers", "seed", "max_iter", "tolerance", "time_limit")
 _OUTPUT_KEYS = ("path", "keep")
 _SWEEP_TOP_KEYS = ("schema", "name", "base", "grid", "zip", "output")
@@ -967,7 +972,8 @@ def _parse_solver(ck: _Checker, data: Any) -> SolverSpec | _Bad:
         "workers": ck.integer(data.get("workers", d.workers), f"{path}.workers", 0),
         "seed": ck.integer(data.get("seed", d.seed), f"{path}.seed", 0),
         "max_iter": ck.integer(data.get("max_iter", d.max_iter), f"{path}.max_iter", 1),
-        "tolerance": ck.positive(data.get("tolerance", d.tolerance), f"{path}.tolerance"),
+        "tolerance": ck.number(data.get("tolerance", d.tolerance), f"{path}.tolerance",
+                               lower=TOLERANCE_RANGE[0], upper=TOLERANCE_RANGE[1]),
         "time_limit": ck.positive(data.get("time_limit", d.time_limit), f"{path}.time_limit",
                                   allow_inf=True),
     }
