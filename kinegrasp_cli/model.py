@@ -115,11 +115,12 @@ def torque_unit(tau_lower: np.ndarray, tau_upper: np.ndarray, stiffness: np.ndar
 
 # The solver works in natural units (module docstring): a problem's length L and torque unit
 # τ0 must lie within UNIT_RANGE of 1 in SI, and the hand's size, every stiffness and finite
-# upper torque bound within SCALE_RANGE of 1 in those units, for its residuals, their squares and its Jacobians to
-# stay finite and meaningful in double precision.  Outside them (an object of 1e-150 m, contact
-# springs of 1e300 N/m, an upper bound of 1e300 N·m, a joint 1e300 m from its parent) every
-# restart divided by zero or overflowed; now the problem is refused with a line naming the key.  The shipped problems'
-# scales are within 1e4 of 1 (Example 2's contact springs: 1.8e3 in units of τ0/L²).
+# upper torque bound within SCALE_RANGE of 1 in those units, for its residuals, their squares
+# and its Jacobians to stay finite and meaningful in double precision.  Outside them (an
+# object of 1e-150 m, contact springs of 1e300 N/m, an upper bound of 1e300 N·m, a joint
+# 1e300 m from its parent) every restart divided by zero or overflowed; now the problem is
+# refused with a line naming the key.  The shipped problems' scales are within 1e4 of 1
+# (Example 2's contact springs: 1.8e3 in units of τ0/L²).
 UNIT_RANGE = 1e100
 SCALE_RANGE = 1e12
 
@@ -176,7 +177,7 @@ def scale_problems(spec: ProblemSpec, hand: HandModel, arrays: ProblemArrays
     if not 1.0 / SCALE_RANGE <= size / L <= SCALE_RANGE:
         problems.append(("hand.urdf", f"expected a hand within {1.0 / SCALE_RANGE:g} to "
                                       f"{SCALE_RANGE:g} times the object's size L = {L:g} m, got "
-                                      f"one whose contact points reach {size:g} m from the palm"))
+                                      f"one whose points reach {size:g} m from the palm"))
     c = spec.contacts
     k = [float(x) for x in c.stiffness]
     within("contacts.stiffness", "linear contact stiffnesses", k[:2] if c.model != "PC" else k[:1],

@@ -583,10 +583,12 @@ def check_points(sweep: SweepSpec, points: Sequence[tuple[dict, ProblemSpec]]) -
             except KinegraspError as exc:
                 hands[key] = exc
         hand = hands[key]
-        if isinstance(hand, KinegraspError):
-            found = [("hand", line) for line in hand.problems]
-        else:
+        try:
+            if isinstance(hand, KinegraspError):
+                raise hand
             found = scale_problems(spec, hand, resolve_problem_arrays(spec, hand.joint_names))[2]
+        except KinegraspError as exc:  # (the URDF, or per-joint values naming other joints)
+            found = [("hand", line) for line in exc.problems]
         for path, text in found:
             failures.setdefault((point_where(sweep, point, path), f"{path}: {text}"), []).append(i)
     if failures:

@@ -198,7 +198,7 @@ def test_unparsable_urdf(tmp_path):
      "upper 1"),
     ('<origin xyz="0.01 0 0" rpy="0 0 0"/>', '<origin xyz="1e300 0 0" rpy="0 0 0"/>',
      "hand.urdf: expected a hand within 1e-12 to 1e+12 times the object's size L = 0.008 m, "
-     "got one whose contact points reach inf m from the palm"),
+     "got one whose points reach inf m from the palm"),
 ], ids=["zero-axis", "inverted-limit", "overflowing-origin"])
 def test_urdf_that_parses_but_no_kinematics_can_use(tmp_path, old, new, fragment):
     """Joints urdfdom accepts: a zero axis, an inverted limit (silently swapped before), an
