@@ -147,6 +147,18 @@ SQUEEZE_REACHED_VIOLATION = 1e-4
 # 128), against 68 of 256 from initial_forces' own scale; Example 1 55 of 64 (57), Allegro 32
 # of 32 (32).
 SQUEEZE_START = 1.5
+# The squeeze's SLSQP moves no variable (natural units) by more than SQUEEZE_STEP in one
+# iteration (a box around each iterate: :func:`kinegrasp_cli.sqp.slsqp`).  Unbounded, 80% of
+# its first trial steps on Example 2 were rejected by the line search (8 restarts: 2453 of
+# 3051) and the squeeze slid the contacts far in few steps, to geometries the compliant
+# stage then paid for.  Example 2, 64 restarts, seeds 0-3, with the pinch-axis prior: 57,
+# 56, 55, 60 verified -> 61, 62, 60, 62; 2.76, 2.61, 2.15, 2.24 -> 3.32, 3.23, 2.39, 2.56
+# grasps per CPU-s; paired ratios of the optima 0.868, 0.899, 0.813, 0.949, the median
+# optimum 0.106-0.148 -> 0.068 J, the best the same.  Example 1: the same grasps; Allegro (32
+# restarts): as many, paired 0.988, as fast.  The same box on every SLSQP stage: Example 2
+# alike, Example 1 and Allegro 3-9% slower; 0.1 on the squeeze alone (without the prior,
+# seeds 0-2): 61, 54, 55 verified against 59, 55, 54 at 0.3, paired 0.85-1.34.
+SQUEEZE_STEP = 0.3
 SQUEEZE_PROGRESS = 0.01
 SQUEEZE_PATIENCE = 100
 # Touching configurations (each from up to TOUCH_ATTEMPTS placements) tried per restart until
@@ -292,7 +304,7 @@ def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_
               tol: float, deadline: float,
               good_enough: Callable[[np.ndarray], bool] | None = None,
               hopeless: Callable[[np.ndarray], bool] | None = None,
-              pilot: int = 0) -> _Run:
+              pilot: int = 0, radius: float | None = None) -> _Run:
     """Solve ``nlp`` over the variables ``free`` (index array), the rest fixed at ``z0``.
 
     good_enough: optional test of a full point z; the solve stops at the first objective
@@ -302,6 +314,8 @@ def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_
     the solve then stops with status INFEASIBLE at that point.
     pilot: when > 0, stop after that many iterations; the run's ``drop`` is then the
     objective at the last iterate over that at the first.
+    radius: SLSQP only: no iteration moves a variable of z by more than this (see
+    :func:`kinegrasp_cli.sqp.slsqp`).
     """
     full = _Subset(nlp, z0, free, deadline)
     lo, hi = nlp.bounds()
@@ -374,7 +388,7 @@ def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_
             eq = (ceq, jeq) if nlp.n_eq else (None, None)
             ineq = (cin, jin) if nlp.n_in else (None, None)
             res = slsqp(fun, jac, x0, lo, hi, *eq, *ineq, maxiter=max_iter, ftol=ftol,
-                        callback=remember)
+                        callback=remember, radius=radius)
             nit = res.nit
             # A failed line search usually means a stale quasi-Newton Hessian: restart from the
             # last iterate with a fresh one (a few times at most).
@@ -382,7 +396,8 @@ def _minimize(nlp: GraspNLP, z0: np.ndarray, free: np.ndarray, method: str, max_
                 if res.status != 8 or nit >= max_iter or not np.all(np.isfinite(res.x)):
                     break
                 res = slsqp(fun, jac, np.clip(res.x, lo, hi), lo, hi, *eq, *ineq,
-                            maxiter=max_iter - nit, ftol=ftol, callback=remember)
+                            maxiter=max_iter - nit, ftol=ftol, callback=remember,
+                            radius=radius)
                 nit += res.nit
             res = res._replace(nit=nit)
             status = _slsqp_status(res)
@@ -1174,7 +1189,8 @@ def grasp_from_y(nlp: GraspNLP, y: np.ndarray) -> Grasp:
 def _stage(nlp: GraspNLP, z: np.ndarray, free: np.ndarray, method: str, max_iter: int, tol: float,
            deadline: float, optimise: bool = True,
            good_enough: Callable[[np.ndarray], bool] | None = None,
-           hopeless: Callable[[np.ndarray], bool] | None = None) -> _Run:
+           hopeless: Callable[[np.ndarray], bool] | None = None,
+           radius: float | None = None) -> _Run:
     """Phase-1 feasibility, then (optionally) the optimizer, then a feasibility polish.
 
     SLSQP often stops a hair short of feasibility (a failed line search near the solution); a
@@ -1183,15 +1199,18 @@ def _stage(nlp: GraspNLP, z: np.ndarray, free: np.ndarray, method: str, max_iter
     z, nfev = _phase1(nlp, z, free, deadline)
     if not optimise:
         return _Run(z, Status.CONVERGED, "phase-1 feasibility", nfev)
-    return _optimise(nlp, z, free, method, max_iter, tol, deadline, good_enough, hopeless)
+    return _optimise(nlp, z, free, method, max_iter, tol, deadline, good_enough, hopeless,
+                     radius)
 
 
 def _optimise(nlp: GraspNLP, z: np.ndarray, free: np.ndarray, method: str, max_iter: int,
               tol: float, deadline: float,
               good_enough: Callable[[np.ndarray], bool] | None = None,
-              hopeless: Callable[[np.ndarray], bool] | None = None) -> _Run:
+              hopeless: Callable[[np.ndarray], bool] | None = None,
+              radius: float | None = None) -> _Run:
     """The optimizer from z (after phase 1), then the feasibility polish (see :func:`_stage`)."""
-    run = _minimize(nlp, z, free, method, max_iter, tol, deadline, good_enough, hopeless)
+    run = _minimize(nlp, z, free, method, max_iter, tol, deadline, good_enough, hopeless,
+                    radius=radius)
     if run.status == Status.TIMEOUT:
         return run
     z, _ = _phase1(nlp, run.z, free, deadline, max_nfev=POLISH_NFEV)
@@ -1288,7 +1307,7 @@ def _squeeze(model: Kinestatic, place: Placement, y: np.ndarray, free: np.ndarra
     y = set_forces(sq, y, F * (SQUEEZE_START * model.F0 / float(np.min(fn))))
     watch = _SqueezeWatch(model, sq)
     run = _stage(sq, sq.z_from_y(y), free, "slsqp", max_iter, tol, deadline,
-                 good_enough=watch.reached, hopeless=watch.stuck)
+                 good_enough=watch.reached, hopeless=watch.stuck, radius=SQUEEZE_STEP)
     worst, value = sq.worst_violation(run.z)
     if value > RIGID_ABORT:
         return run, sq, float("nan"), f"no squeezing equilibrium reached ({worst} {value:.2g})"

@@ -75,7 +75,7 @@ def slsqp(fun: Callable[[np.ndarray], float], grad: Vector, x0: np.ndarray,
           cin: Vector | None = None, jin: Vector | None = None,
           maxiter: int = 100, ftol: float = 1e-6,
           callback: Callable[[np.ndarray], None] | None = None,
-          direct: bool | None = None) -> SQPResult:
+          direct: bool | None = None, radius: float | None = None) -> SQPResult:
     """Minimise fun(x) subject to ceq(x) = 0, cin(x) ≥ 0 and lo ≤ x ≤ hi, by SLSQP.
 
     The same as ``minimize(fun, x0, jac=grad, method="SLSQP", bounds=Bounds(lo, hi),
@@ -85,6 +85,12 @@ def slsqp(fun: Callable[[np.ndarray], float], grad: Vector, x0: np.ndarray,
     iteration, with a copy of the iterate; an exception it raises ends the solve (and
     propagates), as do those of the functions.  direct: None chooses by
     :func:`direct_available`; False forces ``minimize`` (the tests compare the two).
+    radius: when given, no iteration moves any variable by more than radius: the routine's
+    bounds are the box ``[x − radius, x + radius]`` around each iterate x, within lo..hi,
+    renewed at every accepted iterate (before the next quadratic subproblem; the routine keeps
+    no other record of them).  A trust region of fixed size on the quasi-Newton step; the
+    solution is not confined (the box moves with the iterates).  ``minimize`` has no such
+    option: the fallback (direct False) ignores it, and its iterates then differ.
     """
     if direct is None:
         direct = direct_available()
@@ -99,6 +105,13 @@ def slsqp(fun: Callable[[np.ndarray], float], grad: Vector, x0: np.ndarray,
     m = meq + mieq
     xl = np.where(np.isfinite(lo), lo, np.nan)  # the C routine marks a missing bound by NaN
     xu = np.where(np.isfinite(hi), hi, np.nan)
+
+    def box(x):  # (finite everywhere: x ± radius bounds the open sides too)
+        xl[:] = np.maximum(lo, x - radius)
+        xu[:] = np.minimum(hi, x + radius)
+
+    if radius is not None:
+        box(x)
     state = {"acc": ftol, "alpha": 0.0, "f0": 0.0, "gs": 0.0, "h1": 0.0, "h2": 0.0, "h3": 0.0,
              "h4": 0.0, "t": 0.0, "t0": 0.0, "tol": 10.0 * ftol, "exact": 0, "inconsistent": 0,
              "reset": 0, "iter": 0, "itermax": int(maxiter), "line": 0, "m": m, "meq": meq,
@@ -158,6 +171,8 @@ def slsqp(fun: Callable[[np.ndarray], float], grad: Vector, x0: np.ndarray,
         elif mode == -1:
             g = gradient(x)
             normals(x)
+            if radius is not None:
+                box(x)
         if state["iter"] > done and callback is not None:
             callback(x.copy())
         if abs(mode) != 1:

@@ -131,6 +131,47 @@ def test_a_callback_exception_ends_the_solve(direct):
 
 
 @direct_only
+@pytest.mark.parametrize("seed", range(4))
+def test_a_radius_bounds_every_step(seed):
+    """With ``radius`` every point the routine tries lies within radius (in every variable) of
+    the iterate it steps from (the last point whose gradient it asked for), while the
+    unbounded solve does try longer steps from the same start."""
+
+    def longest_step(radius):
+        p, trials = Problem(seed), []
+        at = {"x": np.clip(p.x0, p.lo, p.hi)}
+
+        def fun(x):
+            trials.append(np.max(np.abs(x - at["x"])))
+            return p.fun(x)
+
+        def grad(x):
+            at["x"] = x.copy()
+            return p.grad(x)
+
+        res = sqp.slsqp(fun, grad, p.x0, p.lo, p.hi, *p.direct_args(), maxiter=100, ftol=1e-9,
+                        direct=True, radius=radius)
+        assert np.all(res.x >= p.lo) and np.all(res.x <= p.hi) and res.nit > 1
+        return max(trials)
+
+    assert longest_step(None) > 0.05
+    assert longest_step(0.05) <= 0.05 * (1 + 1e-12)
+
+
+@direct_only
+def test_a_radius_does_not_move_the_answer():
+    """The box bounds steps, not the solution: the known answer (0.8, 0.2), 0.7 away from
+    the start, is reached in steps of at most 0.1."""
+    c = np.array([2.0, 1.0])
+    res = sqp.slsqp(lambda x: float((x - c) @ (x - c)), lambda x: 2.0 * (x - c),
+                    np.array([0.1, 0.1]), np.zeros(2), np.array([0.8, np.inf]),
+                    lambda x: np.array([x[0] + x[1] - 1.0]), lambda x: np.array([[1.0, 1.0]]),
+                    maxiter=100, ftol=1e-12, direct=True, radius=0.1)
+    assert res.status == 0 and res.nit >= 7  # (0.7 to go in steps of at most 0.1)
+    np.testing.assert_allclose(res.x, [0.8, 0.2], atol=1e-9)
+
+
+@direct_only
 def test_iteration_limit_and_start_outside_the_box():
     """The start is clipped into the box, as minimize clips it; the limit is exit mode 9."""
     a, b = Problem(5), Problem(5)
