@@ -13,7 +13,9 @@ gradients, one equality and one inequality block): it hands the routine bitwise 
 numbers in the same order, so its iterates are scipy's own (the tests compare them).  The loop
 is written against scipy's private interface, which scipy may change: it runs on the versions
 it was checked on (``DIRECT_SCIPY``) and falls back to ``scipy.optimize.minimize`` on any
-other, with the same results.
+other, with the same results.  One thing the loop adds: a ``radius`` bounding every step (a
+box around each iterate, renewed between iterations), which ``minimize`` cannot do; the
+fallback runs without it.
 """
 
 from __future__ import annotations
