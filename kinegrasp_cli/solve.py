@@ -156,8 +156,10 @@ SQUEEZE_START = 1.5
 # grasps per CPU-s; paired ratios of the optima 0.868, 0.899, 0.813, 0.949, the median
 # optimum 0.106-0.148 -> 0.068 J, the best the same.  Example 1: the same grasps; Allegro (32
 # restarts): as many, paired 0.988, as fast.  The same box on every SLSQP stage: Example 2
-# alike, Example 1 and Allegro 3-9% slower; 0.1 on the squeeze alone (without the prior,
-# seeds 0-2): 61, 54, 55 verified against 59, 55, 54 at 0.3, paired 0.85-1.34.
+# alike, Example 1 and Allegro 3-9% slower.  Seeds 4 and 5 (not used to choose): 58 -> 63 and
+# 59 -> 62 verified, +24% and +25%, paired 0.880 and 0.868.  Every radius from 0.1 to 0.5
+# verifies more restarts; the optima are sensitive to it (seeds 0 and 1: 0.2 paired 1.016 /
+# 1.188, 0.5 1.137 / 0.969, median 0.148 J): docs/speed.md.
 SQUEEZE_STEP = 0.3
 SQUEEZE_PROGRESS = 0.01
 SQUEEZE_PATIENCE = 100
