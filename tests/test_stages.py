@@ -509,6 +509,46 @@ def test_a_squeeze_stops_at_its_target_and_is_polished_to_feasibility(monkeypatc
     assert sq.worst_violation(run.z)[1] <= PHASE1_ATOL
 
 
+def test_only_the_squeeze_bounds_its_steps(monkeypatch):
+    """The squeeze's SLSQP runs with SQUEEZE_STEP as its step bound, and its iterates keep to
+    it; every other SLSQP run (touch, rigid and compliant stages, the least-energy forces)
+    steps freely (Example 2, restart 5, which runs them all)."""
+    model = build_kinestatic(helpers.example2(friction=0.45))
+    stage, runs = [], []
+    real_minimize, real_slsqp = solve._minimize, solve.slsqp
+
+    def minimize(nlp, *args, **kwargs):
+        stage.append("squeeze" if nlp.stage.squeeze > 0 else "other")
+        try:
+            return real_minimize(nlp, *args, **kwargs)
+        finally:
+            stage.pop()
+
+    def slsqp(fun, grad, x0, *args, **kwargs):
+        run = {"stage": stage[-1] if stage else "outside", "radius": kwargs.get("radius"),
+               "steps": [], "at": np.array(x0, dtype=float)}
+        runs.append(run)
+
+        def recording_grad(x):  # an accepted iterate: the step from the one before
+            run["steps"].append(float(np.max(np.abs(x - run["at"]))))
+            run["at"] = np.array(x, dtype=float)
+            return grad(x)
+
+        return real_slsqp(fun, recording_grad, x0, *args, **kwargs)
+
+    monkeypatch.setattr(solve, "_minimize", minimize)
+    monkeypatch.setattr(solve, "slsqp", slsqp)
+    assert _restart(model, 5).feasible
+    squeezes = [r for r in runs if r["stage"] == "squeeze"]
+    others = [r for r in runs if r["stage"] != "squeeze"]
+    assert squeezes and {r["stage"] for r in others} == {"other", "outside"}
+    assert all(r["radius"] is None for r in others)
+    assert all(r["radius"] == solve.SQUEEZE_STEP for r in squeezes)
+    steps = [s for r in squeezes for s in r["steps"]]
+    assert len(steps) > 1 and max(steps) <= solve.SQUEEZE_STEP * (1 + 1e-12)
+    assert max(s for r in others for s in r["steps"]) > solve.SQUEEZE_STEP
+
+
 def test_a_restart_short_of_friction_everywhere_reports_its_least_demand(monkeypatch):
     # the paper's μ 0.25: no contact geometry of the SAH on this ellipsoid balances with it
     model = build_kinestatic(helpers.example2(friction=0.25))
