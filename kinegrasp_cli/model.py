@@ -135,13 +135,78 @@ def loaded_joints(hand: HandModel) -> np.ndarray:
 
 def natural_units(spec: ProblemSpec, hand: HandModel, arrays: ProblemArrays) -> tuple[float, float]:
     """The problem's length L [m] and torque unit τ0 [N·m] (module docstring), after checking
-    that its scales are ones the solver can work in: raises ConfigError, one line per scale
-    that is not (see SCALE_RANGE)."""
-    L, tau0, problems = scale_problems(spec, hand, arrays)
+    that its scales are ones the solver can work in and that its torque bounds can hold
+    (:func:`input_problems`): raises ConfigError, one line per problem."""
+    L, tau0, problems = input_problems(spec, hand, arrays)
     if problems:
         src = f"{spec.source}: " if spec.source else ""
         raise ConfigError([f"{src}{key}: {text}" for key, text in problems])
     return L, tau0
+
+
+def input_problems(spec: ProblemSpec, hand: HandModel, arrays: ProblemArrays
+                   ) -> tuple[float, float, list[tuple[str, str]]]:
+    """(L, τ0, the (key, text) of every problem the solver would fail on by construction): the
+    scales it cannot work in (:func:`scale_problems`) or, when they are sound, the loaded
+    joints whose lower torque bound no grasp can meet (:func:`idle_joint_problems`)."""
+    L, tau0, problems = scale_problems(spec, hand, arrays)
+    if not problems:
+        problems = idle_joint_problems(spec, hand, arrays, L)
+    return L, tau0, problems
+
+
+# A loaded joint whose every contact lies on its axis (a revolute joint with the contact point
+# at its own link's origin, say) is turned by no contact force: its torque K (q^r − q^g) is
+# zero at every equilibrium [13], so a positive lower bound on it [16] can never hold.  Such a
+# problem used to run all its restarts to "infeasible" with friction and equilibrium named as
+# the worst violations (the Barrett hand with contacts at its distal joints: 0 of 16).  The
+# contact points' moment arms about each joint, the norms of their Jacobian columns, are
+# taken at ARM_SAMPLES configurations (the neutral one and random ones within the limits):
+# a point on the axis has none at any of them, any other point some at almost all.
+ARM_SAMPLES = 3
+ARM_ZERO = 1e-9  # a moment arm below this times L [m/rad] is none
+
+
+def idle_joint_problems(spec: ProblemSpec, hand: HandModel, arrays: ProblemArrays, L: float
+                        ) -> list[tuple[str, str]]:
+    """(key, text) of each loaded joint with a positive lower torque bound that no contact
+    can load (see ARM_SAMPLES): one line per joint, naming the contact point when one finger
+    moves it and the bound otherwise."""
+    lower = np.asarray(arrays.torque_lower, dtype=float)
+    suspects = loaded_joints(hand) & (lower > 0.0)
+    if not suspects.any():
+        return []
+    rng = np.random.default_rng(0)
+    lo = np.where(np.isfinite(hand.lower), hand.lower, -np.pi)
+    hi = np.where(np.isfinite(hand.upper), hand.upper, np.pi)
+    arm = np.zeros((hand.n_fingers, hand.m))
+    for k in range(ARM_SAMPLES):
+        q = np.clip(hand.neutral(), lo, hi) if k == 0 else rng.uniform(lo, hi)
+        kin = hand.kinematics(q, chains=False)
+        a = np.linalg.norm(kin.J_HC, axis=1)  # (n, m): the contact points' moment arms
+        if spec.contacts.model == "SF":  # a torsional moment turns a joint through ω
+            a = a + L * np.linalg.norm(kin.Jw_HL, axis=1)
+        arm = np.maximum(arm, a)
+    problems = []
+    for j in np.flatnonzero(suspects & np.all(arm <= ARM_ZERO * L, axis=0)):
+        name, bound = hand.joint_names[j], f"{lower[j]:g} N·m"
+        movers = [c for c, idx in enumerate(hand.finger_joints) if j in idx]
+        if len(movers) == 1:
+            c = movers[0]
+            point = ", ".join(f"{v:g}" for v in spec.hand.fingers[c].contact_point)
+            problems.append((
+                f"hand.fingers[{c}].contact_point",
+                f"expected a point off the axis of joint '{name}', got [{point}] (link "
+                f"{hand.finger_links[c]}), on it: no contact force can turn that joint, so its "
+                f"lower torque bound {bound} can never hold (move the point, or give "
+                f"'{name}' a lower bound of 0)"))
+        else:
+            fingers = ", ".join(hand.finger_names[c] for c in movers)
+            problems.append((
+                "hand.torque_limits.lower",
+                f"expected 0 for joint '{name}', got {bound}: every contact it moves (fingers "
+                f"{fingers}) lies on its axis, so no contact force can turn it"))
+    return problems
 
 
 def scale_problems(spec: ProblemSpec, hand: HandModel, arrays: ProblemArrays

@@ -104,7 +104,7 @@ from .config import (
 )
 from .errors import ConfigError, KinegraspError, StoreError
 from .hand import HandModel
-from .model import Kinestatic, build_kinestatic, scale_problems
+from .model import Kinestatic, build_kinestatic, input_problems
 from .solve import RestartResult
 from .specs import ProblemSpec
 from .store import Results, read_results, write_index
@@ -570,7 +570,8 @@ def _read_manifest(path: Path) -> dict | None:
 
 def check_points(sweep: SweepSpec, points: Sequence[tuple[dict, ProblemSpec]]) -> None:
     """Raise ConfigError for the points whose hand or scales no solver could work with (what
-    ``kinegrasp validate`` checks beyond the file itself: the URDF, the natural units), one
+    ``kinegrasp validate`` checks beyond the file itself: the URDF, the natural units, lower
+    torque bounds on joints no contact can turn), one
     line per grid value and problem, before anything is written.  Each distinct hand is loaded
     once."""
     hands: dict[tuple, HandModel | KinegraspError] = {}
@@ -586,7 +587,7 @@ def check_points(sweep: SweepSpec, points: Sequence[tuple[dict, ProblemSpec]]) -
         try:
             if isinstance(hand, KinegraspError):
                 raise hand
-            found = scale_problems(spec, hand, resolve_problem_arrays(spec, hand.joint_names))[2]
+            found = input_problems(spec, hand, resolve_problem_arrays(spec, hand.joint_names))[2]
         except KinegraspError as exc:  # (the URDF, or per-joint values naming other joints)
             found = [("hand", line) for line in exc.problems]
         for path, text in found:

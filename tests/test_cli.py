@@ -352,6 +352,69 @@ def test_scales_the_solver_cannot_work_in_are_refused(tmp_path, edit, fragment):
     assert not out.exists()
 
 
+def test_a_lower_torque_bound_no_contact_can_meet_is_refused(tmp_path):
+    """The right finger's contact at its distal link's origin, on the distal joint's axis: no
+    contact force turns that joint, so its |τ| ≥ τ^l can never hold.  Refused before solving
+    (it used to run every restart to "infeasible"), naming the point and the joint."""
+    def on_axis(d):
+        d["hand"]["fingers"][0]["contact_point"] = [0, 0, 0]
+
+    path = write_problem(tmp_path, edited(on_axis))
+    fragment = ("hand.fingers[0].contact_point: expected a point off the axis of joint "
+                "'right_distal_joint', got [0, 0, 0] (link right_distal), on it")
+    lines = assert_bad_input(invoke("validate", path), fragment, "lower torque bound 0.001 N·m")
+    assert len(lines) == 1  # the left finger and the right proximal joint are fine
+    out = tmp_path / "r.h5"
+    assert_bad_input(invoke("solve", path, "-o", out), fragment)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("edit", [
+    lambda d: d["hand"]["fingers"][0].update(contact_point=[0.0, 1e-4, 0.0]),  # 0.1 mm off it
+    lambda d: d["hand"]["torque_limits"].update(
+        lower={"right_proximal_joint": 0.001, "right_distal_joint": 0.0,
+               "left_proximal_joint": 0.001, "left_distal_joint": 0.001}),
+], ids=["point-off-the-axis", "no-lower-bound-there"])
+def test_what_the_idle_joint_refusal_suggests_validates(tmp_path, edit):
+    def on_axis(d):
+        d["hand"]["fingers"][0]["contact_point"] = [0, 0, 0]
+        edit(d)
+
+    result = invoke("validate", write_problem(tmp_path, edited(on_axis)))
+    assert result.exit_code == 0, result.output
+
+
+COAXIAL_URDF = """<robot name="coaxial">
+  <link name="palm"/><link name="hub"/><link name="a"/><link name="b"/>
+  <joint name="wrist" type="revolute"><parent link="palm"/><child link="hub"/>
+    <origin xyz="0 0 0.05"/><axis xyz="0 0 1"/><limit lower="-1" upper="1" effort="1" velocity="1"/></joint>
+  <joint name="a_joint" type="revolute"><parent link="hub"/><child link="a"/>
+    <origin xyz="0 0 0.02"/><axis xyz="0 0 1"/><limit lower="-1" upper="1" effort="1" velocity="1"/></joint>
+  <joint name="b_joint" type="revolute"><parent link="hub"/><child link="b"/>
+    <origin xyz="0 0 0.04"/><axis xyz="0 0 1"/><limit lower="-1" upper="1" effort="1" velocity="1"/></joint>
+</robot>
+"""
+
+
+def test_a_shared_joint_no_contact_can_turn_names_its_bound(tmp_path):
+    # a wrist moving both fingers, whose contacts lie on its axis (and each on its own joint's)
+    (tmp_path / "coaxial.urdf").write_text(COAXIAL_URDF)
+    data = {"schema": 1, "name": "coaxial", "planar": False,
+            "hand": {"urdf": "coaxial.urdf", "palm_link": "palm", "stiffness": 0.1,
+                     "torque_limits": {"lower": 0.001, "upper": 0.1},
+                     "fingers": [{"name": n, "link": n, "contact_point": [0, 0, 0],
+                                  "contact_normal": [1, 0, 0]} for n in ("a", "b")]},
+            "object": {"type": "sphere", "radius": 0.02},
+            "contacts": {"model": "PCWF", "friction": 0.5, "stiffness": [100, 100, 100]}}
+    lines = assert_bad_input(
+        invoke("validate", write_problem(tmp_path, data)),
+        "hand.torque_limits.lower: expected 0 for joint 'wrist', got 0.001 N·m: every contact it "
+        "moves (fingers a, b) lies on its axis",
+        "hand.fingers[0].contact_point: expected a point off the axis of joint 'a_joint'",
+        "hand.fingers[1].contact_point: expected a point off the axis of joint 'b_joint'")
+    assert len(lines) == 3
+
+
 def test_solve_bad_problem(tmp_path):
     path = write_problem(tmp_path, edited(lambda d: d["contacts"].update(friction=-1)))
     assert_bad_input(invoke("solve", path), "contacts.friction")
