@@ -714,6 +714,14 @@ def _fingers(model: pin.Model, spec: HandSpec, where: str
                             f"zero length, got {f.contact_normal!r}")
         else:
             p_local[i], u_local[i] = p, u / np.linalg.norm(u)
+            # (two contacts at one point of one link push against each other inside one
+            # friction cone: no equilibrium but zero forces, every restart "infeasible")
+            same = [j for j in range(i) if spec.fingers[j].link == f.link
+                    and np.array_equal(p_local[j], p)]
+            if same:
+                problems.append(f"{key}.contact_point: expected a contact of its own, got "
+                                f"link {f.link} and point {_fmt(p)}, the contact of "
+                                f"hand.fingers[{same[0]}] ('{spec.fingers[same[0]].name}')")
     if problems:
         raise HandModelError(problems)
     return palm, tips, p_local, u_local

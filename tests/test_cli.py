@@ -415,6 +415,25 @@ def test_a_shared_joint_no_contact_can_turn_names_its_bound(tmp_path):
     assert len(lines) == 3
 
 
+def test_two_fingers_at_one_point_of_one_link_are_refused(tmp_path):
+    # (they could only push against each other inside one cone: every restart "infeasible")
+    def same(d):
+        d["hand"]["fingers"][1].update(link="right_distal")
+
+    lines = assert_bad_input(invoke("validate", write_problem(tmp_path, edited(same))),
+                             "hand.fingers[1].contact_point: expected a contact of its own, got "
+                             "link right_distal and point (0, 0.01, 0), the contact of "
+                             "hand.fingers[0] ('right')")
+    assert len(lines) == 1
+
+    def apart(d):  # two contacts on one link, at different points: a valid problem
+        same(d)
+        d["hand"]["fingers"][1].update(contact_point=[0.0, 0.005, 0.0])
+
+    result = invoke("validate", write_problem(tmp_path, edited(apart)))
+    assert result.exit_code == 0, result.output
+
+
 def test_solve_bad_problem(tmp_path):
     path = write_problem(tmp_path, edited(lambda d: d["contacts"].update(friction=-1)))
     assert_bad_input(invoke("solve", path), "contacts.friction")
