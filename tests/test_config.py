@@ -21,6 +21,7 @@ from kinegrasp_cli.config import (
     resolve_problem_arrays,
 )
 from kinegrasp_cli.errors import ConfigError
+from kinegrasp_cli.shapes import make_surface
 from kinegrasp_cli.specs import ProblemSpec, RegionSpec
 
 from helpers import HANDS, REPO, planar_problem_data
@@ -193,6 +194,18 @@ def test_object_include(form, tmp_path):
         "../objects/egg.yaml"
     spec = load_problem(write(tmp_path / "configs" / "p.yaml", data))
     assert spec.object.semi_axes == (0.03, 0.02, 0.01)
+
+
+@pytest.mark.parametrize("snippet", sorted((REPO / "objects").glob("*.yaml")), ids=lambda p: p.stem)
+def test_every_shipped_object_snippet_loads(snippet, tmp_path):
+    # (objects/cylinder_can.yaml still had the cylinder's old `exponents` key, refused since)
+    raw = yaml.safe_load(snippet.read_text())
+    data = planar_problem(PLANAR_URDF) if raw["type"] == "ellipse" else spatial_problem(PLANAR_URDF)
+    data["object"] = {"include": str(snippet)}
+    spec = load_problem(write(tmp_path / "p.yaml", data))
+    assert spec.object.type == raw["type"]
+    surface = make_surface(spec.object)
+    assert np.isfinite(surface.evaluate(np.zeros(surface.dim)).s).all()
 
 
 def test_object_include_errors_name_the_snippet(tmp_path):
