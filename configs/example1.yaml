@@ -18,8 +18,8 @@ hand:
   # CHANGED: τ^l = 0.006 N·m instead of the table's 0.01 N·m.  Under this model no grasp has
   # min_j |τ_j| above about 0.008 N·m (friction cone, reach and non-penetration bind; README,
   # "The paper's examples"), so the tabulated bound is infeasible: configs/example1_paper.yaml
-  # keeps it and kinegrasp reports it infeasible with a diagnosis.  0.008 is the edge (50 of
-  # 64 restarts find a grasp there, none at 0.0085); 0.006 solves with 59 of 64.
+  # keeps it and kinegrasp reports it infeasible with a diagnosis.  0.008 is the edge (51 of
+  # 64 restarts find a grasp there, none at 0.0085); 0.006 solves with 63 of 64.
   torque_limits:
     lower: 0.006                  # [N·m] (table: 0.01)
     upper: 0.1                    # [N·m]
