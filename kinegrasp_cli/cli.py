@@ -331,9 +331,19 @@ def format_solve_summary(outcome, top: int = 10) -> str:
                   + ", ".join(f"{k} {v:.2g}" for k, v in sorted(d.group_best.items(),
                                                                    key=lambda kv: -kv[1]))]
         if np.isfinite(d.least_demand):
-            lines.append(f"least friction any restart's squeezing contacts needed: "
-                         f"{d.least_demand:.3g} (μ = {model.mu:g})"
-                         + (" — friction is what is missing" if d.least_demand > model.mu else ""))
+            from .solve import demand_at_ceiling, squeeze_friction
+
+            if demand_at_ceiling(d.least_demand, model.mu):  # a lower bound only
+                cap = squeeze_friction(model.mu)
+                lines.append(f"least friction any restart's squeezing contacts needed: more "
+                             f"than {cap:g} (μ = {model.mu:g}; every squeeze that balanced did so "
+                             f"only at the friction {cap:g} it allows) — friction is what is "
+                             f"missing for the contact geometries reached")
+            else:
+                lines.append(f"least friction any restart's squeezing contacts needed: "
+                             f"{d.least_demand:.3g} (μ = {model.mu:g})"
+                             + (" — friction is what is missing" if d.least_demand > model.mu
+                                else ""))
     if outcome.path:
         lines.append(f"results: {outcome.path}")
     return "\n".join(lines)

@@ -1291,13 +1291,31 @@ def _relative_stage(model: Kinestatic, full: GraspNLP, y: np.ndarray, free: np.n
     return run._replace(z=full.z_from_y(rel.y_from_z(run.z)))
 
 
+def squeeze_friction(mu: float) -> float:
+    """The friction coefficient the squeeze allows for a problem's μ: loosened to max(2μ, 1), so
+    that a contact geometry's demand is measured even where it exceeds μ."""
+    return max(2.0 * mu, 1.0)
+
+
+# A squeeze that ends at the friction it allows, to within DEMAND_AT_CEILING of it (its
+# equilibrium then sits on the loosened cone, up to the stage's tolerances: Example 2 with
+# 20 mm finger separation, 1.0009 against 1), measured only a lower bound of its geometry's
+# demand: the geometry needs more.
+DEMAND_AT_CEILING = 1e-3
+
+
+def demand_at_ceiling(demand: float, mu: float) -> bool:
+    """Whether a squeeze's friction demand is only the bound its loosened cone sets."""
+    return bool(demand >= (1.0 - DEMAND_AT_CEILING) * squeeze_friction(mu))
+
+
 def _squeeze(model: Kinestatic, place: Placement, y: np.ndarray, free: np.ndarray, max_iter: int,
              tol: float, deadline: float):
     """Stage 3 from the touching configuration ``y``: returns (run, its NLP, the friction
     demand at its end (NaN without an equilibrium), why it failed or None)."""
     # Friction is not bounded here (μ is loosened) so that the demand is measured even when it
     # exceeds μ: that is the diagnosis of a problem short of friction.
-    loose = dataclasses.replace(model, mu=max(2.0 * model.mu, 1.0))
+    loose = dataclasses.replace(model, mu=squeeze_friction(model.mu))
     sq = GraspNLP(loose, place.R0, place.align_axes,
                   Stage(rigid=True, tau_lower_scale=0.0, squeeze=1.0, demand_power=DEMAND_POWER))
     # Start at a squeeze just above the stage's floor f_n ≥ F0, not at initial_forces' scale
@@ -1315,7 +1333,9 @@ def _squeeze(model: Kinestatic, place: Placement, y: np.ndarray, free: np.ndarra
         return run, sq, float("nan"), f"no squeezing equilibrium reached ({worst} {value:.2g})"
     demand = watch.demand(run.z)
     if model.contact_model != "PC" and demand > 1.05 * model.mu:
-        return run, sq, demand, f"this contact geometry needs friction {demand:.3g} > μ = {model.mu:g}"
+        needs = (f"more than {loose.mu:g}" if demand_at_ceiling(demand, model.mu)
+                 else f"{demand:.3g}")
+        return run, sq, demand, f"this contact geometry needs friction {needs} > μ = {model.mu:g}"
     return run, sq, demand, None
 
 

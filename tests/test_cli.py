@@ -16,7 +16,7 @@ from typer.testing import CliRunner
 
 from kinegrasp_cli import __version__
 from kinegrasp_cli.cli import app
-from kinegrasp_cli.store import write_results
+from kinegrasp_cli.store import read_results, write_results
 
 from helpers import planar_problem_data
 
@@ -432,6 +432,24 @@ def test_two_fingers_at_one_point_of_one_link_are_refused(tmp_path):
 
     result = invoke("validate", write_problem(tmp_path, edited(apart)))
     assert result.exit_code == 0, result.output
+
+
+@pytest.mark.slow
+def test_a_demand_at_the_squeezes_friction_is_reported_as_a_lower_bound(tmp_path):
+    # Example 2 with the fingers' contacts 20 mm apart: restart 2's squeeze balances only on
+    # the loosened cone (friction 1, demand 1.0009), so the friction the geometry needs is
+    # more than 1, not 1; restarts 0 and 1 reach no equilibrium at all
+    data = yaml.safe_load((REPO / "configs" / "example2.yaml").read_text())
+    data["hand"]["urdf"] = str(REPO / "hands" / "sah_3f.urdf")
+    data["contacts"]["min_separation"] = 0.02
+    out = tmp_path / "r.h5"
+    result = invoke("solve", write_problem(tmp_path, data), "--restarts", "3", "-o", out, "-q")
+    assert result.exit_code == 0, result.output
+    assert "0 verified feasible" in result.output
+    assert ("least friction any restart's squeezing contacts needed: more than 1 (μ = 0.45; "
+            "every squeeze that balanced did so only at the friction 1 it allows)") in result.output
+    messages = [str(m) for m in read_results(out).restarts["message"]]
+    assert any("needs friction more than 1 > μ = 0.45" in m for m in messages), messages
 
 
 def test_solve_bad_problem(tmp_path):

@@ -21,7 +21,7 @@ from kinegrasp_cli.config import (
     resolve_problem_arrays,
 )
 from kinegrasp_cli.errors import ConfigError
-from kinegrasp_cli.shapes import make_surface
+from kinegrasp_cli.shapes import Ellipse, make_surface
 from kinegrasp_cli.specs import ProblemSpec, RegionSpec
 
 from helpers import HANDS, REPO, planar_problem_data
@@ -196,16 +196,26 @@ def test_object_include(form, tmp_path):
     assert spec.object.semi_axes == (0.03, 0.02, 0.01)
 
 
-@pytest.mark.parametrize("snippet", sorted((REPO / "objects").glob("*.yaml")), ids=lambda p: p.stem)
-def test_every_shipped_object_snippet_loads(snippet, tmp_path):
-    # (objects/cylinder_can.yaml still had the cylinder's old `exponents` key, refused since)
-    raw = yaml.safe_load(snippet.read_text())
-    data = planar_problem(PLANAR_URDF) if raw["type"] == "ellipse" else spatial_problem(PLANAR_URDF)
-    data["object"] = {"include": str(snippet)}
-    spec = load_problem(write(tmp_path / "p.yaml", data))
-    assert spec.object.type == raw["type"]
-    surface = make_surface(spec.object)
-    assert np.isfinite(surface.evaluate(np.zeros(surface.dim)).s).all()
+def test_every_shipped_object_snippet_loads_and_builds(tmp_path):
+    # through the loader, as `object: {include: …}` takes them (objects/cylinder_can.yaml still
+    # had the cylinder's old `exponents` key, which the loader refuses, until 15 December)
+    files = sorted((REPO / "objects").glob("*.yaml"))
+    assert {"ellipse_paper.yaml", "ellipsoid_paper.yaml", "sphere_40mm.yaml",
+            "superquadric_box.yaml", "cylinder_can.yaml"} <= {f.name for f in files}
+    built = {}
+    for f in files:
+        kind = yaml.safe_load(f.read_text())["type"]
+        data = planar_problem(PLANAR_URDF) if kind == "ellipse" else spatial_problem(PLANAR_URDF)
+        data["object"] = {"include": str(f)}
+        spec = load_problem(write(tmp_path / f"{f.stem}.yaml", data))
+        assert spec.object.type == kind, f.name
+        built[f.name] = make_surface(spec.object)
+    assert isinstance(built["ellipse_paper.yaml"], Ellipse)
+    np.testing.assert_array_equal(built["ellipse_paper.yaml"].semi_axes, [0.008, 0.007])
+    np.testing.assert_array_equal(built["ellipsoid_paper.yaml"].semi_axes, [0.060, 0.040, 0.020])
+    np.testing.assert_array_equal(built["sphere_40mm.yaml"].semi_axes, [0.04] * 3)
+    np.testing.assert_array_equal(built["cylinder_can.yaml"].semi_axes, [0.033, 0.033, 0.0575])
+    np.testing.assert_array_equal(built["cylinder_can.yaml"].exponents, [0.1, 1.0])
 
 
 def test_object_include_errors_name_the_snippet(tmp_path):

@@ -4,7 +4,6 @@ consistency, charts (pole_axis), batch vs loop, sampling, object snippets and ev
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,7 +20,6 @@ from kinegrasp_cli.shapes import (
 )
 from kinegrasp_cli.specs import ObjectSpec
 
-OBJECTS_DIR = Path(__file__).resolve().parents[1] / "objects"
 
 SPECS = {
     "ellipse": ObjectSpec("ellipse", (0.008, 0.007)),
@@ -564,30 +562,6 @@ def test_sample_gammas_are_reproducible():
     a = s.sample_gammas(np.random.default_rng(3), 50)
     b = s.sample_gammas(np.random.default_rng(3), 50)
     np.testing.assert_array_equal(a, b)
-
-
-# ---------------------------------------------------------------------------------------------
-# Object snippets
-
-
-def test_object_snippets_build_surfaces():
-    yaml = pytest.importorskip("yaml")
-    files = sorted(OBJECTS_DIR.glob("*.yaml"))
-    names = {f.name for f in files}
-    assert {"ellipse_paper.yaml", "ellipsoid_paper.yaml", "sphere_40mm.yaml",
-            "superquadric_box.yaml", "cylinder_can.yaml"} <= names
-    built = {}
-    for f in files:
-        data = yaml.safe_load(f.read_text())
-        assert set(data) <= {"type", "semi_axes", "exponents"}, f.name
-        spec = ObjectSpec(data["type"], tuple(data["semi_axes"]),
-                          tuple(data.get("exponents", (1.0, 1.0))))
-        built[f.name] = make_surface(spec)
-    assert isinstance(built["ellipse_paper.yaml"], Ellipse)
-    np.testing.assert_array_equal(built["ellipse_paper.yaml"].semi_axes, [0.008, 0.007])
-    np.testing.assert_array_equal(built["ellipsoid_paper.yaml"].semi_axes, [0.060, 0.040, 0.020])
-    np.testing.assert_array_equal(built["sphere_40mm.yaml"].semi_axes, [0.04] * 3)
-    assert built["cylinder_can.yaml"].exponents[1] == 1.0
 
 
 # ---------------------------------------------------------------------------------------------
