@@ -184,10 +184,12 @@ def summary(p: Prepared) -> str:
          f"{'[N·m]':>10} {'[N·m]':>10}"),
     ]
     for j, name in enumerate(hand.joint_names):
+        # (a prismatic joint's values are in mm, N/m and N, as its row says)
+        scale, note = (1e3, "  (prismatic: mm, N/m, N)") if hand.prismatic[j] else (np.degrees(1.0), "")
         lines.append(
-            f"  {j:>3}  {name:<24} {np.degrees(hand.lower[j]):>8.2f} "
-            f"{np.degrees(hand.upper[j]):>8.2f}  {p.arrays.stiffness[j]:>10.4g}  "
-            f"{p.arrays.torque_lower[j]:>10.4g} {p.arrays.torque_upper[j]:>10.4g}"
+            f"  {j:>3}  {name:<24} {scale * hand.lower[j]:>8.2f} "
+            f"{scale * hand.upper[j]:>8.2f}  {p.arrays.stiffness[j]:>10.4g}  "
+            f"{p.arrays.torque_lower[j]:>10.4g} {p.arrays.torque_upper[j]:>10.4g}{note}"
         )
     lines.append(f"fingers ({spec.n_fingers}):")
     for i, f in enumerate(spec.hand.fingers):
@@ -310,8 +312,10 @@ def format_solve_summary(outcome, top: int = 10) -> str:
         lines.append("interrupted: the results cover the restarts that finished")
     if n_ok:
         unit = "J" if model.spec.objective == "joint_energy" else "N·m/rad"
+        prismatic = model.hand.prismatic[model.loaded]  # their |τ| are forces [N]
+        tu = "N" if prismatic.all() else "N·m, N" if prismatic.any() else "N·m"
         header = (f"{'rank':>4} {'restart':>7} {'objective [' + unit + ']':>16} {'max viol':>9} "
-                  f"{'min|τ| [N·m]':>12} {'max|τ| [N·m]':>12}  contact normal forces [N]")
+                  f"{'min|τ| [' + tu + ']':>12} {'max|τ| [' + tu + ']':>12}  contact normal forces [N]")
         lines += ["", header]
         for k, i in enumerate(batch.ranked[:top]):
             r = by_index[i]

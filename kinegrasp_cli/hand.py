@@ -280,6 +280,8 @@ class HandModel:
         joint_names: tuple of m names, the independent joints (URDF file order).
         lower, upper: shape (m,), joint limits [rad or m], mimic followers' limits folded in;
             ±inf for continuous joints.
+        prismatic: shape (m,) bool, the joints that slide: their values are in m, their
+            stiffness in N/m and their "torques" are forces [N].
         finger_names, finger_links: tuple of n names (from the spec).
         n_fingers, m, k: numbers of fingers, independent joints, chain points.
         finger_joints: per finger, shape (m_c,) int, the independent joints moving its link
@@ -373,6 +375,8 @@ class HandModel:
         if problems:
             raise HandModelError(problems)
         self.lower, self.upper = lower, upper
+        self.prismatic = np.array([_short(model, model.getJointId(name)) in _PRISMATIC
+                                   for name in self.joint_names], dtype=bool)
         followers.sort(key=lambda f: mimic.file_order[f[0]])
         self.mimic: tuple[tuple[str, int, float, float], ...] = tuple(followers)
 

@@ -66,7 +66,8 @@ from .verify import Grasp, Verification, verify_grasp
 
 
 class Status(enum.IntEnum):
-    """How a restart ended.  Feasibility is separate: it is decided by verification."""
+    """How a restart ended.  Feasibility is separate: it is decided by verification; a
+    verified-feasible restart is never INFEASIBLE, nor a CONVERGED one infeasible."""
 
     CONVERGED = 0
     INFEASIBLE = 1
@@ -598,13 +599,17 @@ class _SqueezeWatch:
 
 
 def _slsqp_status(res) -> Status:
-    # scipy SLSQP exit modes: 0 success, 4 incompatible constraints, 8 line search, 9 iter limit
+    # scipy SLSQP exit modes (sqp.EXIT_MODES): 0 success, 4 the linearised inequalities are
+    # incompatible, 9 iteration limit; the others are numerical: 3, 5, 6, 7 the LSQ
+    # subproblem's (iteration limit, a singular matrix, rank deficiency), 8 the line search.
+    # (Mode 6 was reported "infeasible" until 15 December: a parallel gripper's restarts
+    # ended on it at verified-feasible grasps, "infeasible" beside "8 of 8 verified".)
     mode = int(getattr(res, "status", -1))
     if mode == 0:
         return Status.CONVERGED
     if mode == 9:
         return Status.ITERATION_LIMIT
-    if mode in (3, 4, 6):
+    if mode == 4:
         return Status.INFEASIBLE
     return Status.NUMERICAL_FAILURE
 
@@ -1473,6 +1478,8 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence,
     status = final.status
     if not feasible and status == Status.CONVERGED:
         status = Status.INFEASIBLE
+    elif feasible and status == Status.INFEASIBLE:  # (the optimizer's linearisation failed)
+        status = Status.NUMERICAL_FAILURE
     return RestartResult(
         restart=restart,
         seed=seed_int,

@@ -452,6 +452,43 @@ def test_a_demand_at_the_squeezes_friction_is_reported_as_a_lower_bound(tmp_path
     assert any("needs friction more than 1 > μ = 0.45" in m for m in messages), messages
 
 
+PARALLEL_URDF = """<robot name="parallel_gripper">
+  <link name="palm"/><link name="left_finger"/><link name="right_finger"/>
+  <joint name="left_slide" type="prismatic"><parent link="palm"/><child link="left_finger"/>
+    <origin xyz="0 0.05 0.05"/><axis xyz="0 -1 0"/><limit lower="0" upper="0.05" effort="50" velocity="0.1"/></joint>
+  <joint name="right_slide" type="prismatic"><parent link="palm"/><child link="right_finger"/>
+    <origin xyz="0 -0.05 0.05"/><axis xyz="0 1 0"/><limit lower="0" upper="0.05" effort="50" velocity="0.1"/></joint>
+</robot>
+"""
+
+
+def test_a_parallel_gripper_slides_in_millimetres_and_newtons(tmp_path):
+    # two prismatic fingers on a 30 mm sphere: validate prints their limits in mm (not 0-2.86
+    # degrees) with their units, solve labels the joint forces [N], and the restarts whose
+    # last SLSQP run ended on a singular LSQ matrix (mode 6) at a verified grasp are no
+    # longer reported "infeasible"
+    (tmp_path / "parallel.urdf").write_text(PARALLEL_URDF)
+    data = {"schema": 1, "name": "parallel", "planar": False,
+            "hand": {"urdf": "parallel.urdf", "palm_link": "palm", "stiffness": 1000,
+                     "torque_limits": {"lower": 0.5, "upper": 20},
+                     "fingers": [{"name": s, "link": f"{s}_finger", "contact_point": [0, 0, 0],
+                                  "contact_normal": [0, -u, 0]}
+                                 for s, u in (("left", 1), ("right", -1))]},
+            "object": {"type": "sphere", "radius": 0.03},
+            "contacts": {"model": "PCWF", "friction": 0.5, "stiffness": [2000, 2000, 2000]},
+            "solver": {"restarts": 8}}
+    path = write_problem(tmp_path, data)
+    result = invoke("validate", path)
+    assert result.exit_code == 0, result.output
+    rows = [line for line in result.output.splitlines()
+            if line.split()[:2] in (["0", "left_slide"], ["1", "right_slide"])]
+    assert len(rows) == 2 and all("0.00    50.00" in r and "(prismatic: mm, N/m, N)" in r for r in rows)
+    result = invoke("solve", path, "-o", tmp_path / "r.h5", "-q")
+    assert result.exit_code == 0, result.output
+    assert "8 verified feasible" in result.output
+    assert "min|τ| [N]" in result.output and "infeasible" not in result.output
+
+
 def test_solve_bad_problem(tmp_path):
     path = write_problem(tmp_path, edited(lambda d: d["contacts"].update(friction=-1)))
     assert_bad_input(invoke("solve", path), "contacts.friction")

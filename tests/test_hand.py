@@ -189,6 +189,7 @@ def test_joint_order_and_limits_match_yourdfpy(key):
         elif not any(f[1] == i for f in h.mimic):
             assert h.lower[i] == pytest.approx(j.limit.lower)
             assert h.upper[i] == pytest.approx(j.limit.upper)
+        assert h.prismatic[i] == (j.type == "prismatic"), name
 
 
 # ---------------------------------------------------------------------------- Jacobians vs FD
