@@ -314,15 +314,19 @@ def format_solve_summary(outcome, top: int = 10) -> str:
         unit = "J" if model.spec.objective == "joint_energy" else "N·m/rad"
         prismatic = model.hand.prismatic[model.loaded]  # their |τ| are forces [N]
         tu = "N" if prismatic.all() else "N·m, N" if prismatic.any() else "N·m"
-        header = (f"{'rank':>4} {'restart':>7} {'objective [' + unit + ']':>16} {'max viol':>9} "
-                  f"{'min|τ| [' + tu + ']':>12} {'max|τ| [' + tu + ']':>12}  contact normal forces [N]")
+        label = f"objective [{unit}]"
+        wo = max(16, len(label))  # (the stiffness match's unit is wider than the energy's)
+        wt = max(12, len(tu) + 9)
+        header = (f"{'rank':>4} {'restart':>7} {label:>{wo}} {'max viol':>9} "
+                  f"{'min|τ| [' + tu + ']':>{wt}} {'max|τ| [' + tu + ']':>{wt}}  "
+                  f"contact normal forces [N]")
         lines += ["", header]
         for k, i in enumerate(batch.ranked[:top]):
             r = by_index[i]
             tau = np.abs(r.verification.joint_torques[model.loaded])
             fn = " ".join(f"{f:.3g}" for f in r.verification.contact_forces_local[:, 0])
-            lines.append(f"{k:>4} {i:>7} {r.objective:>16.6g} {r.max_violation:>9.1e} "
-                         f"{tau.min():>12.4g} {tau.max():>12.4g}  {fn}")
+            lines.append(f"{k:>4} {i:>7} {r.objective:>{wo}.6g} {r.max_violation:>9.1e} "
+                         f"{tau.min():>{wt}.4g} {tau.max():>{wt}.4g}  {fn}")
         if n_ok > top:
             lines.append(f"... {n_ok - top} more")
     elif outcome.diagnosis is not None:

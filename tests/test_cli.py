@@ -489,6 +489,18 @@ def test_a_parallel_gripper_slides_in_millimetres_and_newtons(tmp_path):
     assert "min|τ| [N]" in result.output and "infeasible" not in result.output
 
 
+def test_the_ranked_table_keeps_its_columns_for_a_wider_objective_unit(tmp_path):
+    path = write_problem(tmp_path, edited(lambda d: d.update(objective="stiffness_match")))
+    result = invoke("solve", path, "-o", tmp_path / "r.h5", "-q")
+    assert result.exit_code == 0, result.output
+    lines = result.output.splitlines()
+    h = next(i for i, line in enumerate(lines) if line.startswith("rank"))
+    header, row = lines[h], lines[h + 1]
+    label = "objective [N·m/rad]"
+    end = header.index(label) + len(label)
+    assert row[end - 1] != " " and row[end] == " ", (header, row)  # right-aligned under it
+
+
 def test_solve_bad_problem(tmp_path):
     path = write_problem(tmp_path, edited(lambda d: d["contacts"].update(friction=-1)))
     assert_bad_input(invoke("solve", path), "contacts.friction")
