@@ -396,18 +396,28 @@ COAXIAL_URDF = """<robot name="coaxial">
 """
 
 
+def hand_problem(tmp_path: Path, urdf_text: str, fingers: list[tuple[str, str, list]], *,
+                 stiffness: float, torque_limits: tuple[float, float], radius: float,
+                 springs: float, **extra) -> Path:
+    """A spatial problem on a sphere for a URDF given as text (palm link ``palm``); fingers:
+    (name, link, pad normal) with contact points at the links' origins."""
+    (tmp_path / "hand.urdf").write_text(urdf_text)
+    data = {"schema": 1, "name": "custom-hand", "planar": False,
+            "hand": {"urdf": "hand.urdf", "palm_link": "palm", "stiffness": stiffness,
+                     "torque_limits": dict(zip(("lower", "upper"), torque_limits)),
+                     "fingers": [{"name": n, "link": link, "contact_point": [0, 0, 0],
+                                  "contact_normal": normal} for n, link, normal in fingers]},
+            "object": {"type": "sphere", "radius": radius},
+            "contacts": {"model": "PCWF", "friction": 0.5, "stiffness": [springs] * 3}, **extra}
+    return write_problem(tmp_path, data)
+
+
 def test_a_shared_joint_no_contact_can_turn_names_its_bound(tmp_path):
     # a wrist moving both fingers, whose contacts lie on its axis (and each on its own joint's)
-    (tmp_path / "coaxial.urdf").write_text(COAXIAL_URDF)
-    data = {"schema": 1, "name": "coaxial", "planar": False,
-            "hand": {"urdf": "coaxial.urdf", "palm_link": "palm", "stiffness": 0.1,
-                     "torque_limits": {"lower": 0.001, "upper": 0.1},
-                     "fingers": [{"name": n, "link": n, "contact_point": [0, 0, 0],
-                                  "contact_normal": [1, 0, 0]} for n in ("a", "b")]},
-            "object": {"type": "sphere", "radius": 0.02},
-            "contacts": {"model": "PCWF", "friction": 0.5, "stiffness": [100, 100, 100]}}
+    path = hand_problem(tmp_path, COAXIAL_URDF, [(n, n, [1, 0, 0]) for n in ("a", "b")],
+                        stiffness=0.1, torque_limits=(0.001, 0.1), radius=0.02, springs=100)
     lines = assert_bad_input(
-        invoke("validate", write_problem(tmp_path, data)),
+        invoke("validate", path),
         "hand.torque_limits.lower: expected 0 for joint 'wrist', got 0.001 N·m: every contact it "
         "moves (fingers a, b) lies on its axis",
         "hand.fingers[0].contact_point: expected a point off the axis of joint 'a_joint'",
@@ -467,17 +477,10 @@ def test_a_parallel_gripper_slides_in_millimetres_and_newtons(tmp_path):
     # degrees) with their units, solve labels the joint forces [N], and the restarts whose
     # last SLSQP run ended on a singular LSQ matrix (mode 6) at a verified grasp are no
     # longer reported "infeasible"
-    (tmp_path / "parallel.urdf").write_text(PARALLEL_URDF)
-    data = {"schema": 1, "name": "parallel", "planar": False,
-            "hand": {"urdf": "parallel.urdf", "palm_link": "palm", "stiffness": 1000,
-                     "torque_limits": {"lower": 0.5, "upper": 20},
-                     "fingers": [{"name": s, "link": f"{s}_finger", "contact_point": [0, 0, 0],
-                                  "contact_normal": [0, -u, 0]}
-                                 for s, u in (("left", 1), ("right", -1))]},
-            "object": {"type": "sphere", "radius": 0.03},
-            "contacts": {"model": "PCWF", "friction": 0.5, "stiffness": [2000, 2000, 2000]},
-            "solver": {"restarts": 8}}
-    path = write_problem(tmp_path, data)
+    path = hand_problem(tmp_path, PARALLEL_URDF,
+                        [("left", "left_finger", [0, -1, 0]), ("right", "right_finger", [0, 1, 0])],
+                        stiffness=1000, torque_limits=(0.5, 20), radius=0.03, springs=2000,
+                        solver={"restarts": 8})
     result = invoke("validate", path)
     assert result.exit_code == 0, result.output
     rows = [line for line in result.output.splitlines()
