@@ -161,8 +161,8 @@ def input_problems(spec: ProblemSpec, hand: HandModel, arrays: ProblemArrays
 # problem used to run all its restarts to "infeasible" with friction and equilibrium named as
 # the worst violations (the Barrett hand with contacts at its distal joints: 0 of 16).  The
 # contact points' moment arms about each joint, the norms of their Jacobian columns, are
-# taken at ARM_SAMPLES configurations (the neutral one and random ones within the limits):
-# a point on the axis has none at any of them, any other point some at almost all.
+# taken at ARM_SAMPLES probe configurations (:func:`probe_configurations`): a point on the
+# axis has none at any of them, any other point some at almost all.
 ARM_SAMPLES = 3
 ARM_ZERO = 1e-9  # a moment arm below this times L [m/rad] is none
 
@@ -176,12 +176,8 @@ def idle_joint_problems(spec: ProblemSpec, hand: HandModel, arrays: ProblemArray
     suspects = loaded_joints(hand) & (lower > 0.0)
     if not suspects.any():
         return []
-    rng = np.random.default_rng(0)
-    lo = np.where(np.isfinite(hand.lower), hand.lower, -np.pi)
-    hi = np.where(np.isfinite(hand.upper), hand.upper, np.pi)
     arm = np.zeros((hand.n_fingers, hand.m))
-    for k in range(ARM_SAMPLES):
-        q = np.clip(hand.neutral(), lo, hi) if k == 0 else rng.uniform(lo, hi)
+    for q in probe_configurations(hand, ARM_SAMPLES):
         kin = hand.kinematics(q, chains=False)
         a = np.linalg.norm(kin.J_HC, axis=1)  # (n, m): the contact points' moment arms
         if spec.contacts.model == "SF":  # a torsional moment turns a joint through ω
@@ -318,6 +314,16 @@ def build_kinestatic(spec: ProblemSpec, hand: HandModel | None = None) -> Kinest
     )
 
 
+def probe_configurations(hand: HandModel, samples: int) -> list[np.ndarray]:
+    """The configurations at which properties that hold at every configuration are judged:
+    the neutral one and ``samples − 1`` drawn within the joint limits (continuous joints:
+    within ±π) from a fixed seed, so every call sees the same ones."""
+    rng = np.random.default_rng(0)
+    lo = np.where(np.isfinite(hand.lower), hand.lower, -np.pi)
+    hi = np.where(np.isfinite(hand.upper), hand.upper, np.pi)
+    return [hand.neutral()] + [rng.uniform(lo, hi) for _ in range(samples - 1)]
+
+
 def distinct_chain_points(hand: HandModel, L: float, samples: int = 3) -> np.ndarray:
     """Indices of the chain points whose non-penetration rows [3] are not implied by others,
     shape (k',) int, in chain order.
@@ -328,14 +334,9 @@ def distinct_chain_points(hand: HandModel, L: float, samples: int = 3) -> np.nda
     origin) repeats that point's row.  Both are dropped: such rows are always active together
     with the ones they repeat, and a Jacobian with dependent active rows made SLSQP's steps
     wander (Allegro: hundreds of iterations at scaled violations above 1).  Coincidence is
-    judged at the neutral configuration and ``samples − 1`` random ones (to 1e-9 L).
+    judged at ``samples`` probe configurations (:func:`probe_configurations`, to 1e-9 L).
     """
-    rng = np.random.default_rng(0)
-    lo = np.where(np.isfinite(hand.lower), hand.lower, -np.pi)
-    hi = np.where(np.isfinite(hand.upper), hand.upper, np.pi)
-    qs = [np.clip(hand.neutral(), hand.lower, hand.upper)]
-    qs += [rng.uniform(lo, hi) for _ in range(samples - 1)]
-    kins = [hand.kinematics(q) for q in qs]
+    kins = [hand.kinematics(q) for q in probe_configurations(hand, samples)]
     chains = np.stack([k.p_HR for k in kins])  # (samples, k, 3)
     contacts = np.stack([k.p_HC for k in kins])  # (samples, n, 3)
     finger = np.asarray(hand.chain_finger, dtype=int)
