@@ -14,7 +14,6 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, NamedTuple
 
-import click
 import numpy as np
 import typer
 
@@ -50,7 +49,7 @@ app = typer.Typer(
 # Error reporting
 
 
-def _debug(ctx: click.Context) -> bool:
+def _debug(ctx: typer.Context) -> bool:
     root = ctx.find_root()
     return bool(isinstance(root.obj, dict) and root.obj.get("debug"))
 
@@ -62,7 +61,7 @@ def report(exc: KinegraspError) -> None:
 
 
 @contextlib.contextmanager
-def _reporting(ctx: click.Context) -> Iterator[None]:
+def _reporting(ctx: typer.Context) -> Iterator[None]:
     """Turn user errors into exit 2 (traceback only with --debug), Ctrl-C into exit 130."""
     try:
         yield
@@ -268,7 +267,7 @@ def run_solve(prepared: Prepared, *, command: str, quiet: bool) -> None:
     with contextlib.ExitStack() as stack:
         bar = None
         if show_bar:
-            bar = stack.enter_context(click.progressbar(
+            bar = stack.enter_context(typer.progressbar(
                 length=total, label=f"{spec.name}: {total} restarts", file=sys.stderr,
                 show_pos=True, show_eta=True, item_show_func=lambda _: f"{feasible} feasible"))
 
@@ -411,7 +410,7 @@ def run_sweep(sweep: Any, points: list, *, workers: int | None, scheduler: str |
                 typer.echo(f"resuming: {skipped}/{n_points} points already done, "
                            f"{n_points - skipped} to run", err=True)
             if show_bar and n_restarts:
-                bar = stack.enter_context(click.progressbar(
+                bar = stack.enter_context(typer.progressbar(
                     length=n_restarts, file=sys.stderr, show_pos=True, show_eta=True,
                     label=f"{sweep.name}: {n_points - skipped} points",
                     item_show_func=lambda _: f"{done_points}/{n_points - skipped} points done"))
