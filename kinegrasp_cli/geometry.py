@@ -70,19 +70,29 @@ def so3_right_jacobian(phi: np.ndarray) -> np.ndarray:
 
 
 def so3_log(R: np.ndarray) -> np.ndarray:
-    """Rotation vector of a rotation matrix, shape (3, 3) -> (3,), angle in [0, π]."""
-    cos_t = max(-1.0, min(1.0, 0.5 * (np.trace(R) - 1.0)))
-    theta = math.acos(cos_t)
+    """Rotation vector of a rotation matrix, shape (3, 3) -> (3,), angle in [0, π].
+
+    The angle is atan2(sin, cos) of the antisymmetric and symmetric parts: acos of the trace
+    alone put 4e-11 of error in θ near π, which sin θ ≈ π − θ turned into 1e-4 of error in
+    |phi| at π − θ = 1e-6.
+    """
     w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    sin_t = 0.5 * math.sqrt(float(w @ w))
+    cos_t = 0.5 * (float(R[0, 0] + R[1, 1] + R[2, 2]) - 1.0)
+    theta = math.atan2(sin_t, cos_t)
     if theta < 1e-6:
         return 0.5 * w
     if math.pi - theta < 1e-6:
-        # Near π: use the symmetric part (axis from the largest diagonal entry).
-        B = 0.5 * (R + np.eye(3))
+        # Near π, w vanishes: the axis from the symmetric part, cos θ I + (1 − cos θ) a aᵀ,
+        # its column of largest diagonal, signed along w.
+        B = (0.5 * (R + R.T) - cos_t * np.eye(3)) / (1.0 - cos_t)
         k = int(np.argmax(np.diag(B)))
         axis = B[:, k] / math.sqrt(max(B[k, k], 1e-300))
-        return theta * axis / np.linalg.norm(axis)
-    return (theta / (2.0 * math.sin(theta))) * w
+        axis /= np.linalg.norm(axis)
+        if axis @ w < 0.0:
+            axis = -axis
+        return theta * axis
+    return (theta / (2.0 * sin_t)) * w
 
 
 def so3_left_jacobian_inverse(phi: np.ndarray) -> np.ndarray:

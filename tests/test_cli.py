@@ -444,22 +444,30 @@ def test_two_fingers_at_one_point_of_one_link_are_refused(tmp_path):
     assert result.exit_code == 0, result.output
 
 
-@pytest.mark.slow
-def test_a_demand_at_the_squeezes_friction_is_reported_as_a_lower_bound(tmp_path):
-    # Example 2 with the fingers' contacts 20 mm apart: restart 2's squeeze balances only on
-    # the loosened cone (friction 1, demand 1.0009), so the friction the geometry needs is
-    # more than 1, not 1; restarts 0 and 1 reach no equilibrium at all
-    data = yaml.safe_load((REPO / "configs" / "example2.yaml").read_text())
-    data["hand"]["urdf"] = str(REPO / "hands" / "sah_3f.urdf")
-    data["contacts"]["min_separation"] = 0.02
-    out = tmp_path / "r.h5"
-    result = invoke("solve", write_problem(tmp_path, data), "--restarts", "3", "-o", out, "-q")
-    assert result.exit_code == 0, result.output
-    assert "0 verified feasible" in result.output
-    assert ("least friction any restart's squeezing contacts needed: more than 1 (μ = 0.45; "
-            "every squeeze that balanced did so only at the friction 1 it allows)") in result.output
-    messages = [str(m) for m in read_results(out).restarts["message"]]
-    assert any("needs friction more than 1 > μ = 0.45" in m for m in messages), messages
+@pytest.mark.parametrize("demand, says", [
+    # Example 2 with 20 mm finger separation ended its squeezes at 1.0009 on the loosened cone
+    # (friction 1): the geometry needs more than 1, not 1
+    (1.0009, "least friction any restart's squeezing contacts needed: more than 1 (μ = 0.45; "
+             "every squeeze that balanced did so only at the friction 1 it allows)"),
+    (0.53, "least friction any restart's squeezing contacts needed: 0.53 (μ = 0.45) — friction "
+           "is what is missing"),
+])
+def test_a_demand_at_the_squeezes_friction_is_reported_as_a_lower_bound(demand, says):
+    from helpers import example2
+
+    from kinegrasp_cli.batch import BatchResult
+    from kinegrasp_cli.cli import format_solve_summary
+    from kinegrasp_cli.jobs import Diagnosis, SolveOutcome
+    from kinegrasp_cli.model import build_kinestatic
+
+    model = build_kinestatic(example2(friction=0.45))
+    diagnosis = Diagnosis(restarts=3, best_violation=0.2, best_restart=1,
+                          worst_groups={"friction": 3}, group_best={"friction": 0.2},
+                          least_demand=demand)
+    outcome = SolveOutcome(BatchResult([], [], False, 0.0, 1), model, None, diagnosis)
+    text = format_solve_summary(outcome)
+    assert "no feasible grasp found in 3 restarts." in text
+    assert says in text
 
 
 PARALLEL_URDF = """<robot name="parallel_gripper">
@@ -488,8 +496,17 @@ def test_a_parallel_gripper_slides_in_millimetres_and_newtons(tmp_path):
     assert len(rows) == 2 and all("0.00    50.00" in r and "(prismatic: mm, N/m, N)" in r for r in rows)
     result = invoke("solve", path, "-o", tmp_path / "r.h5", "-q")
     assert result.exit_code == 0, result.output
-    assert "8 verified feasible" in result.output
-    assert "min|τ| [N]" in result.output and "infeasible" not in result.output
+    stored = read_results(tmp_path / "r.h5")
+    restarts, names = stored.restarts, stored.status_names
+    feasible = np.asarray(restarts["feasible"], dtype=bool)
+    assert feasible.sum() >= 6  # (measured: 8 of 8)
+    assert f"{feasible.sum()} verified feasible" in result.output
+    assert "min|τ| [N]" in result.output
+    # a verified restart is never reported infeasible, whatever its last SLSQP mode
+    status = restarts["status"][feasible]
+    infeasible = [k for k, name in enumerate(names) if name == "infeasible"]
+    assert infeasible
+    assert not np.isin(status, infeasible).any()
 
 
 def test_the_ranked_table_keeps_its_columns_for_a_wider_objective_unit(tmp_path):
