@@ -41,9 +41,9 @@ solve() {  # solve CONFIG OUT RESTARTS
 # ---- Example 1 (planar two-finger hand, ellipse; paper Fig. 4)
 solve "$repo/configs/example1.yaml" "$scratch/example1.h5" "$ex1_restarts"
 if [ "$(n_solutions "$scratch/example1.h5")" -eq 0 ]; then
-    echo "example1: no verified grasp with the shipped τ^l = 0.008 N·m; drawing the τ^l = 0.005 N·m variant"
+    echo "example1: no verified grasp with the shipped τ^l = 0.006 N·m; drawing the τ^l = 0.005 N·m variant"
     variant "$repo/configs/example1.yaml" "$scratch/example1_tau005.yaml" \
-        's#^\(    lower: \)0\.008\( *\)#\10.005\2#'
+        's#^\(    lower: \)0\.006\( *\)#\10.005\2#'
     grep -q "lower: 0.005" "$scratch/example1_tau005.yaml"
     solve "$scratch/example1_tau005.yaml" "$scratch/example1.h5" "$ex1_restarts"
 fi
@@ -52,9 +52,9 @@ fi
 # ---- Example 2 (SAH thumb, index, middle; ellipsoid; paper Fig. 5)
 solve "$repo/configs/example2.yaml" "$scratch/example2.h5" "$ex2_restarts"
 if [ "$(n_solutions "$scratch/example2.h5")" -eq 0 ]; then
-    echo "example2: no verified grasp with the shipped μ = 0.25; drawing the μ = 1.0 variant"
+    echo "example2: no verified grasp with the shipped μ = 0.45; drawing the μ = 1.0 variant"
     variant "$repo/configs/example2.yaml" "$scratch/example2_mu1.yaml" \
-        's#^\(  friction: \)0\.25\( *\)#\11.0\2#'
+        's#^\(  friction: \)0\.45\( *\)#\11.0\2#'
     grep -q "friction: 1.0" "$scratch/example2_mu1.yaml"
     solve "$scratch/example2_mu1.yaml" "$scratch/example2.h5" "$ex2_restarts"
 fi
