@@ -205,7 +205,7 @@ def main() -> None:
     if args.repeat < 1:
         ap.error(f"--repeat: expected a positive integer, found {args.repeat}")
 
-    info = {"date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"), "cpu": cpu_name(),
+    info = {"date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"), "cpu": cpu_name(),
             "cores": os.cpu_count(), "python": platform.python_version(),
             "numpy": np.__version__}
     import pinocchio
