@@ -33,6 +33,7 @@ from .model import Kinestatic, build_kinestatic
 from .solve import (PRIOR_RESTARTS, STATUS_NAMES, RestartResult, Status, axis_prior,
                     pinches_across_axes, solve_restart)
 from .specs import ProblemSpec
+from .stability import supported as stability_supported
 
 
 class BatchResult(NamedTuple):
@@ -319,7 +320,11 @@ def solution_arrays(model: Kinestatic, batch: BatchResult, keep: int) -> dict[st
         "contact_points": np.zeros((N, n, 3)), "contact_normals": np.zeros((N, n, 3)),
         "fingertip_points_grasp": np.zeros((N, n, 3)), "contact_wrenches": np.zeros((N, n, 6)),
         "joint_torques": np.zeros((N, m)),
+        "friction_usage": np.zeros((N, n)),
     }
+    if stability_supported(model):  # (the grasp stiffness of SF contacts is not modelled)
+        out["stability"] = np.array([np.nan if r.verification.stability is None
+                                     else r.verification.stability for r in best], dtype=float)
     for k, r in enumerate(best):
         g, v = r.grasp, r.verification
         out["q_touch"][k], out["q_grasp"][k], out["q_ref"][k] = g.q_touch, g.q_grasp, g.q_ref
@@ -332,6 +337,7 @@ def solution_arrays(model: Kinestatic, batch: BatchResult, keep: int) -> dict[st
         out["fingertip_points_grasp"][k] = v.fingertip_points_grasp
         out["contact_wrenches"][k] = v.contact_wrenches
         out["joint_torques"][k] = v.joint_torques
+        out["friction_usage"][k] = v.friction_usage
     return out
 
 

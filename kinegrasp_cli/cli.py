@@ -206,6 +206,14 @@ def summary(p: Prepared) -> str:
     contact += (f", springs {_fmt_vec(c.stiffness)}, normal alignment "
                 f"{'on' if c.normal_alignment else 'off'}")
     lines.append(f"contacts     {contact}")
+    robust = []
+    if c.friction_margin > 0:
+        robust.append(f"friction margin {c.friction_margin:g} (cones of "
+                      f"{(1 - c.friction_margin) * c.friction:g})")
+    if c.stability_margin is not None:
+        robust.append(f"grasp stiffness > {c.stability_margin:g} (natural units)")
+    if robust:
+        lines.append(f"robustness   {', '.join(robust)}")
     if c.regions is not None:
         for f, r in zip(spec.hand.fingers, c.regions):
             if r is None:
@@ -310,6 +318,8 @@ def format_solve_summary(outcome, top: int = 10) -> str:
     if batch.interrupted:
         lines.append("interrupted: the results cover the restarts that finished")
     if n_ok:
+        lines.append("friction: the largest share of the stated μ a contact uses; stability: "
+                     "the grasp stiffness's smallest eigenvalue (natural units, > 0 stable)")
         unit = "J" if model.spec.objective == "joint_energy" else "N·m/rad"
         prismatic = model.hand.prismatic[model.loaded]  # their |τ| are forces [N]
         tu = "N" if prismatic.all() else "N·m, N" if prismatic.any() else "N·m"
@@ -317,15 +327,18 @@ def format_solve_summary(outcome, top: int = 10) -> str:
         wo = max(16, len(label))  # (the stiffness match's unit is wider than the energy's)
         wt = max(12, len(tu) + 9)
         header = (f"{'rank':>4} {'restart':>7} {label:>{wo}} {'max viol':>9} "
-                  f"{'min|τ| [' + tu + ']':>{wt}} {'max|τ| [' + tu + ']':>{wt}}  "
-                  f"contact normal forces [N]")
+                  f"{'min|τ| [' + tu + ']':>{wt}} {'max|τ| [' + tu + ']':>{wt}} "
+                  f"{'friction':>8} {'stability':>9}  contact normal forces [N]")
         lines += ["", header]
         for k, i in enumerate(batch.ranked[:top]):
             r = by_index[i]
             tau = np.abs(r.verification.joint_torques[model.loaded])
             fn = " ".join(f"{f:.3g}" for f in r.verification.contact_forces_local[:, 0])
+            used = float(np.max(r.verification.friction_usage))
+            st = r.verification.stability
+            st = "-" if st is None else f"{st:.3g}"
             lines.append(f"{k:>4} {i:>7} {r.objective:>{wo}.6g} {r.max_violation:>9.1e} "
-                         f"{tau.min():>{wt}.4g} {tau.max():>{wt}.4g}  {fn}")
+                         f"{tau.min():>{wt}.4g} {tau.max():>{wt}.4g} {used:>8.3f} {st:>9}  {fn}")
         if n_ok > top:
             lines.append(f"... {n_ok - top} more")
     elif outcome.diagnosis is not None:
@@ -340,15 +353,18 @@ def format_solve_summary(outcome, top: int = 10) -> str:
         if np.isfinite(d.least_demand):
             from .solve import demand_at_ceiling, squeeze_friction
 
+            # the cone the grasps must meet: μ, or μ shrunk by the friction margin
+            mu = (f"{model.mu:g}" if model.mu == model.mu_stated else
+                  f"{model.mu:g}, μ {model.mu_stated:g} less the friction margin")
             if demand_at_ceiling(d.least_demand, model.mu):  # a lower bound only
                 cap = squeeze_friction(model.mu)
                 lines.append(f"least friction any restart's squeezing contacts needed: more "
-                             f"than {cap:g} (μ = {model.mu:g}; every squeeze that balanced did so "
+                             f"than {cap:g} (μ = {mu}; every squeeze that balanced did so "
                              f"only at the friction {cap:g} it allows) — friction is what is "
                              f"missing for the contact geometries reached")
             else:
                 lines.append(f"least friction any restart's squeezing contacts needed: "
-                             f"{d.least_demand:.3g} (μ = {model.mu:g})"
+                             f"{d.least_demand:.3g} (μ = {mu})"
                              + (" — friction is what is missing" if d.least_demand > model.mu
                                 else ""))
     if outcome.path:

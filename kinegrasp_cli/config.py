@@ -46,6 +46,13 @@ contacts.stiffness                  yes       springs > 0 in P_c's order, expand
 contacts.normal_alignment           no        false
 contacts.min_separation             no        0 [m]: least distance between two fingers'
                                               contact points (finger-collision guard; 0 = off)
+contacts.friction_margin            no        0 (0 .. 0.9; robust: 0.2): every contact force
+                                              stays within (1 − margin) μ (and ν) of its cone
+contacts.stability_margin           no        null = off (robust: 0): a grasp verifies only
+                                              if its grasp stiffness's smallest eigenvalue, in
+                                              natural units, exceeds it (docs/robustness.md)
+robust                              no        false; true: the robust preset's defaults for
+                                              the two keys above (explicit keys win)
 contacts.regions                    no        null; or a list with one entry per finger, or a
                                               map {finger: region}; a region is null,
                                               {gamma_bounds: [[lo, hi], ...]} or {point: [γ...]}
@@ -141,6 +148,8 @@ SWEEP_KEYS = (
     "contacts.model",
     "contacts.normal_alignment",
     "contacts.min_separation",
+    "contacts.friction_margin",
+    "contacts.stability_margin",
     "hand.stiffness",
     "hand.torque_limits.lower",
     "hand.torque_limits.upper",
@@ -156,11 +165,17 @@ SWEEP_KEYS = (
 )
 
 _TOP_KEYS = ("schema", "name", "planar", "hand", "object", "contacts", "objective", "solver",
-             "output")
+             "output", "robust")
 _HAND_KEYS = ("urdf", "palm_link", "stiffness", "torque_limits", "fingers")
 _FINGER_KEYS = ("name", "link", "contact_point", "contact_normal")
 _CONTACT_KEYS = ("model", "friction", "torsional_friction", "stiffness", "normal_alignment",
-                 "regions", "min_separation")
+                 "regions", "min_separation", "friction_margin", "stability_margin")
+# The robust preset (``robust: true``): what a grasp must have beyond the paper's model to hold
+# when replayed in physics and pushed (docs/robustness.md); explicit keys win.
+ROBUST_FRICTION_MARGIN = 0.2
+ROBUST_STABILITY_MARGIN = 0.0
+# A friction margin leaves (1 − margin) μ: above 0.9 almost no friction would be left.
+FRICTION_MARGIN_MAX = 0.9
 # The verification tolerance a problem may ask for: verified grasps reach violations of 1e-16
 # to 1e-12 (Example 1 at 1e-12: 13 of 16 restarts verified, at 1e-13 8 of 16), so a smaller
 # one verifies by chance; a larger one than 1e-2 calls a grasp whose springs or equilibrium
@@ -547,7 +562,8 @@ def _parse_into(ck: _Checker, data: Any, source: str, base_dir: Path, check_file
                               if "hand" in data else (BAD, ()))
     n_params = None if obj is BAD else (1 if obj.type == "ellipse" else 2)
     fingers = None if hand is BAD else [f.name for f in hand.fingers]
-    contacts = (_parse_contacts(ck, contacts_data, planar, n_params, fingers)
+    robust = ck.boolean(data.get("robust", False), "robust")
+    contacts = (_parse_contacts(ck, contacts_data, planar, n_params, fingers, robust is True)
                 if "contacts" in data else BAD)
     if contacts is not BAD and contacts.normal_alignment and hand is not BAD:
         for i, explicit in enumerate(explicit_normals):
@@ -814,7 +830,7 @@ def _object_from(ck: _Checker, data: Any) -> ObjectSpec | _Bad:
 
 
 def _parse_contacts(ck: _Checker, data: Any, planar: bool | _Bad, n_params: int | None,
-                    fingers: list[str] | None) -> ContactSpec | _Bad:
+                    fingers: list[str] | None, robust: bool = False) -> ContactSpec | _Bad:
     path = "contacts"
     if ck.mapping(data, path, _CONTACT_KEYS, required=("model", "stiffness")) is BAD:
         return BAD
@@ -843,12 +859,24 @@ def _parse_contacts(ck: _Checker, data: Any, planar: bool | _Bad, n_params: int 
     alignment = ck.boolean(data.get("normal_alignment", False), f"{path}.normal_alignment")
     regions = _parse_regions(ck, data.get("regions"), f"{path}.regions", n_params, fingers)
     separation = ck.number(data.get("min_separation", 0.0), f"{path}.min_separation", lower=0.0)
-    parts = (model, friction, torsional, stiffness, alignment, regions, separation)
+    margin = ck.number(data.get("friction_margin", ROBUST_FRICTION_MARGIN if robust else 0.0),
+                       f"{path}.friction_margin", lower=0.0, upper=FRICTION_MARGIN_MAX)
+    stability = data.get("stability_margin", ROBUST_STABILITY_MARGIN if robust else None)
+    if model == "SF" and stability is not None:
+        # (the robust preset leaves it off for soft fingers; asked for, it is an error)
+        stability = None if "stability_margin" not in data else ck.add(
+            f"{path}.stability_margin", f"expected null with SF contacts (a soft finger's "
+                                        f"grasp stiffness is not modelled), got {_got(stability)}")
+    elif stability is not None:
+        stability = ck.number(stability, f"{path}.stability_margin", lower=0.0)
+    parts = (model, friction, torsional, stiffness, alignment, regions, separation, margin,
+             stability)
     if any(x is BAD for x in parts):
         return BAD
     return ContactSpec(model=model, friction=friction, stiffness=stiffness,
                        torsional_friction=torsional, normal_alignment=alignment, regions=regions,
-                       min_separation=separation)
+                       min_separation=separation, friction_margin=margin,
+                       stability_margin=stability)
 
 
 def _contact_stiffness(ck: _Checker, value: Any, path: str, model: str, planar: bool
@@ -1074,6 +1102,9 @@ def problem_to_dict(spec: ProblemSpec) -> dict[str, Any]:
             "normal_alignment": bool(c.normal_alignment),
             "regions": None if c.regions is None else [_region_out(r) for r in c.regions],
             "min_separation": float(c.min_separation),
+            "friction_margin": float(c.friction_margin),
+            "stability_margin": (None if c.stability_margin is None
+                                 else float(c.stability_margin)),
         },
         "objective": spec.objective,
         "solver": {"method": s.method, "restarts": int(s.restarts), "workers": int(s.workers),

@@ -38,6 +38,8 @@ class Kinestatic:
     k_contact: (k_n, k_t, k_torsion) [N/m, N/m, N·m/rad] (unused entries 0).
     gamma_fixed: per contact, the fixed surface parameters (a_c = 0) or None.
     gamma_bounds: per contact, shape (a, 2) bounds of its surface parameters.
+    mu, nu: the friction coefficients of the cones the grasp must meet: (1 − friction_margin)
+        times the stated ones (mu_stated, nu_stated).
     chain_points: indices of the hand's chain points that non-penetration [3] constrains
         (:func:`distinct_chain_points`).
     """
@@ -62,6 +64,11 @@ class Kinestatic:
     opposition: np.ndarray
     min_separation: float = 0.0
     chain_points: np.ndarray | None = None
+    # μ and ν as stated (mu, nu above are (1 − friction_margin) times them), for reporting
+    # how much of the real friction a grasp uses
+    mu_stated: float = 0.0
+    nu_stated: float = 0.0
+    stability_margin: float | None = None
     # What GraspNLP builds for a stage that does not depend on the restart (index arrays,
     # Jacobian templates), per Stage; read-only once built.  Not an init field, so that
     # dataclasses.replace() gives a changed model a cache of its own.
@@ -299,8 +306,9 @@ def build_kinestatic(spec: ProblemSpec, hand: HandModel | None = None) -> Kinest
         tau_upper=tau_upper,
         loaded=loaded,
         contact_model=c.model,
-        mu=float(c.friction),
-        nu=float(c.torsional_friction),
+        # the cones every stage and the verifier use: shrunk by the friction margin
+        mu=(1.0 - float(c.friction_margin)) * float(c.friction),
+        nu=(1.0 - float(c.friction_margin)) * float(c.torsional_friction),
         k_contact=(k_n, k_t, k_tor),
         alignment=bool(c.normal_alignment),
         gamma_fixed=tuple(gamma_fixed),
@@ -311,6 +319,9 @@ def build_kinestatic(spec: ProblemSpec, hand: HandModel | None = None) -> Kinest
         opposition=opposition_weights(hand),
         min_separation=float(c.min_separation),
         chain_points=distinct_chain_points(hand, L),
+        mu_stated=float(c.friction),
+        nu_stated=float(c.torsional_friction),
+        stability_margin=c.stability_margin,
     )
 
 

@@ -106,6 +106,9 @@ class ContactSpec:
     regions: one entry per finger (``None`` = whole surface), or ``None`` for all whole surface.
     min_separation: [m] smallest distance between the contact points of two fingers (a
         finger–finger collision guard beyond the paper); 0 disables it.
+    friction_margin: every contact force stays within (1 − margin) μ (and ν) of its cone.
+    stability_margin: None, or the least smallest eigenvalue of the grasp stiffness (natural
+        units, :mod:`kinegrasp_cli.stability`) a grasp must have to verify.
     """
 
     model: str
@@ -115,6 +118,8 @@ class ContactSpec:
     normal_alignment: bool = False
     regions: tuple[RegionSpec | None, ...] | None = None
     min_separation: float = 0.0
+    friction_margin: float = 0.0
+    stability_margin: float | None = None
 
 
 @dataclass(frozen=True)

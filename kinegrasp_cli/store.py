@@ -119,6 +119,7 @@ SOLUTION_SHAPES: dict[str, tuple] = {
     "q_ref": ("m",), "palm_pose": (4, 4), "gamma": ("n", 2), "contact_points": ("n", 3),
     "contact_normals": ("n", 3), "fingertip_points_grasp": ("n", 3),
     "contact_wrenches": ("n", 6), "joint_torques": ("m",),
+    "friction_usage": ("n",), "stability": (),  # (files before format 1's robustness: absent)
 }
 
 

@@ -9,7 +9,13 @@ violation in the natural unit of *that* grasp:
 - forces (equilibrium, friction cones) by the grasp's largest contact force, moments by that
   force times ``L``;
 - torques (controllability, torque bounds) by the grasp's largest joint torque;
-- angles (normal alignment, joint limits) in radians, as they are.
+- angles (normal alignment, joint limits) in radians, as they are;
+- with ``contacts.stability_margin``: the grasp stiffness's smallest eigenvalue in its own
+  natural unit (:mod:`kinegrasp_cli.stability`), which must exceed the margin.
+
+The friction cones are those of ``model.mu`` (and ``nu``): the stated friction shrunk by the
+friction margin.  ``friction_usage`` reports how much of the *stated* friction each contact
+uses, and ``stability`` the grasp stiffness's smallest eigenvalue, for every grasp.
 
 ``max_violation`` is the largest of them; a grasp is feasible when it is at most the tolerance.
 NaN anywhere makes it infinite.
@@ -24,6 +30,7 @@ import numpy as np
 
 from .geometry import so3_log
 from .model import Kinestatic
+from .stability import grasp_stiffness, supported
 
 
 class Grasp(NamedTuple):
@@ -49,6 +56,10 @@ class Verification(NamedTuple):
         [force [N], moment about s(γ_c) [N·m]].
     contact_forces_local: shape (n, 3), (f_n, |f_t|, f_τ) [N, N, N·m].
     joint_torques: shape (m,) [N·m], K_q (q^r − q^g).
+    friction_usage: shape (n,), the friction each contact uses over the stated friction
+        (PCWF |f_t| / (μ f_n); SF (|f_t| / μ + |f_τ| / ν) / f_n; PC 0); inf where f_n ≤ 0.
+    stability: the grasp stiffness's smallest eigenvalue in natural units (> 0: stable), or
+        None where it is not modelled (SF contacts) or not finite.
     """
 
     max_violation: float
@@ -59,6 +70,8 @@ class Verification(NamedTuple):
     contact_wrenches: np.ndarray
     contact_forces_local: np.ndarray
     joint_torques: np.ndarray
+    friction_usage: np.ndarray
+    stability: float | None
 
 
 def angles_between(u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -174,6 +187,15 @@ def verify_grasp(model: Kinestatic, grasp: Grasp) -> Verification:
     viol["torque_upper"] = float(max(0.0, np.max(at - model.tau_upper[loaded], initial=0.0))) / t_unit
     viol["torque_lower"] = float(max(0.0, np.max(model.tau_lower[loaded] - at, initial=0.0))) / t_unit
 
+    usage = _friction_usage(model, fn, ftn, ftau)
+    stability = None
+    if supported(model) and Fmax > 0 and np.all(np.isfinite(forces)):
+        stability = grasp_stiffness(model, grasp).smallest_eigenvalue
+        stability = stability if math.isfinite(stability) else None
+    if model.stability_margin is not None:
+        viol["stability"] = (math.inf if stability is None
+                             else max(0.0, model.stability_margin - stability))
+
     values = np.array(list(viol.values()), dtype=float)
     finite_inputs = all(np.all(np.isfinite(a)) for a in (X, qt, qg, qr, s, mW, forces, tau))
     max_violation = float(np.max(values)) if finite_inputs and np.all(np.isfinite(values)) else math.inf
@@ -190,4 +212,19 @@ def verify_grasp(model: Kinestatic, grasp: Grasp) -> Verification:
         contact_wrenches=wrenches,
         contact_forces_local=local,
         joint_torques=tau,
+        friction_usage=usage,
+        stability=stability,
     )
+
+
+def _friction_usage(model: Kinestatic, fn: np.ndarray, ftn: np.ndarray,
+                    ftau: np.ndarray) -> np.ndarray:
+    """Per contact, the share of the stated friction cone the force uses (see Verification)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if model.contact_model == "PC":
+            used = np.zeros_like(fn)
+        elif model.contact_model == "PCWF":
+            used = ftn / (model.mu_stated * fn)
+        else:
+            used = (ftn / model.mu_stated + np.abs(ftau) / model.nu_stated) / fn
+    return np.where(fn > 0, used, math.inf)

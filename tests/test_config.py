@@ -531,3 +531,63 @@ def test_sweep_needs_an_existing_base(tmp_path):
     path = write(tmp_path / "sweep.yaml", {"base": "nope.yaml", "grid": {"solver.seed": [1]}})
     with pytest.raises(ConfigError, match=r"base: expected an existing problem file"):
         load_sweep(path)
+
+
+# -- robustness: friction margin, stability margin, the robust preset ------------------------
+
+
+def test_robustness_defaults_keep_the_paper_model(tmp_path):
+    c = parse(planar_problem(PLANAR_URDF), tmp_path).contacts
+    assert c.friction_margin == 0.0 and c.stability_margin is None
+
+
+def test_the_robust_preset_and_explicit_keys(tmp_path):
+    data = planar_problem(PLANAR_URDF)
+    data["robust"] = True
+    c = parse(data, tmp_path).contacts
+    assert (c.friction_margin, c.stability_margin) == (0.2, 0.0)
+    data["contacts"].update(friction_margin=0.1, stability_margin=None)
+    c = parse(data, tmp_path).contacts
+    assert (c.friction_margin, c.stability_margin) == (0.1, None)  # explicit keys win
+    data["robust"] = False
+    data["contacts"].update(stability_margin=0.5)
+    assert parse(data, tmp_path).contacts.stability_margin == 0.5
+
+
+def test_the_friction_margin_shrinks_the_cones_the_model_uses(tmp_path):
+    from kinegrasp_cli.model import build_kinestatic
+
+    data = planar_problem(PLANAR_URDF)
+    data["contacts"]["friction_margin"] = 0.25
+    model = build_kinestatic(parse(data, tmp_path))
+    assert model.mu == pytest.approx(0.375) and model.mu_stated == 0.5
+
+
+@pytest.mark.parametrize("key, value, message", [
+    ("friction_margin", 0.95, "contacts.friction_margin: expected a number >= 0.0 and <= 0.9, got 0.95"),
+    ("friction_margin", -0.1, "contacts.friction_margin: expected a number >= 0.0 and <= 0.9, got -0.1"),
+    ("stability_margin", "high", "contacts.stability_margin: expected a number >= 0.0, got 'high'"),
+])
+def test_robustness_key_errors(key, value, message, tmp_path):
+    data = planar_problem(PLANAR_URDF)
+    data["contacts"][key] = value
+    (line,) = errors(data, tmp_path)
+    assert message in line
+
+
+def test_a_stability_margin_with_soft_fingers_is_refused(tmp_path):
+    data = spatial_problem(PLANAR_URDF)
+    data["contacts"] = {"model": "SF", "friction": 0.5, "torsional_friction": 0.01,
+                        "stiffness": [1, 1, 1], "stability_margin": 0.0}
+    (line,) = errors(data, tmp_path)
+    assert "contacts.stability_margin: expected null with SF contacts" in line
+    del data["contacts"]["stability_margin"]
+    data["robust"] = True  # the preset leaves it off for soft fingers
+    assert parse(data, tmp_path).contacts.stability_margin is None
+
+
+def test_robust_must_be_a_boolean(tmp_path):
+    data = planar_problem(PLANAR_URDF)
+    data["robust"] = "yes"
+    (line,) = errors(data, tmp_path)
+    assert "robust: expected" in line

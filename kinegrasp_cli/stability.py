@@ -1,0 +1,158 @@
+"""Grasp stiffness and stability of a compliant grasp (Cutkosky & Kao 1989; Bicchi 1995).
+
+The mechanism the kinestatic model describes: the palm fixed at ``X_WH``; every joint a servo
+spring ``K_q`` about ``q^r``; at each contact a spring between the fingertip point ``x_c(q)``
+and the material point ``s_c`` of the object it touched, of world stiffness
+``K_c = k_t I + (k_n − k_t) m_c m_cᵀ`` (PC: ``k_n m_c m_cᵀ``), which turns with the object.
+Displace the object rigidly by ``u = (δp, δφ)`` (translation, rotation vector, about the object
+origin); its potential is
+
+    V(u, q) = Σ_c ½ e_cᵀ K_c e_c + ½ (q − q^r)ᵀ K_q (q − q^r),
+    e_c = R(δφ)ᵀ (x_c(q) − δp) − s_c,
+
+and at the grasp (u = 0, q = q^g) its gradient is the model's equilibrium [9] and
+controllability [13] (for k_n = k_t exactly; otherwise the springs' own moments D_c × f_c are
+left over, which the model leaves out).  With f_c = K_c (x_c − s_c) the force finger c applies,
+J_c its world point Jacobian and ``H_c`` the second derivatives of x_c, the Hessian is
+
+    V_qq = K_q + Σ J_cᵀ K_c J_c + Σ_c f_c · H_c           (the preload's geometric stiffness)
+    V_pp = Σ K_c            V_pq = −Σ K_c J_c
+    V_φq = Σ ([x_c]×ᵀ K_c J_c + [f_c]× J_c)
+    V_pφ = Σ (−K_c [x_c]× + [f_c]×)
+    V_φφ = Σ ([x_c]×ᵀ K_c [x_c]× + sym(f_c x_cᵀ) − (f_c · x_c) I)
+
+(x_c at q^g).  The **grasp stiffness** is the object's stiffness with the joints free under their
+servos, the Schur complement ``S = V_uu − V_uq V_qq⁻¹ V_qu``; the equilibrium is stable when
+``V_qq`` and ``S`` are positive definite.  The fingertips are points fastened to points of the
+object (no rolling), so the contact curvature has no term of its own.
+
+Natural units: translations in L, rotations in rad, S divided by the grasp's largest contact
+force times L.  ``smallest_eigenvalue`` is λ_min of that S when V_qq is positive definite, and
+λ_min(V_qq) / (F_max L) (negative) when the fingers themselves buckle under the preload.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from .geometry import skews, so3_exp
+from .model import Kinestatic
+
+
+class GraspStiffness(NamedTuple):
+    """The potential's Hessian at a grasp, and what it says about stability.
+
+    hessian: shape (m + 6, m + 6) [SI], over y = (q, δp, δφ) (planar: the same, 6 kept).
+    stiffness: shape (d, d), the grasp stiffness S over u ((δx, δy, δθ) planar, d = 3;
+        (δp, δφ) spatial, d = 6) [N/m, N, N·m/rad].
+    scaled: S in natural units (u as (δp / L, δφ), divided by F_max L), shape (d, d).
+    smallest_eigenvalue: see the module doc (natural units; > 0 means stable).
+    fingers_stable: V_qq positive definite.
+    """
+
+    hessian: np.ndarray
+    stiffness: np.ndarray
+    scaled: np.ndarray
+    smallest_eigenvalue: float
+    fingers_stable: bool
+
+
+def supported(model: Kinestatic) -> bool:
+    """Whether :func:`grasp_stiffness` models the problem's contacts (PC and PCWF)."""
+    return not model.torsion
+
+
+def _object_dofs(model: Kinestatic) -> np.ndarray:
+    """Indices of u in (δp, δφ) that the problem moves: planar (δx, δy, δθ), else all six."""
+    return np.array([0, 1, 5]) if model.planar else np.arange(6)
+
+
+def spring_matrices(model: Kinestatic, normals: np.ndarray) -> np.ndarray:
+    """World stiffness K_c of each contact spring, shape (n, 3, 3) [N/m]; normals (n, 3)."""
+    k_n, k_t, _ = model.k_contact
+    mm = normals[:, :, None] * normals[:, None, :]
+    if model.contact_model == "PC":
+        return k_n * mm
+    return k_t * np.eye(3) + (k_n - k_t) * mm
+
+
+def _contacts(model: Kinestatic, gamma) -> tuple[np.ndarray, np.ndarray]:
+    """The touch points s_c and inward normals m_c of a grasp's γ, shape (n, 3) each."""
+    gam = [np.asarray(g, dtype=float) for g in gamma]
+    return (np.array([model.surface.points(g) for g in gam]),
+            np.array([model.surface.normals(g) for g in gam]))
+
+
+def potential(model: Kinestatic, grasp, u: np.ndarray, q: np.ndarray) -> float:
+    """V(u, q) [J] of the module doc, exactly (finite displacements).
+
+    grasp: a :class:`kinegrasp_cli.verify.Grasp` (its palm pose, q^r and γ are used).
+    u: shape (6,), (δp [m], δφ [rad]).  q: shape (m,), the joints [rad or m].
+    """
+    X = np.asarray(grasp.palm_pose, dtype=float)
+    R, t = X[:3, :3], X[:3, 3]
+    s, normals = _contacts(model, grasp.gamma)
+    K = spring_matrices(model, normals)
+    x = model.hand.kinematics(np.asarray(q, dtype=float), chains=False).p_HC @ R.T + t
+    Ro = so3_exp(np.asarray(u[3:], dtype=float))
+    e = (x - u[:3]) @ Ro - s  # rows: R_oᵀ (x_c − δp) − s_c
+    dq = np.asarray(q, dtype=float) - np.asarray(grasp.q_ref, dtype=float)
+    return float(0.5 * np.einsum("ci,cij,cj->", e, K, e) + 0.5 * dq @ (model.stiffness * dq))
+
+
+def grasp_stiffness(model: Kinestatic, grasp) -> GraspStiffness:
+    """The Hessian of V at (u = 0, q^g) and the grasp stiffness (module doc).
+
+    grasp: a :class:`kinegrasp_cli.verify.Grasp`.  Point contacts only (PC, PCWF): a soft
+    finger's torsional spring is not modelled here (:func:`supported`).
+    """
+    if not supported(model):
+        raise ValueError("grasp stiffness: soft-finger (SF) contacts are not modelled")
+    X = np.asarray(grasp.palm_pose, dtype=float)
+    R, t = X[:3, :3], X[:3, 3]
+    m = model.m
+    kg = model.hand.kinematics(np.asarray(grasp.q_grasp, dtype=float), chains=False)
+    s, normals = _contacts(model, grasp.gamma)
+    x = kg.p_HC @ R.T + t
+    K = spring_matrices(model, normals)
+    f = (K @ (x - s)[:, :, None])[:, :, 0]  # the springs' law [5-8], as the verifier has it
+    J = R @ kg.J_HC  # (n, 3, m), world
+    Xs, Fs = skews(x), skews(f)  # [x_c]×, [f_c]×
+
+    KJ = K @ J
+    Vqq = np.diag(model.stiffness) + np.einsum("cim,cin->mn", J, KJ)
+    Vqq += model.hand.contact_hessians_dot(kg, f @ R)  # Σ f_c · H_c, f in the palm frame
+    Vpp = K.sum(axis=0)
+    Vpq = -KJ.sum(axis=0)
+    Vfq = (np.swapaxes(Xs, 1, 2) @ KJ + Fs @ J).sum(axis=0)
+    Vpf = (-K @ Xs + Fs).sum(axis=0)
+    fx = f[:, :, None] * x[:, None, :]
+    Vff = (np.swapaxes(Xs, 1, 2) @ K @ Xs + 0.5 * (fx + np.swapaxes(fx, 1, 2))
+           - np.einsum("ci,ci->c", f, x)[:, None, None] * np.eye(3)).sum(axis=0)
+
+    H = np.zeros((m + 6, m + 6))
+    H[:m, :m] = Vqq
+    H[m:m + 3, m:m + 3] = Vpp
+    H[m + 3:, m + 3:] = Vff
+    H[m:m + 3, :m], H[:m, m:m + 3] = Vpq, Vpq.T
+    H[m + 3:, :m], H[:m, m + 3:] = Vfq, Vfq.T
+    H[m:m + 3, m + 3:], H[m + 3:, m:m + 3] = Vpf, Vpf.T
+
+    dofs = m + _object_dofs(model)
+    Huu = H[np.ix_(dofs, dofs)]
+    Huq = H[dofs, :m]
+    S = Huu - Huq @ np.linalg.solve(Vqq, Huq.T)
+    S = 0.5 * (S + S.T)
+
+    L = model.L
+    Fmax = float(np.max(np.linalg.norm(f, axis=1)))
+    unit = Fmax * L if Fmax > 0 else 1.0
+    P = np.array([L if k < 3 else 1.0 for k in _object_dofs(model)])
+    scaled = S * P[:, None] * P[None, :] / unit
+    lam_q = float(np.linalg.eigvalsh(Vqq)[0])
+    fingers_stable = lam_q > 0.0
+    smallest = float(np.linalg.eigvalsh(scaled)[0]) if fingers_stable else lam_q / unit
+    return GraspStiffness(H, S, scaled, smallest, fingers_stable)
+
