@@ -44,3 +44,7 @@ class StoreError(KinegraspError):
 
 class SolverError(KinegraspError):
     """A solve cannot be set up (never raised for a restart that merely fails: that is a status)."""
+
+
+class SimulationError(KinegraspError):
+    """A physics replay cannot be set up (bad options, or a file without what it needs)."""
