@@ -258,7 +258,8 @@ def _load(problem: Path, restarts: int | None = None, workers: int | None = None
 # Command bodies (replace these to implement the commands)
 
 
-def run_solve(prepared: Prepared, *, command: str, quiet: bool) -> None:
+def run_solve(prepared: Prepared, *, command: str, quiet: bool) -> str | None:
+    """Solve, print the ranked table; returns the results file written (None without one)."""
     from .jobs import solve_problem
 
     spec = prepared.spec
@@ -282,6 +283,7 @@ def run_solve(prepared: Prepared, *, command: str, quiet: bool) -> None:
     typer.echo(format_solve_summary(outcome))
     if outcome.batch.interrupted:
         raise KeyboardInterrupt
+    return outcome.path
 
 
 def format_solve_summary(outcome, top: int = 10) -> str:
@@ -379,11 +381,15 @@ def run_check(results: Results, spec: ProblemSpec) -> None:
 def run_show(results: Results, spec: ProblemSpec, *, rank: int, count: int | None,
              figure: Path, html: Path | None) -> None:
     from .plot import draw_results, write_html
+    from .store import read_simulation
 
-    draw_results(results, spec, figure, rank=rank, count=count)
+    stored = read_simulation(results.path)
+    held = None if stored is None else {
+        int(r): bool(h) for r, h in zip(stored[0].get("rank", []), stored[0].get("held", []))}
+    draw_results(results, spec, figure, rank=rank, count=count, held=held)
     typer.echo(f"figure: {figure}")
     if html is not None:
-        write_html(results, spec, html, rank=rank)
+        write_html(results, spec, html, rank=rank, held=held)
         typer.echo(f"interactive figure: {html}")
 
 
@@ -432,6 +438,54 @@ def run_sweep(sweep: Any, points: list, *, workers: int | None, scheduler: str |
         raise KeyboardInterrupt
 
 
+def _simulate_module():
+    """kinegrasp_cli.simulate, or a one-line error when the optional mujoco is missing."""
+    try:
+        from . import simulate
+    except ImportError as exc:
+        if exc.name != "mujoco":
+            raise
+        raise KinegraspError("simulate: expected mujoco to be installed, got none "
+                             "(pip install 'kinegrasp_cli[sim]')") from None
+    return simulate
+
+
+def run_simulate(path: Path, *, output: Path | None, grasps: int | None, push: float,
+                 gravity: bool, friction_scale: float, command: str = "reference",
+                 keep_held: bool = False, quiet: bool = False) -> None:
+    """Replay the stored grasps of ``path`` in MuJoCo, print the table, write /simulation
+    into ``output`` (``path`` itself when None), atomically."""
+    sim_mod = _simulate_module()
+    from .store import check_writable, read_results, write_simulation
+
+    res = read_results(path)
+    spec = stored_problem(res)
+    target = path if output is None else output
+    check_writable(target)
+    params = sim_mod.ReplayParams(push=push, gravity=gravity, friction_scale=friction_scale,
+                                  command=command)
+    n = res.n_solutions if grasps is None else min(grasps, res.n_solutions)
+    with contextlib.ExitStack() as stack:
+        bar = None
+        if not quiet and sys.stderr.isatty() and n:
+            bar = stack.enter_context(click.progressbar(
+                length=n, label=f"{spec.name}: replaying {n} grasps", file=sys.stderr,
+                show_pos=True, show_eta=True))
+        sim = sim_mod.simulate_results(res, spec, grasps=grasps, params=params,
+                                       progress=None if bar is None else lambda r: bar.update(1))
+    typer.echo(sim_mod.format_simulation(sim, spec.name))
+    columns = sim.arrays()
+    keep = None
+    if keep_held:
+        keep = [g.rank for g in sim.grasps if g.held]
+        columns = {k: (v[[g.held for g in sim.grasps]] if k not in ("push_directions",
+                                                                    "gravity_directions") else v)
+                   for k, v in columns.items()}
+        typer.echo(f"--keep-held: keeping {len(keep)} of {res.n_solutions} stored solutions")
+    write_simulation(path, target, columns, sim.params, keep_rows=keep)
+    typer.echo(f"simulation: {target}")
+
+
 def stored_problem(results: Results) -> ProblemSpec:
     """The problem a results file was solved from, with the stored URDF text."""
     spec = parse_problem_text(results.problem_yaml, f"{results.path}:/problem/yaml",
@@ -474,12 +528,26 @@ def solve(
     workers: WorkersOpt = None,
     seed: Annotated[int | None, typer.Option("--seed", min=0, help="Root random seed.")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    simulate: Annotated[bool, typer.Option(
+        "--simulate", help="Then replay the stored grasps in MuJoCo (kinegrasp simulate).")] = False,
+    keep_held: Annotated[bool, typer.Option(
+        "--keep-held", help="With --simulate: keep only the grasps the replay holds.")] = False,
 ) -> None:
     """Synthesize grasps: run the restarts, rank them, write the results file."""
     with _reporting(ctx):
+        if keep_held and not simulate:
+            raise KinegraspError("--keep-held: expected it with --simulate, got it alone")
         spec = _load(problem, restarts, workers, seed, output)
+        if simulate:
+            if spec.output is None:
+                raise KinegraspError("--simulate: expected a results file to replay (-o or "
+                                     "output.path), got none")
+            _simulate_module()  # before the solve, not after it
         prepared = prepare(spec)
-        run_solve(prepared, command=_command_line(), quiet=quiet)
+        path = run_solve(prepared, command=_command_line(), quiet=quiet)
+        if simulate and path is not None:
+            run_simulate(Path(path), output=None, grasps=None, push=0.5, gravity=False,
+                         friction_scale=1.0, keep_held=keep_held, quiet=quiet)
 
 
 @app.command()
@@ -490,6 +558,32 @@ def check(ctx: typer.Context, results: ResultsArg) -> None:
 
         res = read_results(results)
         run_check(res, stored_problem(res))
+
+
+@app.command()
+def simulate(
+    ctx: typer.Context,
+    results: ResultsArg,
+    grasps: Annotated[int | None, typer.Option(
+        "--grasps", min=1, help="Replay the K best stored grasps (default: all).")] = None,
+    push: Annotated[float, typer.Option(
+        "--push", help="Push magnitude, × the grasp's mean stored normal force.")] = 0.5,
+    gravity: Annotated[bool, typer.Option(
+        "--gravity", help="Also load the object with its weight in 6 directions.")] = False,
+    friction_scale: Annotated[float, typer.Option(
+        "--friction-scale", help="Replay friction over the problem's.")] = 1.0,
+    command: Annotated[str, typer.Option(
+        "--command", help="Servo targets: reference (q^r), or the controls that must fail: "
+                          "touch (q^t), mirrored (2 q^g − q^r).")] = "reference",
+    output: Annotated[Path | None, typer.Option(
+        "-o", "--output", help="Write here (default: add /simulation to RESULTS itself).")] = None,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+) -> None:
+    """Replay stored grasps in MuJoCo (servos to q^r, spring fingertips, free object), push
+    the object, and record whether each grasp holds (a /simulation group)."""
+    with _reporting(ctx):
+        run_simulate(results, output=output, grasps=grasps, push=push, gravity=gravity,
+                     friction_scale=friction_scale, command=command, quiet=quiet)
 
 
 @app.command()

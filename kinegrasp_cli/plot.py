@@ -28,7 +28,7 @@ import contextlib
 import math
 import os
 import secrets
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
 
@@ -124,6 +124,7 @@ class Scene(NamedTuple):
     contact_model: str
     L: float  # object size [mm]
     object_outline: np.ndarray  # planar: (K, 3); spatial: (3, A, B) grid of surface points
+    held: bool | None = None  # the MuJoCo replay's verdict (kinegrasp simulate), if any
 
 
 def _world(X_WH: np.ndarray, p_H: np.ndarray) -> np.ndarray:
@@ -243,7 +244,10 @@ def caption(s: Scene, width: int = 110) -> str:
     force_line = ("normal forces [N]: " + ", ".join(
         f"{f} {fn:.3g}" for f, fn in zip(s.finger_names, s.normal_forces))
         + f" · {s.contact_model}, μ = {s.mu:g}")
-    return "\n".join(_wrap(line, width) for line in (head, tau_line, force_line))
+    lines = [head, tau_line, force_line]
+    if s.held is not None:
+        lines.append("MuJoCo replay (kinegrasp simulate): " + ("HELD" if s.held else "not held"))
+    return "\n".join(_wrap(line, width) for line in lines)
 
 
 def _wrap(line: str, width: int) -> str:
@@ -587,14 +591,20 @@ def _footer(fig, axes: list, handles: list, text: str, ncol: int) -> None:
              transform=fig.transFigure, linespacing=1.4)
 
 
+def _with_held(s: Scene, held: Mapping[int, bool] | None) -> Scene:
+    return s if held is None or s.rank not in held else s._replace(held=bool(held[s.rank]))
+
+
 def draw_results(results: Results, spec: ProblemSpec, path: str | Path, *, rank: int = 0,
-                 count: int | None = None, views: int = 3) -> Path:
+                 count: int | None = None, views: int = 3,
+                 held: Mapping[int, bool] | None = None) -> Path:
     """Draw stored solution ``rank``, or the ``count`` best side by side, into ``path``.
 
     The format follows the suffix (.png, .svg, .pdf, .jpg).  Planar problems: one 2D panel per
     solution (paper Fig. 4).  Spatial: ``views`` view angles of one solution side by side
     (paper Fig. 5), or one oblique view per solution with ``count``.  The file is written
-    atomically.  Returns the path.
+    atomically.  held: /solutions row -> the MuJoCo replay's verdict, marked in the caption.
+    Returns the path.
     """
     plt = _pyplot()
     hand, surface = _runtime(spec)
@@ -603,6 +613,7 @@ def draw_results(results: Results, spec: ProblemSpec, path: str | Path, *, rank:
     else:
         k = min(int(count), results.n_solutions)
         scenes = [scene_from_results(results, spec, r, hand, surface) for r in range(k)]
+    scenes = [_with_held(s, held) for s in scenes]
     s0 = scenes[0]
     if count is None:
         if s0.planar:
@@ -638,7 +649,8 @@ def draw_results(results: Results, spec: ProblemSpec, path: str | Path, *, rank:
                 el, az, _ = view_angles(s, 3)[2]
                 _draw_spatial(ax, s, el, az, labels=(i == 0))
             tau = np.abs(s.torques[np.concatenate(s.finger_joints)])
-            ax.set_title(f"rank {s.rank} (restart {s.restart})\n{_objective_text(s)}, "
+            mark = "" if s.held is None else (" · HELD" if s.held else " · not held")
+            ax.set_title(f"rank {s.rank} (restart {s.restart}){mark}\n{_objective_text(s)}, "
                          f"viol {s.max_violation:.1g}, |τ| ∈ [{tau.min():.3g}, {tau.max():.3g}]"
                          " N·m", fontsize=8)
             axes.append(ax)
@@ -679,11 +691,11 @@ def _grid_mesh(grid: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np
 
 
 def write_html(results: Results, spec: ProblemSpec, path: str | Path, *,
-               rank: int = 0) -> Path:
+               rank: int = 0, held: Mapping[int, bool] | None = None) -> Path:
     """Write an interactive, self-contained (plotly.js inline, works offline) HTML view of
     stored solution ``rank``: 3D for spatial problems, 2D (equal axes) for planar ones."""
     go = _plotly()
-    s = scene_from_results(results, spec, rank)
+    s = _with_held(scene_from_results(results, spec, rank), held)
     fig = go.Figure()
     cl, sc = _cone_length(s), _force_scale(s)
     title = caption(s, width=160).replace("\n", "<br>")

@@ -300,7 +300,7 @@ class _Problem:
         pts = np.vstack([self.surface.points(gam),
                          self.surface.points(np.array([[-math.pi / 2, 0.0], [math.pi / 2, 0.0]]))])
         self.mesh_vertices = pts
-        return (f'<geom name="object" type="mesh" mesh="object_mesh" contype="0" conaffinity="0"/>')
+        return ('<geom name="object" type="mesh" mesh="object_mesh" contype="0" conaffinity="0"/>')
 
     def _object_asset(self) -> str:
         if getattr(self, "mesh_vertices", None) is None:

@@ -11,6 +11,8 @@ Layout::
     /hand/contact_points_local (n, 3);  /hand/contact_normals_local (n, 3)
     /solutions/<name>      ranked solutions (row 0 = best), N may be 0
     /restarts/<name>       one row per restart; attr status_names
+    /simulation/<name>     optional, ``kinegrasp simulate``: one row per replayed grasp (its
+                           /solutions row in ``rank``), the replay's parameters as attrs
 
 Sweeps write one results file per grid point plus an *index* file (:func:`write_index`):
 ``/columns/<name>`` equal-length columns (the grid values, the point's file, its best
@@ -52,8 +54,10 @@ __all__ = [
     "file_kind",
     "read_index",
     "read_results",
+    "read_simulation",
     "write_index",
     "write_results",
+    "write_simulation",
 ]
 
 FORMAT = "kinegrasp-results"
@@ -492,3 +496,50 @@ def read_index(path: str | Path) -> Index:
         order += [k for k in group if k not in order]
         columns = {k: _read_array(group[k]) for k in order if k in group}
         return Index(columns=columns, attrs={k: _attr_out(v) for k, v in f.attrs.items()})
+
+
+# --------------------------------------------------------------------------------------------
+# Physics replay (kinegrasp simulate)
+
+
+def write_simulation(source: str | Path, path: str | Path, columns: Mapping[str, Any],
+                     attrs: Mapping[str, object], keep_rows: Sequence[int] | None = None) -> None:
+    """Write ``source`` (a results file) to ``path`` with a ``/simulation`` group, atomically.
+
+    ``path`` may be ``source`` itself.  columns: name -> array (or str array), one row per
+    replayed grasp; attrs: the replay's parameters.  An existing /simulation group is replaced.
+    keep_rows: when given, only these /solutions rows are kept, in this order (``--keep-held``);
+    the /simulation rows must then be those same grasps, and its ``rank`` column is renumbered
+    to their new rows.  Raises :class:`StoreError`.
+    """
+    src = Path(source)
+    with _open_ours(src, FORMAT) as f_in, _atomic_h5(path) as f:
+        for key, value in f_in.attrs.items():
+            f.attrs[key] = value
+        for name in f_in:
+            if name == "simulation" or (name == "solutions" and keep_rows is not None):
+                continue
+            f_in.copy(f_in[name], f, name=name)
+        if keep_rows is not None:
+            rows = np.asarray(list(keep_rows), dtype=np.int64)
+            sols = f.create_group("solutions", track_order=True)
+            for name, ds in f_in["solutions"].items():
+                _write_array(sols, name, np.asarray(_read_array(ds))[rows])
+        group = f.create_group("simulation", track_order=True)
+        for key, value in attrs.items():
+            group.attrs[key] = _attr_value(value)
+        for name, value in columns.items():
+            if keep_rows is not None and name == "rank":
+                value = np.arange(len(keep_rows), dtype=np.int64)
+            _write_array(group, name, value)
+
+
+def read_simulation(path: str | Path) -> tuple[dict[str, Any], dict[str, Any]] | None:
+    """The ``/simulation`` group of a results file as (columns, attrs), or None without one.
+    Raises :class:`StoreError` if the file is not a results file."""
+    with _open_ours(Path(path), FORMAT) as f:
+        if "simulation" not in f:
+            return None
+        group = f["simulation"]
+        return ({k: _read_array(ds) for k, ds in group.items()},
+                {k: _attr_out(v) for k, v in group.attrs.items()})
