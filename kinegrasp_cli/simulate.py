@@ -83,14 +83,15 @@ class ReplaySettings:
     # large enough for a well-conditioned sphere–object collision.
     tip_radius: float = 0.02
     # Time step as a fraction of 1/ω_max (ω_max: the fastest spring–inertia pair, ≥ ω0):
-    # 0.04 rad per step; halving it changes the settled forces by < 1e-5 (docs/simulate.md).
-    step: float = 0.04
+    # 0.08 rad per step, far inside explicit stability (2); halving it changes the settled
+    # forces by < 1e-4 (docs/simulate.md).
+    step: float = 0.08
     # Damping ratio at ω0 of every spring (stiffness-proportional: c = 2ζ k / ω0).
     zeta: float = 1.0
     # Sphere–object contact and mimic equalities: time constant (times 1/ω_max; ≥ 2 dt, as
     # MuJoCo needs) and impedance.  Their stiffness in series with k_n is then about
     # 1e6 k_n, so the contact's own compliance changes the forces by ~1e-6.
-    constraint_time: float = 0.1
+    constraint_time: float = 0.2
     impedance: float = 0.9999
     # Horizons in units of 1/ω0: the squeeze is ramped, then held until settled; each push
     # (and gravity direction) is ramped and held likewise.
@@ -102,6 +103,10 @@ class ReplaySettings:
     # < 0.01 L and < 1°, lost ones leave the hand (> 1 L); see docs/simulate.md.
     max_translation: float = 0.2  # [L]
     max_rotation: float = math.radians(15.0)  # [rad]
+    # A finger still takes part in the grasp when its settled normal force is at least this
+    # fraction of the grasp's mean stored one: a grasp whose fingers stopped pushing (the q^t
+    # control) is not the grasp, even if the object rests caged between them.
+    min_contact_force: float = 0.01
     # A push is stopped once the object is this many thresholds away (it has left the hand).
     lost_factor: float = 5.0
     # Superquadric / rounded cylinder mesh: longitude × latitude vertices.
@@ -131,8 +136,9 @@ class ReplayParams:
 class GraspReplay(NamedTuple):
     """The replay of one stored grasp.
 
-    rank: its row in /solutions.  held: every push (and gravity load) left the object within
-    the thresholds, and the settle did too.  stable: no NaN or divergence in the simulation.
+    rank: its row in /solutions.  held: every finger still pushes after the settle
+    (``contacts`` = n), and the settle and every push (and gravity load) left the object within
+    the thresholds.  contacts: the fingers that push after the settle.  stable: no NaN or divergence in the simulation.
     drift_translation [L], drift_rotation [rad]: the settled object pose (the object starts at
     the origin; the model has it fixed there).  joint_error [rad or m]: max |q − q^g| settled.
     force_error: max_c |f_c − f_c^stored| / max_c |f_c^stored| settled (object frame).
@@ -145,6 +151,7 @@ class GraspReplay(NamedTuple):
     rank: int
     held: bool
     stable: bool
+    contacts: int
     drift_translation: float
     drift_rotation: float
     joint_error: float
@@ -175,6 +182,7 @@ class Simulation(NamedTuple):
             "rank": col("rank", np.int64),
             "held": col("held", bool),
             "stable": col("stable", bool),
+            "contacts": col("contacts", np.int64),
             "drift_translation": col("drift_translation"),
             "drift_rotation": col("drift_rotation"),
             "joint_error": col("joint_error"),
@@ -336,8 +344,8 @@ class _Problem:
         n = self.model.n
         k_max = max(k[0], k[1])
         omega0 = math.sqrt(n * k[0] / mass)
-        # rotation: contacts at most about L from the centre, every spring at most k_max
-        omega_rot = math.sqrt(n * k_max * (2 * self.L) ** 2 / inertia)
+        # rotation: contacts at most L from the centre, every spring at most k_max
+        omega_rot = math.sqrt(n * k_max * self.L ** 2 / inertia)
         omega_max = max(omega0, omega_rot)
         dt = s.step * s.dt_scale / omega_max
         return _Scales(self.L, omega0, omega_max, dt, mass, k[0] / omega0 ** 2)
@@ -463,7 +471,7 @@ def scene_xml(problem: _Problem, X_WH: np.ndarray, q_touch: np.ndarray,
         '<compiler angle="radian" autolimits="true"/>'
         f'<option timestep="{sc.dt!r}" integrator="implicitfast" cone="elliptic" '
         'solver="Newton" iterations="200" tolerance="1e-12" ls_iterations="50" '
-        f'noslip_iterations="0" gravity="0 0 0" ccd_tolerance="{1e-10 * sc.L!r}" '
+        f'gravity="0 0 0" ccd_tolerance="{1e-10 * sc.L!r}" '
         'ccd_iterations="500"/>'
         f'{P._object_asset()}'
         f'<worldbody><body name="palm" pos="{_v(p_WH)}" quat="{_v(_quat(R_WH))}">'
@@ -630,7 +638,7 @@ def replay_grasp(problem: _Problem, sol: dict, k: int, params: ReplayParams) -> 
     if not run.stable():
         n = problem.model.n
         inf = np.full(P, math.inf)
-        return GraspReplay(k, False, False, math.inf, math.inf, math.inf, math.inf,
+        return GraspReplay(k, False, False, 0, math.inf, math.inf, math.inf, math.inf,
                            np.full((n, 3), np.nan), inf, inf.copy(), np.full(G, math.inf),
                            np.full(G, math.inf), time.perf_counter() - t0)
     p0, R0 = run.pose()
@@ -643,6 +651,8 @@ def replay_grasp(problem: _Problem, sol: dict, k: int, params: ReplayParams) -> 
     force_error = float(np.max(np.linalg.norm(f - run.forces_stored, axis=1))) / ref
     normals = np.asarray(sol["contact_normals"][k], dtype=float)
     fn_mean = float(np.mean(np.sum(run.forces_stored * normals, axis=1)))
+    # (normal forces in the object frame: the normals are stored in it)
+    contacts = int(np.sum(np.sum(f * normals, axis=1) >= s.min_contact_force * fn_mean))
     start = mujoco.MjData(run.m)
     mujoco.mj_copyData(start, run.m, run.d)
     push = fn_mean * params.push
@@ -651,10 +661,10 @@ def replay_grasp(problem: _Problem, sol: dict, k: int, params: ReplayParams) -> 
     weight = problem.scales.mass * GRAVITY
     loads = [run.load(w * weight, start, p0, R0) for w in grav_w]
     ok = lambda t, r: t <= s.max_translation and r <= s.max_rotation  # noqa: E731
-    held = (ok(drift_t, drift_r) and all(ok(*x) for x in pushes) and all(ok(*x) for x in loads)
-            and fn_mean > 0)
+    held = (contacts == len(f) and fn_mean > 0 and ok(drift_t, drift_r)
+            and all(ok(*x) for x in pushes) and all(ok(*x) for x in loads))
     return GraspReplay(
-        rank=k, held=bool(held), stable=True, drift_translation=drift_t, drift_rotation=drift_r,
+        rank=k, held=bool(held), stable=True, contacts=contacts, drift_translation=drift_t, drift_rotation=drift_r,
         joint_error=joint_error, force_error=force_error, contact_forces=f,
         push_translation=np.array([x[0] for x in pushes]),
         push_rotation=np.array([x[1] for x in pushes]),
@@ -736,10 +746,11 @@ def format_simulation(sim: Simulation, name: str = "") -> str:
              f"push {p['push']:g} × mean normal force, friction × {p['friction_scale']:g}"
              + (", gravity" if p["gravity"] else "") + ")"]
     dirs = list(sim.push_directions) + [f"g{d}" for d in sim.gravity_directions]
-    header = (f"{'rank':>4} {'held':>4} {'drift [L]':>9} {'[deg]':>6} {'|q-q^g|':>8} "
+    header = (f"{'rank':>4} {'held':>4} {'fingers':>7} {'drift [L]':>9} {'[deg]':>6} {'|q-q^g|':>8} "
               f"{'force err':>9}  {'worst load':>10} {'[L]':>7} {'[deg]':>7} {'time [s]':>8}")
     lines += ["", header]
     for g in sim.grasps:
+        n = g.contact_forces.shape[0]
         t = np.concatenate([g.push_translation, g.gravity_translation])
         r = np.concatenate([g.push_rotation, g.gravity_rotation])
         if t.size:
@@ -748,7 +759,8 @@ def format_simulation(sim: Simulation, name: str = "") -> str:
         else:
             w = f"{'-':>10} {'':>7} {'':>7}"
         lines.append(
-            f"{g.rank:>4} {'yes' if g.held else 'no':>4} {g.drift_translation:>9.2e} "
+            f"{g.rank:>4} {'yes' if g.held else 'no':>4} {f'{g.contacts}/{n}':>7} "
+            f"{g.drift_translation:>9.2e} "
             f"{math.degrees(g.drift_rotation):>6.2f} {g.joint_error:>8.1e} "
             f"{100 * g.force_error:>8.3g}%  {w} {g.wall_time:>8.2f}")
     if sim.grasps:

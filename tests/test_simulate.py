@@ -1,0 +1,206 @@
+"""kinegrasp simulate: the MuJoCo physics replay, through simulate_results and the CLI.
+
+Every assertion is a property (a grasp with margin settles on its equilibrium, the controls
+fail, the step does not matter), never a trajectory.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+pytest.importorskip("mujoco")
+
+from helpers import SHARED_HANDS, allegro_sphere, example1, example2, planar_problem_data  # noqa: E402
+
+from kinegrasp_cli.cli import app, stored_problem  # noqa: E402
+from kinegrasp_cli.jobs import solve_problem  # noqa: E402
+from kinegrasp_cli.simulate import (  # noqa: E402
+    ReplayParams,
+    ReplaySettings,
+    simulate_results,
+)
+from kinegrasp_cli.specs import OutputSpec  # noqa: E402
+from kinegrasp_cli.store import read_results, read_simulation  # noqa: E402
+
+runner = CliRunner()
+
+
+def solved(spec, path: Path):
+    """Solve ``spec`` into ``path``; the results file read back and its stored problem."""
+    spec = dataclasses.replace(spec, output=OutputSpec(path=str(path)))
+    solve_problem(spec)
+    res = read_results(path)
+    assert res.n_solutions > 0
+    return res, stored_problem(res)
+
+
+@pytest.fixture(scope="module")
+def ex1(tmp_path_factory):
+    return solved(example1(tau_lower=0.006, restarts=2), tmp_path_factory.mktemp("ex1") / "r.h5")
+
+
+@pytest.fixture(scope="module")
+def ex2(tmp_path_factory):
+    # Example 2 at μ = 0.45 (configs/example2.yaml); its grasps use up to μ at some contact,
+    # so the replay is given twice that friction to leave them a margin.
+    return solved(example2(friction=0.45, restarts=2), tmp_path_factory.mktemp("ex2") / "r.h5")
+
+
+# A push half the default: Example 2's grasps turn ~15° under the default 0.5 along the
+# ellipsoid's short axis, at the threshold; the controls fail at any push.
+MARGIN = ReplayParams(push=0.25, friction_scale=2.0)
+
+
+def test_a_grasp_with_margin_settles_on_its_stored_equilibrium(ex2):
+    res, spec = ex2
+    (g,) = simulate_results(res, spec, grasps=1, params=MARGIN).grasps
+    assert g.stable
+    assert g.force_error < 0.01
+    assert g.joint_error < 1e-3  # [rad]
+    assert g.drift_translation < 1e-3 and g.drift_rotation < 1e-3
+    assert g.held
+
+
+@pytest.mark.parametrize("params", [
+    dataclasses.replace(MARGIN, command="touch"),
+    dataclasses.replace(MARGIN, command="mirrored"),
+    dataclasses.replace(MARGIN, friction_scale=0.25),
+], ids=["q_touch-commanded", "q_ref-mirrored", "friction-over-4"])
+def test_the_controls_are_not_held(ex2, params):
+    res, spec = ex2
+    (g,) = simulate_results(res, spec, grasps=1, params=params).grasps
+    assert not g.held
+
+
+def test_halving_the_time_step_changes_the_settled_forces_by_less_than_0_1_percent(ex2):
+    res, spec = ex2
+    short = ReplaySettings(push_ramp=1.0, push_hold=1.0)  # the forces are measured before
+    a = simulate_results(res, spec, grasps=1, params=MARGIN, settings=short).grasps[0]
+    b = simulate_results(res, spec, grasps=1, params=MARGIN,
+                         settings=dataclasses.replace(short, dt_scale=0.5)).grasps[0]
+    scale = np.max(np.linalg.norm(a.contact_forces, axis=1))
+    assert np.max(np.linalg.norm(a.contact_forces - b.contact_forces, axis=1)) < 1e-3 * scale
+
+
+@pytest.mark.skipif(not (SHARED_HANDS / "allegro_hand").exists(),
+                    reason="third-party hands not available")
+def test_the_allegro_hand_with_margin_reproduces_its_forces_and_holds(tmp_path):
+    res, spec = solved(allegro_sphere(restarts=2), tmp_path / "allegro.h5")
+    (g,) = simulate_results(res, spec, grasps=1,
+                            params=ReplayParams(friction_scale=2.0)).grasps
+    assert g.force_error < 0.01 and g.joint_error < 1e-3
+    assert g.held
+
+
+def test_a_planar_replay_measures_every_direction(ex1):
+    res, spec = ex1
+    sim = simulate_results(res, spec, grasps=1, params=ReplayParams(gravity=True))
+    assert sim.push_directions == ("+x", "-x", "+y", "-y", "+rz", "-rz")
+    assert sim.gravity_directions == ("+x", "-x", "+y", "-y")
+    cols = sim.arrays()
+    assert cols["push_translation"].shape == (1, 6) and cols["gravity_rotation"].shape == (1, 4)
+    assert cols["held"].dtype == bool
+
+
+# --------------------------------------------------------------------------------------------
+# CLI
+
+
+def invoke(*args):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+def assert_bad_input(result, fragment: str) -> None:
+    assert result.exit_code == 2, result.output
+    assert "Traceback" not in result.output
+    lines = [line for line in result.output.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: ") and fragment in lines[0], lines
+
+
+def test_cli_simulate_writes_the_group_into_another_file(ex1, tmp_path):
+    res, _ = ex1
+    out = tmp_path / "sim.h5"
+    result = invoke("simulate", res.path, "--grasps", "2", "-o", out)
+    assert result.exit_code == 0, result.output
+    assert "held" in result.output and "force err" in result.output
+    assert read_simulation(res.path) is None  # the source is left as it was
+    cols, attrs = read_simulation(out)
+    assert list(cols["rank"]) == [0, 1]
+    assert attrs["push"] == 0.5 and attrs["friction_scale"] == 1.0
+    assert invoke("check", out).exit_code == 0
+    assert invoke("show", out, "-o", tmp_path / "fig.png").exit_code == 0
+
+
+def test_cli_simulate_in_place_keeps_the_file_checkable(ex1, tmp_path):
+    res, _ = ex1
+    copy = tmp_path / "copy.h5"
+    copy.write_bytes(Path(res.path).read_bytes())
+    result = invoke("simulate", copy, "--grasps", "1", "--push", "0.3")
+    assert result.exit_code == 0, result.output
+    cols, attrs = read_simulation(copy)
+    assert attrs["push"] == 0.3 and cols["held"].shape == (1,)
+    assert read_results(copy).n_solutions == res.n_solutions
+    assert invoke("check", copy).exit_code == 0
+
+
+def test_cli_simulate_bad_input_is_one_line(tmp_path):
+    assert_bad_input(invoke("simulate", tmp_path / "missing.h5"), "no such file")
+
+
+def test_cli_simulate_bad_options_are_one_line_each(ex1, tmp_path):
+    res, _ = ex1
+    assert_bad_input(invoke("simulate", res.path, "--friction-scale", "0", "-o",
+                            tmp_path / "x.h5"), "--friction-scale")
+    assert not (tmp_path / "x.h5").exists()
+    assert_bad_input(invoke("simulate", res.path, "--command", "nope", "-o", tmp_path / "x.h5"),
+                     "--command")
+
+
+def test_cli_simulate_without_mujoco_says_how_to_install_it(ex1, monkeypatch, tmp_path):
+    import kinegrasp_cli
+
+    res, _ = ex1
+    copy = tmp_path / "copy.h5"
+    copy.write_bytes(Path(res.path).read_bytes())
+    monkeypatch.setitem(sys.modules, "mujoco", None)  # import mujoco -> ImportError
+    monkeypatch.delitem(sys.modules, "kinegrasp_cli.simulate", raising=False)
+    monkeypatch.delattr(kinegrasp_cli, "simulate", raising=False)
+    assert_bad_input(invoke("simulate", copy), "kinegrasp_cli[sim]")
+    assert read_simulation(copy) is None
+
+
+def test_cli_solve_simulate_keep_held_keeps_only_held_grasps(tmp_path):
+    data = planar_problem_data()
+    data["solver"] = {"restarts": 2}
+    problem = tmp_path / "p.yaml"
+    problem.write_text(yaml.safe_dump(data))
+    out = tmp_path / "r.h5"
+    result = invoke("solve", problem, "-o", out, "--workers", "1", "--simulate", "--keep-held")
+    assert result.exit_code == 0, result.output
+    cols, _ = read_simulation(out)
+    res = read_results(out)
+    assert res.n_solutions == len(cols["held"]) == int(np.sum(cols["held"]))
+    assert invoke("check", out).exit_code == 0
+
+
+def test_cli_keep_held_needs_simulate(tmp_path):
+    problem = tmp_path / "p.yaml"
+    problem.write_text(yaml.safe_dump(planar_problem_data()))
+    assert_bad_input(invoke("solve", problem, "--keep-held"), "--simulate")
+
+
+def test_show_marks_held_grasps_in_the_caption(ex1):
+    from kinegrasp_cli.plot import caption, scene_from_results
+
+    res, spec = ex1
+    s = scene_from_results(res, spec, 0)
+    assert "replay" not in caption(s)
+    assert "HELD" in caption(s._replace(held=True))
+    assert "not held" in caption(s._replace(held=False))
