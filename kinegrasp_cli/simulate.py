@@ -300,15 +300,30 @@ class _Problem:
                     'conaffinity="0"/>')
         # superquadric, rounded cylinder: MuJoCo has no primitive; a fine mesh of the surface
         # (convex for exponents <= 2, so its hull is the mesh itself)
-        nl, nb = s.mesh_longitudes, s.mesh_latitudes
-        eta = np.linspace(-math.pi / 2, math.pi / 2, nb + 1)[1:-1]
-        om = np.linspace(0.0, 2 * math.pi, nl, endpoint=False)
+        eta = self._even(int(s.mesh_latitudes) + 1, lambda t: np.stack(
+            [t, np.zeros_like(t)], axis=1), -math.pi / 2, math.pi / 2)[1:-1]
+        om = self._even(int(s.mesh_longitudes) + 1, lambda t: np.stack(
+            [np.zeros_like(t), t], axis=1), 0.0, 2 * math.pi)[:-1]
         E, W = np.meshgrid(eta, om, indexing="ij")
         gam = np.stack([E.ravel(), W.ravel()], axis=1)
         pts = np.vstack([self.surface.points(gam),
                          self.surface.points(np.array([[-math.pi / 2, 0.0], [math.pi / 2, 0.0]]))])
         self.mesh_vertices = pts
         return ('<geom name="object" type="mesh" mesh="object_mesh" contype="0" conaffinity="0"/>')
+
+    def _even(self, count: int, gammas: Callable[[np.ndarray], np.ndarray], lo: float,
+              hi: float) -> np.ndarray:
+        """``count`` parameters from lo to hi spaced evenly in normal turning angle plus arc
+        length / L along the curve γ(t): a rounded cylinder's edges (ε1 = 0.1) get as many
+        vertices as its flat faces, so every facet's normal is within the same angle of the
+        surface's."""
+        t = np.linspace(lo, hi, 20001)
+        g = gammas(t)
+        p, n = self.surface.points(g), self.surface.normals(g)
+        step = (np.linalg.norm(np.diff(p, axis=0), axis=1) / self.L
+                + np.arccos(np.clip(np.sum(n[1:] * n[:-1], axis=1), -1.0, 1.0)))
+        c = np.concatenate([[0.0], np.cumsum(step)])
+        return np.interp(np.linspace(0.0, c[-1], count), c, t)
 
     def _object_asset(self) -> str:
         if getattr(self, "mesh_vertices", None) is None:
