@@ -36,8 +36,8 @@ from __future__ import annotations
 import math
 import time
 import xml.etree.ElementTree as ET
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import mujoco
@@ -411,6 +411,13 @@ def scene_xml(problem: _Problem, X_WH: np.ndarray, q_touch: np.ndarray,
         while cur != spec.hand.palm_link:
             keep.add(cur)
             cur = P.joints[cur].parent
+    built = {P.joints[link].name for link in keep}
+    for name, lead, _, _ in hand.mimic:
+        if name in built and hand.joint_names[lead] not in built:
+            raise SimulationError(
+                f"{spec.hand.urdf}: joint '{name}': expected the joint it mimics to be on a "
+                f"finger chain, got '{hand.joint_names[lead]}' on none (the replay builds the "
+                "chains only)")
     children: dict[str, list[_Joint]] = {}
     for j in P.joints.values():
         if j.child in keep:
@@ -423,7 +430,9 @@ def scene_xml(problem: _Problem, X_WH: np.ndarray, q_touch: np.ndarray,
         k_t = 0.0  # the tangents slide freely: no tangential spring in the model
     mu = model.mu * friction_scale
     nu = model.nu * friction_scale
-    condim = 4 if model.torsion else 3
+    # SF: spatial, torsional friction about the normal (condim 4); planar, the model's torsion
+    # is about z, a tangent of the contact: MuJoCo's rolling friction (condim 6)
+    condim = (6 if spec.planar else 4) if model.torsion else 3
     tip_mass = sc.tip_mass
     tip_inertia = _v([tip_mass * r * r] * 3)
 
@@ -439,7 +448,8 @@ def scene_xml(problem: _Problem, X_WH: np.ndarray, q_touch: np.ndarray,
             f'damping="{damp * max(k, k_n)!r}" armature="0"/>'
             for i, (a, k) in enumerate(zip(axes, ks)))
         if model.torsion:
-            joints += (f'<joint name="tip{c}_twist" type="hinge" axis="{_v(m_L)}" '
+            twist = R_WL.T @ np.array([0.0, 0.0, 1.0]) if spec.planar else m_L
+            joints += (f'<joint name="tip{c}_twist" type="hinge" axis="{_v(twist)}" '
                        f'stiffness="{k_tor!r}" damping="{damp * k_tor!r}" '
                        f'armature="{k_tor / w0 ** 2!r}"/>')
         return (f'<body name="tip{c}" pos="{_v(centre)}">'
@@ -471,7 +481,7 @@ def scene_xml(problem: _Problem, X_WH: np.ndarray, q_touch: np.ndarray,
     # (a contact on the palm link itself is not a finger: HandModel refuses it)
     solref = f'{s.constraint_time / sc.omega_max!r} 1'
     solimp = f'{s.impedance!r} {s.impedance!r} 0.001 0.5 2'
-    fr = f"{mu!r} {mu!r} {nu!r} 0 0"
+    fr = f"{mu!r} {mu!r} 0 {nu!r} {nu!r}" if spec.planar else f"{mu!r} {mu!r} {nu!r} 0 0"
     pairs = "".join(f'<pair geom1="tip{c}" geom2="object" condim="{condim}" friction="{fr}" '
                     f'solref="{solref}" solimp="{solimp}" margin="0" gap="0"/>'
                     for c in range(model.n))
@@ -531,15 +541,19 @@ class _Run:
         self._check_touch(np.asarray(sol["contact_points"][k], dtype=float), k)
 
     def _check_touch(self, s: np.ndarray, k: int) -> None:
-        """At q^t each sphere touches the object at the stored s(γ): else the converted
-        kinematics differ from the model's (a bug, not bad input)."""
+        """At q^t each sphere touches the object at the stored s(γ) (to the stored problem's
+        tolerance, which bounds the verified reach error): else the file's solution row does
+        not belong to its problem."""
         m, d = self.m, self.d
         r = float(m.geom_size[self.tip_geoms[0], 0])
-        centres = d.geom_xpos[self.tip_geoms]
-        touch = np.array([np.linalg.norm(c - p) for c, p in zip(centres, s)])
-        if np.max(np.abs(touch - r)) > 1e-6 * self.P.L:
-            raise RuntimeError(f"solution {k}: the scene's fingertips at q^t are "
-                               f"{np.max(np.abs(touch - r)):.3g} m from the stored contact points")
+        gap = np.abs(np.linalg.norm(d.geom_xpos[self.tip_geoms] - s, axis=1) - r)
+        tol = 10.0 * max(self.P.spec.solver.tolerance, 1e-6) * self.P.L
+        if np.max(gap) > tol:
+            c = int(np.argmax(gap))
+            raise SimulationError(
+                f"/solutions row {k}: expected finger '{self.P.hand.finger_names[c]}' to touch "
+                f"the stored contact point at q_touch (within {tol:.2g} m), got "
+                f"{np.max(gap):.3g} m from it: the row does not match the stored problem")
 
     # ---- measurements
     def pose(self) -> tuple[np.ndarray, np.ndarray]:
@@ -744,11 +758,6 @@ def simulate_results(results: Results, spec: ProblemSpec, *, grasps: int | None 
     return Simulation(tuple(out), tuple(push_names), tuple(grav_names), attrs)
 
 
-def with_settings(settings: ReplaySettings, **changes) -> ReplaySettings:
-    """``settings`` with some fields changed (e.g. ``dt_scale=0.5`` for the dt study)."""
-    return replace(settings, **changes)
-
-
 # --------------------------------------------------------------------------------------------
 # The table
 
@@ -778,7 +787,9 @@ def format_simulation(sim: Simulation, name: str = "") -> str:
             f"{g.drift_translation:>9.2e} "
             f"{math.degrees(g.drift_rotation):>6.2f} {g.joint_error:>8.1e} "
             f"{100 * g.force_error:>8.3g}%  {w} {g.wall_time:>8.2f}")
-    if sim.grasps:
+    if not sim.grasps:
+        lines.append("(no stored solutions to replay)")
+    else:
         fe = np.array([g.force_error for g in sim.grasps])
         dr = np.array([g.drift_translation for g in sim.grasps])
         wt = np.array([g.wall_time for g in sim.grasps])
@@ -789,6 +800,3 @@ def format_simulation(sim: Simulation, name: str = "") -> str:
                   f"(dt {p['timestep']:.3g} s)"]
     return "\n".join(lines)
 
-
-def _names(values: Sequence[str]) -> str:
-    return ", ".join(values)
