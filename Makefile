@@ -14,11 +14,13 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-## Solve paper Example 1 (planar two-finger hand, ellipse) and print the ranked table.
+## Solve paper Example 1 (planar two-finger hand, ellipse), print the ranked table, replay
+## the 4 best in MuJoCo (docs/simulate.md).
 demo: $(STAMP)
 	$(BIN)/kinegrasp validate configs/example1.yaml
 	$(BIN)/kinegrasp solve configs/example1.yaml --restarts 32 -o results/demo_example1.h5
 	$(BIN)/kinegrasp check results/demo_example1.h5
+	$(BIN)/kinegrasp simulate results/demo_example1.h5 --grasps 4
 
 ## The whole test suite, slow solver tests included.
 test: $(STAMP)
