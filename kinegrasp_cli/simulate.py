@@ -279,6 +279,7 @@ class _Problem:
         self.joints = _urdf_joints(self.hand.urdf_text)
         self.surface = make_surface(spec.object)
         self.L = float(spec.object.size)
+        self.mesh_vertices: np.ndarray | None = None  # (V, 3) [m], for objects without a primitive
         self.object_geom = self._object_geom()
         self.scales = self._scales()
 
@@ -326,7 +327,7 @@ class _Problem:
         return np.interp(np.linspace(0.0, c[-1], count), c, t)
 
     def _object_asset(self) -> str:
-        if getattr(self, "mesh_vertices", None) is None:
+        if self.mesh_vertices is None:
             return ""
         return f'<asset><mesh name="object_mesh" vertex="{_v(self.mesh_vertices)}"/></asset>'
 

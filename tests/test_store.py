@@ -276,3 +276,59 @@ def test_unwritable_output_is_reported_before_solving(tmp_path):
     assert "expected a writable location" in r.output
     assert "Traceback" not in r.output
     assert "restarts (" not in r.output
+
+
+# --------------------------------------------------------------------------------------------
+# /simulation (kinegrasp simulate)
+
+
+def sim_columns(k: int) -> dict:
+    return {"rank": np.arange(k), "held": np.arange(k) % 2 == 0, "force_error": np.full(k, 1e-4),
+            "push_translation": np.zeros((k, 6)),
+            "push_directions": np.array(["+x", "-x", "+y", "-y", "+z", "-z"], dtype=object)}
+
+
+def test_simulation_group_added_in_place_keeps_everything_else(tmp_path):
+    path = tmp_path / "r.h5"
+    args = write(path, n=3)
+    before = read_results(path)
+    store.write_simulation(path, path, sim_columns(3), {"push": 0.5, "gravity": False})
+    after = read_results(path)
+    assert after.attrs.keys() == before.attrs.keys()
+    for key, value in before.attrs.items():
+        np.testing.assert_array_equal(after.attrs[key], value)
+    assert after.problem_yaml == args["problem_yaml"]
+    for name, value in before.solutions.items():
+        np.testing.assert_array_equal(after.solutions[name], value)
+    cols, attrs = store.read_simulation(path)
+    assert list(cols["held"]) == [True, False, True] and attrs == {"push": 0.5, "gravity": False}
+    assert list(cols["push_directions"]) == ["+x", "-x", "+y", "-y", "+z", "-z"]
+    assert os.listdir(tmp_path) == ["r.h5"]
+    # a second replay replaces the group
+    store.write_simulation(path, path, sim_columns(1), {"push": 0.3})
+    cols, attrs = store.read_simulation(path)
+    assert cols["held"].shape == (1,) and attrs == {"push": 0.3}
+
+
+def test_simulation_keep_rows_keeps_those_solutions_and_renumbers(tmp_path):
+    src, out = tmp_path / "r.h5", tmp_path / "kept.h5"
+    write(src, n=3)
+    before = read_results(src)
+    cols = {k: (v[[0, 2]] if k != "push_directions" else v) for k, v in sim_columns(3).items()}
+    store.write_simulation(src, out, cols, {}, keep_rows=[0, 2])
+    kept = read_results(out)
+    assert kept.n_solutions == 2
+    np.testing.assert_array_equal(kept.solutions["q_ref"], before.solutions["q_ref"][[0, 2]])
+    assert list(store.read_simulation(out)[0]["rank"]) == [0, 1]
+    assert store.read_simulation(src) is None
+
+
+def test_interrupted_simulation_write_leaves_the_target_untouched(tmp_path, monkeypatch):
+    path = tmp_path / "r.h5"
+    write(path, n=2)
+    before = path.read_bytes()
+    monkeypatch.setattr(store, "_write_array", _Interrupt(store._write_array, 2))
+    with pytest.raises(KeyboardInterrupt):
+        store.write_simulation(path, path, sim_columns(2), {})
+    assert path.read_bytes() == before
+    assert os.listdir(tmp_path) == ["r.h5"]
