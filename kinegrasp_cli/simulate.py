@@ -171,12 +171,13 @@ class Simulation(NamedTuple):
     push_directions: tuple[str, ...]
     gravity_directions: tuple[str, ...]
     params: dict
+    n_fingers: int
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The /simulation datasets (SPEC §7): one row per replayed grasp."""
         g = self.grasps
         P, G = len(self.push_directions), len(self.gravity_directions)
-        n = g[0].contact_forces.shape[0] if g else 0
+        n = self.n_fingers
         col = lambda name, dtype=float: np.array([getattr(r, name) for r in g], dtype=dtype)  # noqa: E731
         return {
             "rank": col("rank", np.int64),
@@ -280,6 +281,7 @@ class _Problem:
         self.surface = make_surface(spec.object)
         self.L = float(spec.object.size)
         self.mesh_vertices: np.ndarray | None = None  # (V, 3) [m], for objects without a primitive
+        self.compiled: dict[float, mujoco.MjModel] = {}  # friction scale -> scene (_Run)
         self.object_geom = self._object_geom()
         self.scales = self._scales()
 
@@ -383,13 +385,54 @@ def _tangents(m: np.ndarray, planar: bool) -> list[np.ndarray]:
     return [t1, np.cross(m, t1)]
 
 
+class _Placement(NamedTuple):
+    """What differs between the scenes of one problem's grasps.
+
+    palm_pos: shape (3,) [m], palm_quat: shape (4,), the palm body (X_WH).
+    tip_centres: shape (n, 3) [m], each fingertip sphere's centre in its link frame at rest.
+    tip_axes: shape (n, h, 3), its slide axes (normal, tangents) in the link frame, then the
+        twist hinge's axis for SF.
+    """
+
+    palm_pos: np.ndarray
+    palm_quat: np.ndarray
+    tip_centres: np.ndarray
+    tip_axes: np.ndarray
+
+
+def _placement(problem: _Problem, X_WH: np.ndarray, q_touch: np.ndarray,
+               contact_normals: np.ndarray) -> _Placement:
+    """Each sphere touches the object at s(γ_c) at q^t: its centre is r outside, along −m(γ_c)."""
+    hand, spec = problem.hand, problem.spec
+    r = problem.settings.tip_radius * problem.L
+    kin = hand.kinematics(np.asarray(q_touch, dtype=float), chains=False)
+    R_WH = X_WH[:3, :3]
+    centres, axes = [], []
+    for c in range(hand.n_fingers):
+        R_WL = R_WH @ kin.R_HL[c]
+        m_W = np.asarray(contact_normals[c], dtype=float)
+        m_L = R_WL.T @ m_W
+        centres.append(hand.contact_points_local[c] - r * m_L)
+        a = [m_L] + [R_WL.T @ t for t in _tangents(m_W, spec.planar)]
+        if problem.model.torsion:
+            a.append(R_WL.T @ np.array([0.0, 0.0, 1.0]) if spec.planar else m_L)
+        axes.append(a)
+    return _Placement(X_WH[:3, 3].copy(), _quat(R_WH), np.array(centres), np.array(axes))
+
+
+def _tip_joints(problem: _Problem, c: int) -> list[str]:
+    """Names of fingertip c's joints, in _Placement.tip_axes order."""
+    n_slides = 2 if problem.spec.planar else 3
+    return ([f"tip{c}_slide{i}" for i in range(n_slides)]
+            + ([f"tip{c}_twist"] if problem.model.torsion else []))
+
+
 def scene_xml(problem: _Problem, X_WH: np.ndarray, q_touch: np.ndarray,
-              contact_points: np.ndarray, contact_normals: np.ndarray,
-              friction_scale: float = 1.0) -> str:
+              contact_normals: np.ndarray, friction_scale: float = 1.0) -> str:
     """The MJCF of one grasp.
 
-    X_WH: shape (4, 4), palm pose.  q_touch: shape (m,).  contact_points, contact_normals:
-    shape (n, 3), s(γ_c) and the inward normals m(γ_c), world (= object frame).
+    X_WH: shape (4, 4), palm pose.  q_touch: shape (m,).  contact_normals: shape (n, 3), the
+    inward normals m(γ_c) at the contacts, world (= object frame).
     """
     P, s, sc = problem, problem.settings, problem.scales
     hand, model, spec = P.hand, P.model, P.spec
@@ -397,8 +440,7 @@ def scene_xml(problem: _Problem, X_WH: np.ndarray, q_touch: np.ndarray,
     w0 = sc.omega0
     damp = 2.0 * s.zeta / w0  # c = damp · k
     r = s.tip_radius * sc.L
-    kin = hand.kinematics(np.asarray(q_touch, dtype=float), chains=False)
-    R_WH, p_WH = X_WH[:3, :3], X_WH[:3, 3]
+    place = _placement(problem, X_WH, q_touch, contact_normals)
     index = {name: j for j, name in enumerate(hand.joint_names)}
     follower = {f[0]: f for f in hand.mimic}
     tips: dict[str, list[int]] = {}
@@ -438,22 +480,18 @@ def scene_xml(problem: _Problem, X_WH: np.ndarray, q_touch: np.ndarray,
     tip_inertia = _v([tip_mass * r * r] * 3)
 
     def tip_body(c: int) -> str:
-        R_WL = R_WH @ kin.R_HL[c]
-        m_W = np.asarray(contact_normals[c], dtype=float)
-        m_L = R_WL.T @ m_W
-        centre = hand.contact_points_local[c] - r * m_L
-        axes = [m_L] + [R_WL.T @ t for t in _tangents(m_W, spec.planar)]
-        ks = [k_n] + [k_t] * (len(axes) - 1)
+        axes = place.tip_axes[c]
+        ks = [k_n] + [k_t] * (len(axes) - 1 - int(model.torsion))
+        names = _tip_joints(problem, c)
         joints = "".join(
-            f'<joint name="tip{c}_slide{i}" type="slide" axis="{_v(a)}" stiffness="{k!r}" '
+            f'<joint name="{name}" type="slide" axis="{_v(a)}" stiffness="{k!r}" '
             f'damping="{damp * max(k, k_n)!r}" armature="0"/>'
-            for i, (a, k) in enumerate(zip(axes, ks)))
+            for name, a, k in zip(names, axes, ks))
         if model.torsion:
-            twist = R_WL.T @ np.array([0.0, 0.0, 1.0]) if spec.planar else m_L
-            joints += (f'<joint name="tip{c}_twist" type="hinge" axis="{_v(twist)}" '
+            joints += (f'<joint name="{names[-1]}" type="hinge" axis="{_v(axes[-1])}" '
                        f'stiffness="{k_tor!r}" damping="{damp * k_tor!r}" '
                        f'armature="{k_tor / w0 ** 2!r}"/>')
-        return (f'<body name="tip{c}" pos="{_v(centre)}">'
+        return (f'<body name="tip{c}" pos="{_v(place.tip_centres[c])}">'
                 f'<inertial pos="0 0 0" mass="{tip_mass!r}" diaginertia="{tip_inertia}"/>'
                 f'{joints}<geom name="tip{c}" type="sphere" size="{r!r}" contype="0" '
                 'conaffinity="0"/></body>')
@@ -500,7 +538,7 @@ def scene_xml(problem: _Problem, X_WH: np.ndarray, q_touch: np.ndarray,
         f'gravity="0 0 0" ccd_tolerance="{1e-10 * sc.L!r}" '
         'ccd_iterations="500"/>'
         f'{P._object_asset()}'
-        f'<worldbody><body name="palm" pos="{_v(p_WH)}" quat="{_v(_quat(R_WH))}">'
+        f'<worldbody><body name="palm" pos="{_v(place.palm_pos)}" quat="{_v(place.palm_quat)}">'
         f'{palm}</body>{P._object_body(s.density)}</worldbody>'
         f'<contact>{pairs}</contact>'
         + (f'<equality>{equalities}</equality>' if equalities else '')
@@ -525,11 +563,25 @@ class _Run:
         self.target = {"reference": q_r, "touch": self.q_t, "mirrored": 2 * self.q_g - q_r}[
             params.command]
         self.forces_stored = np.asarray(sol["contact_wrenches"][k][:, :3], dtype=float)
-        xml = scene_xml(problem, X, self.q_t, np.asarray(sol["contact_points"][k], dtype=float),
-                        np.asarray(sol["contact_normals"][k], dtype=float),
-                        params.friction_scale)
-        self.m = m = _compile(xml, f"solution {k}")
+        normals = np.asarray(sol["contact_normals"][k], dtype=float)
+        # One compiled scene per problem (and friction): the grasps differ only in the
+        # placements, set here, and the constants that depend on them (mj_setConst).  A
+        # mesh object's hull then is computed once, not once per grasp.
+        m = problem.compiled.get(params.friction_scale)
+        if m is None:
+            m = _compile(scene_xml(problem, X, self.q_t, normals, params.friction_scale),
+                         f"solution {k}")
+            problem.compiled[params.friction_scale] = m
+        place = _placement(problem, X, self.q_t, normals)
+        m.body_pos[m.body("palm").id] = place.palm_pos
+        m.body_quat[m.body("palm").id] = place.palm_quat
+        for c in range(hand.n_fingers):
+            m.body_pos[m.body(f"tip{c}").id] = place.tip_centres[c]
+            for name, axis in zip(_tip_joints(problem, c), place.tip_axes[c]):
+                m.jnt_axis[m.joint(name).id] = axis
+        self.m = m
         self.d = mujoco.MjData(m)
+        mujoco.mj_setConst(m, self.d)
         self.obj = m.body("object").id
         self.tip_geoms = np.array([m.geom(f"tip{c}").id for c in range(hand.n_fingers)])
         self.obj_geom = m.geom("object").id
@@ -756,7 +808,7 @@ def simulate_results(results: Results, spec: ProblemSpec, *, grasps: int | None 
         "mujoco_version": mujoco.__version__,
         "held_count": int(sum(r.held for r in out)),
     }
-    return Simulation(tuple(out), tuple(push_names), tuple(grav_names), attrs)
+    return Simulation(tuple(out), tuple(push_names), tuple(grav_names), attrs, problem.model.n)
 
 
 # --------------------------------------------------------------------------------------------
@@ -771,6 +823,8 @@ def format_simulation(sim: Simulation, name: str = "") -> str:
              f"push {p['push']:g} × mean normal force, friction × {p['friction_scale']:g}"
              + (", gravity" if p["gravity"] else "") + ")"]
     dirs = list(sim.push_directions) + [f"g{d}" for d in sim.gravity_directions]
+    if not sim.grasps:
+        return "\n".join(lines + ["(no stored solutions to replay)"])
     header = (f"{'rank':>4} {'held':>4} {'fingers':>7} {'drift [L]':>9} {'[deg]':>6} {'|q-q^g|':>8} "
               f"{'force err':>9}  {'worst load':>10} {'[L]':>7} {'[deg]':>7} {'time [s]':>8}")
     lines += ["", header]
@@ -788,9 +842,7 @@ def format_simulation(sim: Simulation, name: str = "") -> str:
             f"{g.drift_translation:>9.2e} "
             f"{math.degrees(g.drift_rotation):>6.2f} {g.joint_error:>8.1e} "
             f"{100 * g.force_error:>8.3g}%  {w} {g.wall_time:>8.2f}")
-    if not sim.grasps:
-        lines.append("(no stored solutions to replay)")
-    else:
+    if sim.grasps:
         fe = np.array([g.force_error for g in sim.grasps])
         dr = np.array([g.drift_translation for g in sim.grasps])
         wt = np.array([g.wall_time for g in sim.grasps])

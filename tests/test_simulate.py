@@ -204,3 +204,16 @@ def test_show_marks_held_grasps_in_the_caption(ex1):
     assert "replay" not in caption(s)
     assert "HELD" in caption(s._replace(held=True))
     assert "not held" in caption(s._replace(held=False))
+
+
+def test_cli_simulate_refuses_a_row_that_does_not_match_its_problem(ex1, tmp_path):
+    import h5py
+
+    res, _ = ex1
+    copy = tmp_path / "tampered.h5"
+    copy.write_bytes(Path(res.path).read_bytes())
+    with h5py.File(copy, "r+") as f:  # move the first contact point off the fingertip
+        f["solutions/contact_points"][0, 0, 0] += 1e-3
+    before = copy.read_bytes()
+    assert_bad_input(invoke("simulate", copy), "does not match the stored problem")
+    assert copy.read_bytes() == before
