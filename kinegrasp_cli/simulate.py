@@ -11,7 +11,8 @@ model (SPEC §1)               scene
 ============================  ===============================================================
 palm pose X_WH                the palm link is a body without joints at X_WH (welded)
 hand kinematics               the URDF's links and joints from the palm down to the contact
-                              links, converted here (:func:`hand_bodies`)
+                              links, converted here (:func:`scene_xml`; MuJoCo's URDF import
+                              needs inertias and meshes these hands lack, and drops <mimic>)
 mimic coupling                an equality constraint per follower joint
 K_q (q^r − q^g) [13]          a position servo per independent joint, kp = K_q, its target
                               ramped from q^t to q^r
@@ -19,7 +20,8 @@ contact springs [5-8]         a small sphere on slide joints (normal, tangents) 
                               contact link, springs k_n, k_t (PC: k_t = 0), SF: a hinge about
                               the normal with k_torsion; it touches the object at s(γ) at q^t
 friction cone [10]            a near-rigid sphere–object contact with friction μ (elliptic
-                              cone; condim 3, SF 4 with torsional friction ν)
+                              cone; condim 3, SF 4 with torsional friction ν, planar SF 6:
+                              its torsion is about z, a tangent, MuJoCo's rolling friction)
 fixed object                  a free body (planar: slide x, slide y, hinge z) of stated density
 ============================  ===============================================================
 
@@ -29,6 +31,12 @@ object's on its contact springs) and a stiffness-proportional damping (ζ = 1 at
 whole scene settles in a few tens of 1/ω0 and one time step resolves every mode.  None of them
 changes an equilibrium; the dt study of docs/simulate.md checks that the settled forces do not
 depend on the step either.
+
+One scene is compiled per problem; the grasps differ only in where the palm and the fingertip
+spheres sit (:class:`_Placement`), which are set in the compiled model before each replay.
+Objects: MuJoCo's sphere and ellipsoid where exact; a planar ellipse is an ellipsoid with a long
+z axis (exact in z = 0, where everything stays); superquadrics and rounded cylinders are fine
+convex meshes of the surface.
 """
 
 from __future__ import annotations
