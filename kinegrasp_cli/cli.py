@@ -212,6 +212,11 @@ def summary(p: Prepared) -> str:
                       f"{(1 - c.friction_margin) * c.friction:g})")
     if c.stability_margin is not None:
         robust.append(f"grasp stiffness > {c.stability_margin:g} (natural units)")
+    if spec.loads:
+        relative = sum(1 for ld in spec.loads if ld.relative)
+        robust.append(f"{len(spec.loads)} loads to carry"
+                      + (f" ({relative} in units of the grasp's mean normal force)"
+                         if relative else ""))
     if robust:
         lines.append(f"robustness   {', '.join(robust)}")
     if c.regions is not None:
@@ -483,7 +488,7 @@ def run_simulate(path: Path, *, output: Path | None, grasps: int | None, push: f
     with contextlib.ExitStack() as stack:
         bar = None
         if not quiet and sys.stderr.isatty() and n:
-            bar = stack.enter_context(click.progressbar(
+            bar = stack.enter_context(typer.progressbar(
                 length=n, label=f"{spec.name}: replaying {n} grasps", file=sys.stderr,
                 show_pos=True, show_eta=True))
         sim = sim_mod.simulate_results(res, spec, grasps=grasps, params=params,

@@ -53,6 +53,15 @@ contacts.stability_margin           no        null = off (robust: 0): a grasp ve
                                               natural units, exceeds it (docs/robustness.md)
 robust                              no        false; true: the robust preset's defaults for
                                               the two keys above (explicit keys win)
+loads                               no        [] : external wrenches the grasp must carry,
+                                              each {force: [..], moment: [..], frame: object |
+                                              palm}, {gravity: {mass, directions: 6 | 4, g}}
+                                              (the weight along ±x, ±y(, ±z)), {box: {force,
+                                              moment}} (± each along/about each axis) or
+                                              {push: β}: β × the grasp's mean normal force
+                                              along ±x, ±y, ±z (planar: ±x, ±y and β f_n L
+                                              about ±z), as simulate pushes; robust: [{push:
+                                              0.5}]
 contacts.regions                    no        null; or a list with one entry per finger, or a
                                               map {finger: region}; a region is null,
                                               {gamma_bounds: [[lo, hi], ...]} or {point: [γ...]}
@@ -118,6 +127,7 @@ from .specs import (
     FingerSpec,
     HandSpec,
     JointValues,
+    LoadSpec,
     ObjectSpec,
     OutputSpec,
     ProblemSpec,
@@ -165,7 +175,7 @@ SWEEP_KEYS = (
 )
 
 _TOP_KEYS = ("schema", "name", "planar", "hand", "object", "contacts", "objective", "solver",
-             "output", "robust")
+             "output", "robust", "loads")
 _HAND_KEYS = ("urdf", "palm_link", "stiffness", "torque_limits", "fingers")
 _FINGER_KEYS = ("name", "link", "contact_point", "contact_normal")
 _CONTACT_KEYS = ("model", "friction", "torsional_friction", "stiffness", "normal_alignment",
@@ -572,16 +582,18 @@ def _parse_into(ck: _Checker, data: Any, source: str, base_dir: Path, check_file
                        "expected the outward pad normal [x, y, z] (required when "
                        "contacts.normal_alignment is true), got nothing")
 
+    loads = _parse_loads(ck, data.get("loads", [{"push": ROBUST_PUSH}] if robust is True
+                                      else None), planar)
     objective = data.get("objective", "joint_energy")
     objective = ck.choice(objective, "objective", OBJECTIVES)
     solver = _parse_solver(ck, _or_empty(data.get("solver")))
     output = _parse_output(ck, data, base_dir, name)
 
-    parts = (name, planar, hand, obj, contacts, objective, solver, output)
+    parts = (name, planar, hand, obj, contacts, objective, solver, output, loads)
     if ck.problems or any(x is BAD for x in parts):
         return None
     return ProblemSpec(name=name, planar=planar, hand=hand, object=obj, contacts=contacts,
-                       objective=objective, solver=solver, output=output,
+                       objective=objective, solver=solver, output=output, loads=loads,
                        schema=SCHEMA_VERSION, source=source)
 
 
@@ -824,6 +836,116 @@ def _object_from(ck: _Checker, data: Any) -> ObjectSpec | _Bad:
     if axes is BAD or exponents is BAD:
         return BAD
     return ObjectSpec(type=kind, semi_axes=tuple(axes), exponents=tuple(exponents))
+
+
+# -- loads -----------------------------------------------------------------------------------
+_LOAD_KEYS = ("force", "moment", "frame", "relative", "gravity", "box", "push")
+ROBUST_PUSH = 0.5  # the robust preset's load: simulate's default push
+LOAD_FRAMES = ("object", "palm")
+GRAVITY = 9.81  # [m/s²], the default of a gravity load's g
+
+
+def _vector(ck: _Checker, value: Any, path: str, planar: bool, moment: bool):
+    """A force (planar [fx, fy]) or moment (planar: a number, about z) -> 3 floats."""
+    if planar and moment:
+        if isinstance(value, list) and len(value) == 3 and value[0] == value[1] == 0:
+            value = value[2]  # the dumped form [0, 0, mz]
+        x = ck.number(value, path)
+        return BAD if x is BAD else (0.0, 0.0, x)
+    want = 2 if planar else 3
+    if isinstance(value, list) and planar and len(value) == 3 and value[2] == 0:
+        value = value[:2]
+    if not isinstance(value, list) or len(value) != want:
+        return ck.add(path, f"expected a list of {want} numbers, got {_got(value)}")
+    xs = [ck.number(v, f"{path}[{i}]") for i, v in enumerate(value)]
+    if any(x is BAD for x in xs):
+        return BAD
+    return tuple(xs) + ((0.0,) if planar else ())
+
+
+def _axes(planar: bool) -> list[tuple[float, float, float]]:
+    axes = [(1.0, 0.0, 0.0), (0.0, 1.0, 0.0)] + ([] if planar else [(0.0, 0.0, 1.0)])
+    return [tuple(s * a for a in axis) for axis in axes for s in (1.0, -1.0)]
+
+
+def _parse_loads(ck: _Checker, data: Any, planar: bool | _Bad):
+    if data is None:
+        return ()
+    if not isinstance(data, list):
+        return ck.add("loads", f"expected a list of loads, got {_got(data)}")
+    if planar is BAD:
+        return BAD
+    out: list[LoadSpec] = []
+    for i, item in enumerate(data):
+        path = f"loads[{i}]"
+        if ck.mapping(item, path, _LOAD_KEYS) is BAD:
+            out.append(BAD)
+            continue
+        shorthand = [k for k in ("gravity", "box", "push") if k in item]
+        if shorthand and (len(item) > 1):
+            ck.add(path, f"expected {shorthand[0]} alone, got also "
+                         f"{', '.join(k for k in item if k != shorthand[0])}")
+            out.append(BAD)
+        elif "gravity" in item:
+            out += _gravity_loads(ck, item["gravity"], f"{path}.gravity", planar)
+        elif "box" in item:
+            out += _box_loads(ck, item["box"], f"{path}.box", planar)
+        elif "push" in item:
+            beta = ck.positive(item["push"], f"{path}.push")
+            out += [BAD] if beta is BAD else _push_loads(beta, planar)
+        else:
+            if "force" not in item and "moment" not in item:
+                ck.add(path, "expected a force and/or a moment (or gravity, box), got neither")
+                out.append(BAD)
+                continue
+            force = _vector(ck, item.get("force", [0, 0, 0] if not planar else [0, 0]),
+                            f"{path}.force", planar, False)
+            moment = _vector(ck, item.get("moment", 0 if planar else [0, 0, 0]),
+                             f"{path}.moment", planar, True)
+            frame = ck.choice(item.get("frame", "object"), f"{path}.frame", LOAD_FRAMES)
+            relative = ck.boolean(item.get("relative", False), f"{path}.relative")
+            out.append(BAD if BAD in (force, moment, frame, relative)
+                       else LoadSpec(force, moment, frame, relative))
+    return BAD if any(x is BAD for x in out) else tuple(out)
+
+
+def _gravity_loads(ck: _Checker, data: Any, path: str, planar: bool) -> list:
+    if ck.mapping(data, path, ("mass", "directions", "g"), required=("mass",)) is BAD:
+        return [BAD]
+    mass = ck.positive(data["mass"], f"{path}.mass")
+    g = ck.positive(data.get("g", GRAVITY), f"{path}.g")
+    n_dirs = 4 if planar else 6
+    directions = data.get("directions", n_dirs)
+    if directions != n_dirs or isinstance(directions, bool):
+        ck.add(f"{path}.directions", f"expected {n_dirs} (the weight along "
+                                     f"{'±x, ±y' if planar else '±x, ±y, ±z'}), got "
+                                     f"{_got(directions)}")
+        return [BAD]
+    if BAD in (mass, g):
+        return [BAD]
+    return [LoadSpec(tuple(mass * g * a for a in axis)) for axis in _axes(planar)]
+
+
+def _push_loads(beta: float, planar: bool) -> list[LoadSpec]:
+    """simulate's pushes as relative loads: β along each axis (planar: and β L about ±z)."""
+    out = [LoadSpec(tuple(beta * a for a in axis), relative=True) for axis in _axes(planar)]
+    if planar:
+        out += [LoadSpec((0.0, 0.0, 0.0), (0.0, 0.0, s * beta), relative=True) for s in (1, -1)]
+    return out
+
+
+def _box_loads(ck: _Checker, data: Any, path: str, planar: bool) -> list:
+    if ck.mapping(data, path, ("force", "moment")) is BAD:
+        return [BAD]
+    force = ck.number(data.get("force", 0.0), f"{path}.force", lower=0.0)
+    moment = ck.number(data.get("moment", 0.0), f"{path}.moment", lower=0.0)
+    if BAD in (force, moment):
+        return [BAD]
+    out = [LoadSpec(tuple(force * a for a in axis)) for axis in _axes(planar)] if force else []
+    if moment:
+        turns = [(0.0, 0.0, 1.0), (0.0, 0.0, -1.0)] if planar else _axes(False)
+        out += [LoadSpec((0.0, 0.0, 0.0), tuple(moment * a for a in axis)) for axis in turns]
+    return out
 
 
 # -- contacts --------------------------------------------------------------------------------
@@ -1106,6 +1228,9 @@ def problem_to_dict(spec: ProblemSpec) -> dict[str, Any]:
             "stability_margin": (None if c.stability_margin is None
                                  else float(c.stability_margin)),
         },
+        "loads": [{"force": [float(x) for x in ld.force], "moment": [float(x) for x in ld.moment],
+                   "frame": ld.frame, **({"relative": True} if ld.relative else {})}
+                  for ld in spec.loads],
         "objective": spec.objective,
         "solver": {"method": s.method, "restarts": int(s.restarts), "workers": int(s.workers),
                    "seed": int(s.seed), "max_iter": int(s.max_iter),

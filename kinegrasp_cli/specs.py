@@ -140,6 +140,23 @@ class OutputSpec:
 
 
 @dataclass(frozen=True)
+class LoadSpec:
+    """An external wrench on the object that a grasp must carry (beyond the paper).
+
+    force: (3,) [N]; moment: (3,) [N·m] about the object origin; frame: "object" (the world of
+    the problem) or "palm" (turned with each grasp's palm, e.g. gravity known in the hand's
+    frame).  Planar problems: force in the plane, moment about z.  relative: force and moment
+    are in units of each grasp's mean normal force (and that times L): a push that scales
+    with the squeeze, as ``kinegrasp simulate --push`` applies.
+    """
+
+    force: tuple[float, float, float]
+    moment: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    frame: str = "object"
+    relative: bool = False
+
+
+@dataclass(frozen=True)
 class ProblemSpec:
     """A whole problem file, validated.  ``source`` is the file it came from (informative)."""
 
@@ -151,6 +168,7 @@ class ProblemSpec:
     objective: str = "joint_energy"
     solver: SolverSpec = SolverSpec()
     output: OutputSpec | None = None
+    loads: tuple[LoadSpec, ...] = ()
     schema: int = SCHEMA_VERSION
     source: str = field(default="", compare=False)
 

@@ -102,19 +102,25 @@ def potential(model: Kinestatic, grasp, u: np.ndarray, q: np.ndarray) -> float:
     return float(0.5 * np.einsum("ci,cij,cj->", e, K, e) + 0.5 * dq @ (model.stiffness * dq))
 
 
-def grasp_stiffness(model: Kinestatic, grasp) -> GraspStiffness:
-    """The Hessian of V at (u = 0, q^g) and the grasp stiffness (module doc).
+class _State(NamedTuple):
+    """The springs at one state: gradient and Hessian of V over (q, δp, δφ) about it.
 
-    grasp: a :class:`kinegrasp_cli.verify.Grasp`.  Point contacts only (PC, PCWF): a soft
-    finger's torsional spring is not modelled here (:func:`supported`).
+    x: fingertip points, f: the forces the fingers apply, shape (n, 3), world, relative to
+    the object's current origin.  gradient: shape (m + 6,); hessian: (m + 6, m + 6).
     """
-    if not supported(model):
-        raise ValueError("grasp stiffness: soft-finger (SF) contacts are not modelled")
-    X = np.asarray(grasp.palm_pose, dtype=float)
-    R, t = X[:3, :3], X[:3, 3]
+
+    x: np.ndarray
+    f: np.ndarray
+    gradient: np.ndarray
+    hessian: np.ndarray
+
+
+def _state(model: Kinestatic, R: np.ndarray, t: np.ndarray, q: np.ndarray, q_ref: np.ndarray,
+           s: np.ndarray, normals: np.ndarray) -> _State:
+    """V's gradient and Hessian at joints q with the object's points s and normals (n, 3),
+    everything relative to the object's origin (palm at R, t), its increments about it."""
     m = model.m
-    kg = model.hand.kinematics(np.asarray(grasp.q_grasp, dtype=float), chains=False)
-    s, normals = _contacts(model, grasp.gamma)
+    kg = model.hand.kinematics(np.asarray(q, dtype=float), chains=False)
     x = kg.p_HC @ R.T + t
     K = spring_matrices(model, normals)
     f = (K @ (x - s)[:, :, None])[:, :, 0]  # the springs' law [5-8], as the verifier has it
@@ -139,6 +145,26 @@ def grasp_stiffness(model: Kinestatic, grasp) -> GraspStiffness:
     H[m:m + 3, :m], H[:m, m:m + 3] = Vpq, Vpq.T
     H[m + 3:, :m], H[:m, m + 3:] = Vfq, Vfq.T
     H[m:m + 3, m + 3:], H[m + 3:, m:m + 3] = Vpf, Vpf.T
+    grad = np.concatenate([model.stiffness * (q - q_ref) + np.einsum("cim,ci->m", J, f),
+                           -f.sum(axis=0), -np.cross(x, f).sum(axis=0)])
+    return _State(x, f, grad, H)
+
+
+def grasp_stiffness(model: Kinestatic, grasp) -> GraspStiffness:
+    """The Hessian of V at (u = 0, q^g) and the grasp stiffness (module doc).
+
+    grasp: a :class:`kinegrasp_cli.verify.Grasp`.  Point contacts only (PC, PCWF): a soft
+    finger's torsional spring is not modelled here (:func:`supported`).
+    """
+    if not supported(model):
+        raise ValueError("grasp stiffness: soft-finger (SF) contacts are not modelled")
+    X = np.asarray(grasp.palm_pose, dtype=float)
+    m = model.m
+    s, normals = _contacts(model, grasp.gamma)
+    st = _state(model, X[:3, :3], X[:3, 3], np.asarray(grasp.q_grasp, dtype=float),
+                np.asarray(grasp.q_ref, dtype=float), s, normals)
+    H, f = st.hessian, st.f
+    Vqq = H[:m, :m]
 
     dofs = m + _object_dofs(model)
     Huu = H[np.ix_(dofs, dofs)]
@@ -156,3 +182,93 @@ def grasp_stiffness(model: Kinestatic, grasp) -> GraspStiffness:
     smallest = float(np.linalg.eigvalsh(scaled)[0]) if fingers_stable else lam_q / unit
     return GraspStiffness(H, S, scaled, smallest, fingers_stable)
 
+
+
+# ------------------------------------------------------------------------------ loaded states
+class LoadedState(NamedTuple):
+    """A grasp's equilibrium under an external wrench on the object, with the same q^t and q^r
+    (the servos keep their targets; the joints and the object move until the springs balance).
+
+    q: shape (m,), the loaded grasping configuration.  translation: (3,) [m] and rotation:
+    (3, 3), the object's displacement.  forces, normals: shape (n, 3), world: what each finger
+    applies, and the displaced inward normals.  converged: Newton's residual fell below 1e-10
+    of the grasp's natural units within its iterations.
+    """
+
+    q: np.ndarray
+    translation: np.ndarray
+    rotation: np.ndarray
+    forces: np.ndarray
+    normals: np.ndarray
+    converged: bool
+    iterations: int
+
+
+def loaded_equilibrium(model: Kinestatic, grasp, wrench: np.ndarray,
+                       max_iter: int = 50) -> LoadedState:
+    """Newton on V's gradient = the load, from the unloaded grasp (module doc's potential).
+
+    wrench: shape (6,), (force [N], moment [N·m] about the object origin), world.  Planar
+    problems keep to (x, y, θ).  The Jacobian is V's exact Hessian at each iterate.
+    """
+    if not supported(model):
+        raise ValueError("loaded equilibrium: soft-finger (SF) contacts are not modelled")
+    X = np.asarray(grasp.palm_pose, dtype=float)
+    R, t = X[:3, :3], X[:3, 3]
+    m, L = model.m, model.L
+    s0, m0 = _contacts(model, grasp.gamma)
+    q_ref = np.asarray(grasp.q_ref, dtype=float)
+    q = np.asarray(grasp.q_grasp, dtype=float).copy()
+    p, Ro = np.zeros(3), np.eye(3)
+    dofs = np.concatenate([np.arange(m), m + _object_dofs(model)])
+    load = np.concatenate([np.zeros(m), np.asarray(wrench, dtype=float)])
+    unit = None
+    for it in range(max_iter + 1):
+        st = _state(model, R, t - p, q, q_ref, s0 @ Ro.T, m0 @ Ro.T)
+        if unit is None:  # the natural units: the larger of the grasp's forces and the load
+            F = max(float(np.max(np.linalg.norm(st.f, axis=1))), float(np.linalg.norm(load[m:m + 3])),
+                    float(np.linalg.norm(load[m + 3:])) / L)
+            unit = np.concatenate([np.full(m, F * L), np.full(3, F), np.full(3, F * L)])[dofs]
+        r = (st.gradient - load)[dofs]
+        if np.max(np.abs(r) / unit) <= 1e-10:
+            return LoadedState(q, p, Ro, st.f, m0 @ Ro.T, True, it)
+        if it == max_iter or np.linalg.norm(p) > L:  # (more than L away: the object is lost)
+            break
+        try:
+            step = np.linalg.solve(st.hessian[np.ix_(dofs, dofs)], -r)
+        except np.linalg.LinAlgError:
+            break
+        full = np.zeros(m + 6)
+        full[dofs] = step
+        q = q + full[:m]
+        p = p + full[m:m + 3]
+        Ro = so3_exp(full[m + 3:]) @ Ro
+    return LoadedState(q, p, Ro, st.f, m0 @ Ro.T, False, it)
+
+
+def load_violations(model: Kinestatic, grasp, state: LoadedState) -> dict[str, float]:
+    """What a loaded state violates, in the grasp's natural units (as the verifier's groups):
+    friction within the stated μ (PC: pushing), forces / the state's largest; the upper torque
+    bounds / the state's largest torque; infinite when Newton found no equilibrium.
+
+    Joint limits and lower torque bounds are not checked under a load: a joint pushed onto
+    its stop is held by the stop (the springs' model without it is then conservative), and
+    the lower bound is a margin the unloaded grasp keeps so that every finger pushes, which
+    the loaded cones check directly.
+    """
+    if not state.converged:
+        return {"equilibrium": np.inf}
+    f, n = state.forces, state.normals
+    F = float(np.max(np.linalg.norm(f, axis=1)))
+    fn = np.sum(f * n, axis=1)
+    ft = np.linalg.norm(f - fn[:, None] * n, axis=1)
+    # the stated friction: a load is a modelled disturbance, the margin is for the others
+    cone = -fn if model.contact_model == "PC" else np.maximum(ft - model.mu_stated * fn, -fn)
+    tau = model.stiffness * (np.asarray(grasp.q_ref, dtype=float) - state.q)
+    at = np.abs(tau[model.loaded])
+    t_unit = float(np.max(at)) if at.size and np.max(at) > 0 else np.inf
+    return {
+        "friction": max(0.0, float(np.max(cone))) / F if F > 0 else np.inf,
+        "torque_upper": max(0.0, float(np.max(at - model.tau_upper[model.loaded], initial=0.0)))
+        / t_unit,
+    }

@@ -30,7 +30,7 @@ import numpy as np
 
 from .geometry import so3_log
 from .model import Kinestatic
-from .stability import grasp_stiffness, supported
+from .stability import grasp_stiffness, load_violations, loaded_equilibrium, supported
 
 
 class Grasp(NamedTuple):
@@ -195,6 +195,9 @@ def verify_grasp(model: Kinestatic, grasp: Grasp) -> Verification:
     if model.stability_margin is not None:
         viol["stability"] = (math.inf if stability is None
                              else max(0.0, model.stability_margin - stability))
+    if model.spec.loads:
+        viol["loads"] = (_loads_violation(model, grasp, R, float(np.mean(fn)))
+                         if supported(model) and np.all(np.isfinite(forces)) else math.inf)
 
     values = np.array(list(viol.values()), dtype=float)
     finite_inputs = all(np.all(np.isfinite(a)) for a in (X, qt, qg, qr, s, mW, forces, tau))
@@ -215,6 +218,22 @@ def verify_grasp(model: Kinestatic, grasp: Grasp) -> Verification:
         friction_usage=usage,
         stability=stability,
     )
+
+
+def _loads_violation(model: Kinestatic, grasp: Grasp, R: np.ndarray, mean_fn: float) -> float:
+    """The worst violation, over the problem's loads, of the grasp's loaded equilibria
+    (:func:`kinegrasp_cli.stability.loaded_equilibrium`): friction with the margin, joint
+    and torque limits, each in its natural unit; infinite when one finds no equilibrium."""
+    worst = 0.0
+    for load in model.spec.loads:
+        F, M = np.asarray(load.force, dtype=float), np.asarray(load.moment, dtype=float)
+        if load.relative:  # in units of the grasp's mean normal force (moments: times L)
+            F, M = F * mean_fn, M * mean_fn * model.L
+        if load.frame == "palm":
+            F, M = R @ F, R @ M
+        state = loaded_equilibrium(model, grasp, np.concatenate([F, M]))
+        worst = max(worst, max(load_violations(model, grasp, state).values()))
+    return worst
 
 
 def _friction_usage(model: Kinestatic, fn: np.ndarray, ftn: np.ndarray,

@@ -591,3 +591,58 @@ def test_robust_must_be_a_boolean(tmp_path):
     data["robust"] = "yes"
     (line,) = errors(data, tmp_path)
     assert "robust: expected" in line
+
+
+def test_loads_explicit_and_shorthands(tmp_path):
+    data = spatial_problem(PLANAR_URDF)
+    data["loads"] = [{"force": [0, 0, -1.0], "moment": [0, 0.01, 0], "frame": "palm"},
+                     {"gravity": {"mass": 0.1}}, {"box": {"force": 0.5, "moment": 0.02}},
+                     {"push": 0.25}]
+    loads = parse(data, tmp_path).loads
+    assert loads[0].force == (0.0, 0.0, -1.0) and loads[0].frame == "palm"
+    gravity = loads[1:7]
+    assert {tuple(round(x, 6) for x in ld.force) for ld in gravity} == {
+        (0.981, 0, 0), (-0.981, 0, 0), (0, 0.981, 0), (0, -0.981, 0), (0, 0, 0.981),
+        (0, 0, -0.981)}
+    assert len(loads[7:19]) == 12  # 6 forces, 6 moments
+    assert all(ld.relative for ld in loads[19:]) and len(loads[19:]) == 6
+
+
+def test_planar_loads_and_the_robust_default(tmp_path):
+    data = planar_problem(PLANAR_URDF)
+    data["loads"] = [{"force": [0.1, 0.0], "moment": 0.001}, {"gravity": {"mass": 0.01}}]
+    loads = parse(data, tmp_path).loads
+    assert loads[0].force == (0.1, 0.0, 0.0) and loads[0].moment == (0.0, 0.0, 0.001)
+    assert len(loads) == 5  # the weight along ±x, ±y
+    del data["loads"]
+    data["robust"] = True
+    pushes = parse(data, tmp_path).loads
+    assert len(pushes) == 6 and all(ld.relative for ld in pushes)  # ±x, ±y, ± a torque
+    assert pushes[0].force == (0.5, 0.0, 0.0) and pushes[-1].moment == (0.0, 0.0, -0.5)
+
+
+def test_loads_round_trip(tmp_path):
+    from kinegrasp_cli.config import problem_to_dict
+
+    data = planar_problem(PLANAR_URDF)
+    data["loads"] = [{"push": 0.5}, {"force": [0.1, -0.2]}]
+    spec = parse(data, tmp_path)
+    again = parse(problem_to_dict(spec), tmp_path)
+    assert again.loads == spec.loads
+
+
+@pytest.mark.parametrize("loads, message", [
+    ({"force": [1, 0, 0]}, "loads: expected a list of loads"),
+    ([{"force": [1, 0]}], "loads[0].force: expected a list of 3 numbers, got a list of 2 items"),
+    ([{}], "loads[0]: expected a force and/or a moment (or gravity, box), got neither"),
+    ([{"gravity": {"mass": 0.1}, "force": [1, 0, 0]}], "loads[0]: expected gravity alone"),
+    ([{"gravity": {"mass": -1}}], "loads[0].gravity.mass: expected a positive number"),
+    ([{"gravity": {"mass": 1, "directions": 3}}], "loads[0].gravity.directions: expected 6"),
+    ([{"push": 0}], "loads[0].push: expected a positive number"),
+    ([{"force": [1, 0, 0], "frame": "hand"}], "loads[0].frame: expected one of"),
+])
+def test_load_errors(loads, message, tmp_path):
+    data = spatial_problem(PLANAR_URDF)
+    data["loads"] = loads
+    lines = errors(data, tmp_path)
+    assert any(message in line for line in lines), lines

@@ -152,3 +152,109 @@ def test_the_verifier_filters_on_a_stability_margin(planar):
     assert max(v.violations, key=v.violations.get) == "stability"
     loose = dataclasses.replace(model, stability_margin=None)
     assert "stability" not in verify_grasp(loose, g).violations
+
+
+# ------------------------------------------------------------------------------ loaded states
+@pytest.mark.skipif(not ALLEGRO.exists(), reason="../shared/hands not available")
+def test_a_loaded_equilibrium_balances_the_load_and_matches_the_grasp_stiffness():
+    from kinegrasp_cli.stability import loaded_equilibrium
+
+    model, grasps = _grasps(allegro_sphere(), count=1)
+    g = grasps[0]
+    X = g.palm_pose
+    R, t = X[:3, :3], X[:3, 3]
+    v = verify_grasp(model, g)
+    F0 = float(np.mean(v.contact_forces_local[:, 0]))
+    assert loaded_equilibrium(model, g, np.zeros(6)).iterations <= 1  # the grasp itself
+    st = grasp_stiffness(model, g)
+    for k in range(6):
+        w = np.zeros(6)
+        w[k] = 0.3 * F0 * (1.0 if k < 3 else model.L)
+        ls = loaded_equilibrium(model, g, w)
+        assert ls.converged
+        # balanced, recomputed from the kinematics: the object, and every joint
+        x = model.hand.kinematics(ls.q).p_HC @ R.T + t
+        f = ls.forces
+        assert np.abs(f.sum(axis=0) + w[:3]).max() <= 1e-8 * F0
+        assert np.abs(np.cross(x - ls.translation, f).sum(axis=0) + w[3:]).max() \
+            <= 1e-8 * F0 * model.L
+        J = R @ model.hand.kinematics(ls.q).J_HC
+        joints = model.stiffness * (ls.q - g.q_ref) + np.einsum("cim,ci->m", J, f)
+        assert np.abs(joints).max() <= 1e-8 * F0 * model.L
+        # small loads: the displacement is the grasp stiffness's answer, to first order
+        ls = loaded_equilibrium(model, g, 1e-4 * w)
+        from kinegrasp_cli.geometry import so3_log
+
+        u = np.concatenate([ls.translation, so3_log(ls.rotation)])
+        np.testing.assert_allclose(u, np.linalg.solve(st.stiffness, 1e-4 * w),
+                                   rtol=1e-2, atol=1e-3 * np.abs(u).max())
+
+
+def test_an_unstable_grasp_finds_no_loaded_equilibrium_nearby_or_slips(planar):
+    # Example 1's pinches are unstable: a push either has no equilibrium within L or one
+    # outside the cones; the verifier's loads group says so
+    model, grasps = planar
+    strict = dataclasses.replace(model, spec=dataclasses.replace(
+        model.spec, loads=tuple(load for load in _push(0.5, planar=True))))
+    v = verify_grasp(strict, grasps[0])
+    assert v.violations["loads"] > 1e-6
+
+
+def _push(beta, planar):
+    from kinegrasp_cli.specs import LoadSpec
+
+    axes = [np.eye(3)[k] * s for k in range(2 if planar else 3) for s in (1.0, -1.0)]
+    return [LoadSpec(tuple(beta * a), relative=True) for a in axes]
+
+
+def test_an_unstable_pinch_diverges_in_physics_and_the_stable_one_settles(tmp_path):
+    """Example 1's pinches at the paper's 0.01 N·m/rad servos: reported unstable, and the
+    MuJoCo replay throws the object out even with 4× the friction.  The same forces with
+    servos stiff enough to be reported stable (10-30×): the replay settles on them.  (A
+    pinch whose line misses the object's centre stays about neutral however stiff the
+    servos: its 6 mm spring deflections equal its lever arm.  It is skipped.)"""
+    pytest.importorskip("mujoco")
+    from kinegrasp_cli.cli import stored_problem
+    from kinegrasp_cli.jobs import solve_problem
+    from kinegrasp_cli.simulate import ReplayParams, simulate_results
+    from kinegrasp_cli.specs import OutputSpec
+    from kinegrasp_cli.store import read_results
+    from kinegrasp_cli.verify import Grasp
+
+    spec = dataclasses.replace(example1(tau_lower=0.006, restarts=4),
+                               output=OutputSpec(path=str(tmp_path / "r.h5")))
+    solve_problem(spec)
+    res = read_results(tmp_path / "r.h5")
+    stored = stored_problem(res)
+    model = build_kinestatic(stored)
+    sol = res.solutions
+    params = ReplayParams(friction_scale=4.0, push=0.1)
+
+    def grasp(model_, k, q_ref):
+        gam = tuple(model_.surface.gamma_from_point(p) for p in sol["contact_points"][k])
+        return Grasp(sol["palm_pose"][k], sol["q_touch"][k], sol["q_grasp"][k], q_ref, gam)
+
+    def stiffened(k):
+        """(problem, q^r) with servos stiff enough to stabilise grasp k, or None."""
+        for scale in (10, 30):  # the same torques, and so the same forces
+            spec_ = dataclasses.replace(stored, hand=dataclasses.replace(
+                stored.hand, stiffness=scale * 0.01))
+            model_ = build_kinestatic(spec_)
+            q_ref = sol["q_grasp"][k] + sol["joint_torques"][k] / model_.stiffness
+            if grasp_stiffness(model_, grasp(model_, k, q_ref)).smallest_eigenvalue > 0.05:
+                return spec_, q_ref
+        return None
+
+    k = next((k for k in range(res.n_solutions) if stiffened(k) is not None), None)
+    assert k is not None, "no stored pinch is stabilised by 10-30× stiffer servos"
+    assert grasp_stiffness(model, grasp(model, k, sol["q_ref"][k])).smallest_eigenvalue < 0
+    keep = {name: a[k:k + 1] for name, a in sol.items()}
+    one = dataclasses.replace(res, solutions=keep)
+    unstable = simulate_results(one, stored, params=params)
+    assert not unstable.grasps[0].held and unstable.grasps[0].force_error > 0.5
+
+    stiff_spec, q_ref = stiffened(k)
+    keep["q_ref"] = q_ref[None, :]
+    stable = simulate_results(dataclasses.replace(res, solutions=keep), stiff_spec,
+                              params=params)
+    assert stable.grasps[0].force_error < 0.01

@@ -1,0 +1,64 @@
+"""Loads carried by tightening the cones: a continuation around one restart.
+
+The NLP does not see a problem's loads (:mod:`kinegrasp_cli.stability` checks them on the
+verified grasp): minimum joint energy squeezes just enough to balance, so most grasps slip
+under a push.  How much friction a grasp keeps in reserve is what carries a load, so a restart
+whose only failure is a load is solved again, from the same seed, with its cones shrunk
+further (the friction margin raised by ``MARGIN_STEPS``), and the first grasp that verifies
+against the problem *as stated* is kept.  A grasp within tighter cones meets the stated ones.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+
+from .model import Kinestatic
+from .solve import RestartResult, solve_restart
+from .verify import verify_grasp
+
+# Raises of the friction margin tried in turn (capped at 0.9): on the Allegro hand a push of
+# half the mean normal force needs a friction usage of about 0.4-0.5 (docs/robustness.md).
+MARGIN_STEPS = (0.2, 0.4, 0.6)
+MARGIN_CAP = 0.9
+
+
+def _only_loads_fail(r: RestartResult, tol: float) -> bool:
+    if r.verification is None or r.feasible:
+        return False
+    others = {k: v for k, v in r.verification.violations.items() if k != "loads"}
+    return r.verification.violations.get("loads", 0.0) > tol and max(others.values()) <= tol
+
+
+def tightened(model: Kinestatic, margin: float) -> Kinestatic:
+    """The same problem with cones of (1 − margin) times the stated friction."""
+    return dataclasses.replace(model, mu=(1.0 - margin) * model.mu_stated,
+                               nu=(1.0 - margin) * model.nu_stated)
+
+
+def solve_carrying_loads(model: Kinestatic, restart: int, seed: np.random.SeedSequence,
+                         prior=None) -> RestartResult:
+    """:func:`kinegrasp_cli.solve.solve_restart`, then, while only the loads fail, again with
+    tighter cones (module doc).  Returns the first verified result, else the first one."""
+    t0 = time.monotonic()
+    first = solve_restart(model, restart, seed, prior)
+    tol = model.spec.solver.tolerance
+    if not model.spec.loads or not _only_loads_fail(first, tol):
+        return first
+    base = model.spec.contacts.friction_margin
+    for step in MARGIN_STEPS:
+        margin = min(base + step, MARGIN_CAP)
+        r = solve_restart(tightened(model, margin), restart, seed, prior)
+        if r.grasp is None:
+            continue
+        ver = verify_grasp(model, r.grasp)  # the problem as stated
+        if ver.max_violation <= tol:
+            return r._replace(verification=ver, max_violation=ver.max_violation, feasible=True,
+                              message=f"{r.message} (cones of friction margin {margin:g}, "
+                                      f"to carry the loads)",
+                              wall_time=time.monotonic() - t0)
+        if margin >= MARGIN_CAP:
+            break
+    return first._replace(wall_time=time.monotonic() - t0)
