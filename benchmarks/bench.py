@@ -47,7 +47,13 @@ sys.path.insert(0, str(REPO / "tests"))
 
 from kinegrasp_cli.batch import _limit_threads as limit_threads
 from kinegrasp_cli.batch import restart_seeds, run_batch, run_restarts
-from kinegrasp_cli.config import load_problem
+from kinegrasp_cli.config import (
+    ROBUST_FRICTION_MARGIN,
+    ROBUST_PUSH,
+    ROBUST_STABILITY_MARGIN,
+    load_problem,
+    push_loads,
+)
 from kinegrasp_cli.model import build_kinestatic
 from kinegrasp_cli.problem import GraspNLP, Stage
 from kinegrasp_cli.solve import grasp_from_y, initial_placement
@@ -80,6 +86,13 @@ def problems(quick: bool):
     out.append((f"example2 (μ {ex2.contacts.friction:g}, shipped)", ex2, 4 if quick else 64))
     if ALLEGRO.exists():
         out.append(("allegro 4 fingers, sphere", allegro_sphere(), 3 if quick else 16))
+        # the robust preset (robust: true): margin 0.2, stability, a push of 0.5 f_n
+        robust = allegro_sphere()
+        robust = dataclasses.replace(
+            robust, loads=tuple(push_loads(ROBUST_PUSH, False)),
+            contacts=dataclasses.replace(robust.contacts, friction_margin=ROBUST_FRICTION_MARGIN,
+                                         stability_margin=ROBUST_STABILITY_MARGIN))
+        out.append(("allegro 4 fingers, sphere, robust", robust, 3 if quick else 16))
     return out
 
 

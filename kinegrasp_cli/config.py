@@ -892,7 +892,7 @@ def _parse_loads(ck: _Checker, data: Any, planar: bool | _Bad):
             out += _box_loads(ck, item["box"], f"{path}.box", planar)
         elif "push" in item:
             beta = ck.positive(item["push"], f"{path}.push")
-            out += [BAD] if beta is BAD else _push_loads(beta, planar)
+            out += [BAD] if beta is BAD else push_loads(beta, planar)
         else:
             if "force" not in item and "moment" not in item:
                 ck.add(path, "expected a force and/or a moment (or gravity, box), got neither")
@@ -926,7 +926,7 @@ def _gravity_loads(ck: _Checker, data: Any, path: str, planar: bool) -> list:
     return [LoadSpec(tuple(mass * g * a for a in axis)) for axis in _axes(planar)]
 
 
-def _push_loads(beta: float, planar: bool) -> list[LoadSpec]:
+def push_loads(beta: float, planar: bool) -> list[LoadSpec]:
     """simulate's pushes as relative loads: β along each axis (planar: and β L about ±z)."""
     out = [LoadSpec(tuple(beta * a for a in axis), relative=True) for axis in _axes(planar)]
     if planar:
