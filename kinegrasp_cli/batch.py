@@ -31,7 +31,7 @@ import numpy as np
 
 from .model import Kinestatic, build_kinestatic
 from .solve import (PRIOR_RESTARTS, STATUS_NAMES, RestartResult, Status, axis_prior,
-                    pinches_across_axes)
+                    pinches_across_axes, solve_restart)
 from .robust import solve_carrying_loads
 from .specs import ProblemSpec
 from .stability import supported as stability_supported
@@ -92,7 +92,7 @@ def _safe_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence,
                   prior=None) -> RestartResult:
     t0 = time.monotonic()
     try:
-        return solve_carrying_loads(model, restart, seed, prior)
+        return solve_carrying_loads(model, restart, seed, prior, solve=solve_restart)
     except Exception as exc:  # a bug or a pathological point: record it, keep the run going
         return crashed_result(restart, seed, f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}",
                               time.monotonic() - t0)

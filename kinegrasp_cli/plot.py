@@ -125,6 +125,8 @@ class Scene(NamedTuple):
     L: float  # object size [mm]
     object_outline: np.ndarray  # planar: (K, 3); spatial: (3, A, B) grid of surface points
     held: bool | None = None  # the MuJoCo replay's verdict (kinegrasp simulate), if any
+    friction_usage: float | None = None  # the largest share of the stated μ a contact uses
+    stability: float | None = None  # the grasp stiffness's smallest eigenvalue (natural units)
 
 
 def _world(X_WH: np.ndarray, p_H: np.ndarray) -> np.ndarray:
@@ -221,6 +223,10 @@ def scene_from_results(results: Results, spec: ProblemSpec, rank: int = 0,
         fingertips_grasp=sol["fingertip_points_grasp"][rank] * MM,
         torques=np.asarray(sol["joint_torques"][rank], dtype=float),
         mu=float(spec.contacts.friction), contact_model=spec.contacts.model,
+        friction_usage=(float(np.max(sol["friction_usage"][rank]))
+                        if "friction_usage" in sol else None),
+        stability=(float(sol["stability"][rank]) if "stability" in sol
+                   and np.isfinite(sol["stability"][rank]) else None),
         L=float(spec.object.size) * MM,
         object_outline=_surface_outline(surface, spec.planar) * MM,
     )
@@ -245,6 +251,14 @@ def caption(s: Scene, width: int = 110) -> str:
         f"{f} {fn:.3g}" for f, fn in zip(s.finger_names, s.normal_forces))
         + f" · {s.contact_model}, μ = {s.mu:g}")
     lines = [head, tau_line, force_line]
+    robust = []
+    if s.friction_usage is not None:
+        robust.append(f"friction use {s.friction_usage:.2f} of μ")
+    if s.stability is not None:
+        robust.append(f"grasp stiffness λ_min {s.stability:.3g} "
+                      f"({'stable' if s.stability > 0 else 'unstable'})")
+    if robust:
+        lines.append(" · ".join(robust))
     if s.held is not None:
         lines.append("MuJoCo replay (kinegrasp simulate): " + ("HELD" if s.held else "not held"))
     return "\n".join(_wrap(line, width) for line in lines)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -39,18 +40,19 @@ def tightened(model: Kinestatic, margin: float) -> Kinestatic:
 
 
 def solve_carrying_loads(model: Kinestatic, restart: int, seed: np.random.SeedSequence,
-                         prior=None) -> RestartResult:
-    """:func:`kinegrasp_cli.solve.solve_restart`, then, while only the loads fail, again with
-    tighter cones (module doc).  Returns the first verified result, else the first one."""
+                         prior=None, solve: Callable = solve_restart) -> RestartResult:
+    """``solve`` (:func:`kinegrasp_cli.solve.solve_restart`), then, while only the loads fail,
+    again with tighter cones (module doc).  Returns the first verified result, else the
+    first one."""
     t0 = time.monotonic()
-    first = solve_restart(model, restart, seed, prior)
+    first = solve(model, restart, seed, prior)
     tol = model.spec.solver.tolerance
     if not model.spec.loads or not _only_loads_fail(first, tol):
         return first
     base = model.spec.contacts.friction_margin
     for step in MARGIN_STEPS:
         margin = min(base + step, MARGIN_CAP)
-        r = solve_restart(tightened(model, margin), restart, seed, prior)
+        r = solve(tightened(model, margin), restart, seed, prior)
         if r.grasp is None:
             continue
         ver = verify_grasp(model, r.grasp)  # the problem as stated

@@ -22,7 +22,7 @@ def test_bench_quick_writes_every_problem_and_the_naive_reference(tmp_path):
     assert run.returncode == 0, run.stderr[-2000:]
     data = json.loads(out.read_text())
     names = [p["problem"] for p in data["problems"]]
-    assert len(names) == (4 if ALLEGRO.exists() else 3)
+    assert len(names) == (5 if ALLEGRO.exists() else 3)  # (Allegro: as stated and robust)
     assert names[0].startswith("example1") and names[2].startswith("example2")
     for p in data["problems"]:
         assert 0 <= p["feasible"] <= p["restarts"] and p["cpu_s"] > 0

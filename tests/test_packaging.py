@@ -1,5 +1,6 @@
-"""pyproject.toml declares every third-party module the package imports: at module level in
-the core dependencies, inside functions at least in an extra.  (typer 0.29 stopped depending on
+"""pyproject.toml declares every third-party module the package imports: what `kinegrasp` loads
+at start in the core dependencies, the rest (inside functions, or in a module only imported
+inside functions) at least in an extra.  (typer 0.29 stopped depending on
 click, and a `pip install .` then crashed on cli.py's undeclared `import click`.)"""
 
 from __future__ import annotations
@@ -33,11 +34,34 @@ def _declared(meta) -> tuple[set[str], set[str]]:
     return core, extras
 
 
+def _loaded_at_start() -> set[str]:
+    """The package's modules that ``kinegrasp`` loads at start: those the entry point and the
+    package import at module level, transitively.  The others (simulate, plot) are imported
+    inside functions, where a missing extra becomes a one-line message."""
+    edges: dict[str, set[str]] = {}
+    for path in (REPO / "kinegrasp_cli").glob("*.py"):
+        tree = ast.parse(path.read_text())
+        out = edges.setdefault(path.stem, set())
+        for node in tree.body:
+            if isinstance(node, ast.ImportFrom) and node.level == 1:
+                out.update([node.module.split(".")[0]] if node.module else
+                           [a.name for a in node.names])
+    seen, todo = set(), ["__init__", "__main__", "cli"]
+    while todo:
+        mod = todo.pop()
+        if mod not in seen and mod in edges:
+            seen.add(mod)
+            todo.extend(edges[mod])
+    return seen
+
+
 def _imports():
-    """(file, line, module, at module level) of every absolute import in the package."""
+    """(file, line, module, loaded with a bare install) of every absolute import in the
+    package: at module level in a module loaded at start."""
+    start = _loaded_at_start()
     for path in sorted((REPO / "kinegrasp_cli").rglob("*.py")):
         tree = ast.parse(path.read_text())
-        top = {id(node) for node in tree.body}
+        top = {id(node) for node in tree.body} if path.stem in start else set()
         for node in ast.walk(tree):
             if isinstance(node, ast.Import):
                 mods = [a.name for a in node.names]
