@@ -467,7 +467,7 @@ def run_simulate(path: Path, *, output: Path | None, grasps: int | None, push: f
     with contextlib.ExitStack() as stack:
         bar = None
         if not quiet and sys.stderr.isatty() and n:
-            bar = stack.enter_context(click.progressbar(
+            bar = stack.enter_context(typer.progressbar(
                 length=n, label=f"{spec.name}: replaying {n} grasps", file=sys.stderr,
                 show_pos=True, show_eta=True))
         sim = sim_mod.simulate_results(res, spec, grasps=grasps, params=params,
