@@ -50,7 +50,8 @@ from kinegrasp_cli.batch import restart_seeds, run_batch, run_restarts
 from kinegrasp_cli.config import load_problem
 from kinegrasp_cli.model import build_kinestatic
 from kinegrasp_cli.problem import GraspNLP, Stage
-from kinegrasp_cli.solve import grasp_from_y, initial_placement
+from kinegrasp_cli.placement import initial_placement
+from kinegrasp_cli.solve import grasp_from_y
 from kinegrasp_cli.verify import verify_grasp
 
 
@@ -146,7 +147,7 @@ def run_one_worker(model, restarts: int, seed: int = 0):
     # (a restart is feasible when kinegrasp's verification passed at its end point)
     objectives = [r.objective for r in results if r.feasible]
     walls = np.array([r.wall_time for r in results])
-    iters = np.array([r.iterations for r in results])
+    iters = np.array([r.iterations or 0 for r in results])  # (None: a crash)
     return len(objectives), cpu, walls, iters, np.array(objectives)
 
 

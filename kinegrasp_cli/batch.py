@@ -2,7 +2,8 @@
 
 Reproducibility: restart ``i`` always gets child ``i`` of ``SeedSequence(seed).spawn(N)``, and a
 restart depends on nothing else but, when placements pinch across an object axis, the axis
-weights that restarts 0 to PRIOR_RESTARTS - 1 learned (:func:`kinegrasp_cli.solve.axis_prior`):
+weights that the first ``SolverSettings.prior_restarts`` restarts learned
+(:func:`kinegrasp_cli.placement.axis_prior`):
 those run first, and the rest after them.  So the same seed gives identical ranked results with
 any number of workers (and restart i the same result in any run of more than i restarts).
 Ranking is by (objective, restart index) among verified-feasible restarts.
@@ -16,6 +17,7 @@ one at a time so that only the one that kills its worker is recorded as CRASHED.
 
 from __future__ import annotations
 
+import math
 import multiprocessing as mp
 import os
 import signal
@@ -30,8 +32,9 @@ from typing import NamedTuple
 import numpy as np
 
 from .model import Kinestatic, build_kinestatic
-from .solve import (PRIOR_RESTARTS, STATUS_NAMES, RestartResult, Status, axis_prior,
-                    pinches_across_axes, solve_restart)
+from .placement import axis_prior, pinches_across_axes
+from .settings import DEFAULT_SETTINGS, SolverSettings
+from .solve import STATUS_NAMES, RestartResult, crashed_result, solve_restart
 from .specs import ProblemSpec
 
 
@@ -40,7 +43,7 @@ class BatchResult(NamedTuple):
 
     ranked: restart indices of verified-feasible restarts, best first.
     interrupted: True when Ctrl-C stopped the run; ``results`` then holds the finished restarts.
-    prior: the pinch-axis weights the restarts from PRIOR_RESTARTS on drew by (None: uniform).
+    prior: the pinch-axis weights the restarts from ``prior_restarts`` on drew by (None: uniform).
     """
 
     results: list[RestartResult]
@@ -108,24 +111,19 @@ def _task(restart: int, seed: np.random.SeedSequence, prior=None) -> RestartResu
     return _safe_restart(_WORKER_MODEL, restart, seed, prior)
 
 
-def prior_restarts(model: Kinestatic, restarts: int) -> int:
+def prior_restarts(model: Kinestatic, restarts: int,
+                   settings: SolverSettings = DEFAULT_SETTINGS) -> int:
     """How many of a problem's first restarts run before the others (they learn the
-    pinch-axis prior): PRIOR_RESTARTS when placements pinch across axes and more restarts
-    follow, else 0 (no prior, no wait)."""
-    return PRIOR_RESTARTS if pinches_across_axes(model) and restarts > PRIOR_RESTARTS else 0
+    pinch-axis prior): ``settings.prior_restarts`` when placements pinch across axes and more
+    restarts follow, else 0 (no prior, no wait)."""
+    k = settings.prior_restarts
+    return k if pinches_across_axes(model) and restarts > k else 0
 
 
-def learned_prior(results: Iterable[RestartResult]):
-    """:func:`~kinegrasp_cli.solve.axis_prior` of the restarts below PRIOR_RESTARTS."""
-    return axis_prior([r for r in results if r.restart < PRIOR_RESTARTS])
-
-
-def crashed_result(restart: int, seed: np.random.SeedSequence, message: str, wall: float = 0.0) -> RestartResult:
-    return RestartResult(
-        restart=restart, seed=int(seed.generate_state(1, dtype=np.uint32)[0]), status=Status.CRASHED,
-        message=message, feasible=False, objective=float("nan"), max_violation=float("inf"),
-        iterations=0, wall_time=wall, grasp=None, verification=None, stage_violations={},
-    )
+def learned_prior(results: Iterable[RestartResult], settings: SolverSettings = DEFAULT_SETTINGS):
+    """:func:`~kinegrasp_cli.placement.axis_prior` of the restarts below
+    ``settings.prior_restarts``."""
+    return axis_prior([r for r in results if r.restart < settings.prior_restarts])
 
 
 def run_restarts(spec: ProblemSpec, restarts: Iterable[int], seeds: list[np.random.SeedSequence],
@@ -136,7 +134,7 @@ def run_restarts(spec: ProblemSpec, restarts: Iterable[int], seeds: list[np.rand
     pinch-axis prior the later restarts drew by or None).
 
     When the problem learns a prior (:func:`prior_restarts`), the given restarts below
-    PRIOR_RESTARTS run first and the others after them, with :func:`learned_prior` of the
+    ``prior_restarts`` run first and the others after them, with :func:`learned_prior` of the
     first: a run of ``range(N)`` gives every restart the result it has in any other such run.
     """
     todo = list(restarts)
@@ -341,15 +339,20 @@ def restart_arrays(batch: BatchResult) -> dict[str, np.ndarray]:
     return {
         "status": np.array([int(r.status) for r in rs], dtype=np.int64),
         "message": np.array([r.message for r in rs], dtype=object),
-        "objective": np.array([r.objective for r in rs], dtype=float),
+        "objective": np.array([_nan_if_none(r.objective) for r in rs], dtype=float),
         "max_violation": np.array([r.max_violation for r in rs], dtype=float),
-        "iterations": np.array([r.iterations for r in rs], dtype=np.int64),
+        "iterations": np.array([r.iterations or 0 for r in rs], dtype=np.int64),
         "wall_time": np.array([r.wall_time for r in rs], dtype=float),
         "seed": np.array([r.seed for r in rs], dtype=np.int64),
         "restart": np.array([r.restart for r in rs], dtype=np.int64),
         "feasible": np.array([r.feasible for r in rs], dtype=bool),
-        "friction_demand": np.array([r.friction_demand for r in rs], dtype=float),
+        "friction_demand": np.array([_nan_if_none(r.friction_demand) for r in rs], dtype=float),
     }
+
+
+def _nan_if_none(x: float | None) -> float:
+    """A missing value as the results file stores it (NaN: docs/results-format.md)."""
+    return math.nan if x is None else x
 
 
 __all__ = ["STATUS_NAMES", "BatchResult", "rank", "restart_arrays", "run_batch", "solution_arrays"]

@@ -302,11 +302,12 @@ def format_solve_summary(outcome, top: int = 10) -> str:
         f"solver statuses: {statuses}",
     ]
     if batch.prior is not None:
-        from .solve import PRIOR_RESTARTS
+        from .settings import DEFAULT_SETTINGS
 
+        k = DEFAULT_SETTINGS.prior_restarts
         lines.append("pinch axes (x, y, z) drawn with weights "
                      + " / ".join(f"{w:.2f}" for w in batch.prior)
-                     + f" from restart {PRIOR_RESTARTS} on (learned from the first {PRIOR_RESTARTS})")
+                     + f" from restart {k} on (learned from the first {k})")
     if batch.interrupted:
         lines.append("interrupted: the results cover the restarts that finished")
     if n_ok:
@@ -337,11 +338,9 @@ def format_solve_summary(outcome, top: int = 10) -> str:
                   "smallest violation reached per group: "
                   + ", ".join(f"{k} {v:.2g}" for k, v in sorted(d.group_best.items(),
                                                                    key=lambda kv: -kv[1]))]
-        if np.isfinite(d.least_demand):
-            from .solve import demand_at_ceiling, squeeze_friction
-
-            if demand_at_ceiling(d.least_demand, model.mu):  # a lower bound only
-                cap = squeeze_friction(model.mu)
+        if d.least_demand is not None:
+            cap = d.demand_ceiling(model.mu)
+            if cap is not None:  # a lower bound only
                 lines.append(f"least friction any restart's squeezing contacts needed: more "
                              f"than {cap:g} (μ = {model.mu:g}; every squeeze that balanced did so "
                              f"only at the friction {cap:g} it allows) — friction is what is "

@@ -15,6 +15,7 @@ import numpy as np
 
 from .batch import BatchResult, restart_arrays, run_batch, solution_arrays
 from .config import dump_problem
+from .forces import demand_at_ceiling, squeeze_friction
 from .model import Kinestatic, build_kinestatic
 from .shapes import make_surface
 from .solve import STATUS_NAMES, RestartResult
@@ -30,7 +31,7 @@ class Diagnosis(NamedTuple):
     best_violation: the smallest max_violation reached, and its restart.
     group_best: per constraint group, the smallest violation any restart reached.
     least_demand: the least friction coefficient any restart's squeezing contact geometry
-        needed (NaN when no restart got that far); above μ means friction is what is missing.
+        needed (None when no restart got that far); above μ means friction is what is missing.
     """
 
     restarts: int
@@ -38,7 +39,14 @@ class Diagnosis(NamedTuple):
     best_restart: int
     worst_groups: dict[str, int]
     group_best: dict[str, float]
-    least_demand: float = float("nan")
+    least_demand: float | None = None
+
+    def demand_ceiling(self, mu: float) -> float | None:
+        """The friction the squeezes allow for μ when ``least_demand`` only reached it (the
+        demand is then a lower bound: the geometries need more), else None."""
+        if self.least_demand is not None and demand_at_ceiling(self.least_demand, mu):
+            return squeeze_friction(mu)
+        return None
 
 
 class SolveOutcome(NamedTuple):
@@ -125,8 +133,8 @@ def diagnose(batch: BatchResult) -> Diagnosis:
             group_best[k] = min(group_best.get(k, float("inf")), x)
         if r.max_violation < best:
             best, best_i = r.max_violation, r.restart
-    demands = [r.friction_demand for r in batch.results if np.isfinite(r.friction_demand)]
-    least = float(min(demands)) if demands else float("nan")
+    demands = [r.friction_demand for r in batch.results if r.friction_demand is not None]
+    least = float(min(demands)) if demands else None
     return Diagnosis(len(batch.results), best, best_i, dict(worst.most_common()), group_best, least)
 
 

@@ -62,11 +62,11 @@ def test_same_seed_same_ranking_for_any_worker_count():
 
 @pytest.mark.slow
 def test_same_seed_same_ranking_with_a_learned_pinch_prior():
-    # Example 2: restarts from PRIOR_RESTARTS on draw their pinch axes by what the first ones
+    # Example 2: restarts from prior_restarts on draw their pinch axes by what the first ones
     # found, on one worker as on two
-    from kinegrasp_cli.solve import PRIOR_RESTARTS
+    from kinegrasp_cli.settings import SolverSettings
 
-    spec = example2(friction=0.45, restarts=PRIOR_RESTARTS + 2)
+    spec = example2(friction=0.45, restarts=SolverSettings().prior_restarts + 2)
     one = run_batch(spec, workers=1)
     two = run_batch(spec, workers=2)
     assert one.prior is not None and one.prior == two.prior
@@ -106,7 +106,7 @@ def _mm_problem(tmp_path):
 def test_nlp_in_millimetres_equals_metres(tmp_path):
     """The scaled NLP (variables, residuals, Jacobians) does not depend on the unit system."""
     from kinegrasp_cli.problem import GraspNLP, Stage
-    from kinegrasp_cli.solve import initial_placement
+    from kinegrasp_cli.placement import initial_placement
 
     m, mm, _ = _mm_problem(tmp_path)
     for i, seed in enumerate(restart_seeds(5, 3)):
@@ -132,7 +132,8 @@ def test_problem_in_millimetres_solves_like_metres(tmp_path):
     a common start rather than end to end.)
     """
     from kinegrasp_cli.problem import GraspNLP, Stage
-    from kinegrasp_cli.solve import _stage, initial_placement
+    from kinegrasp_cli.placement import initial_placement
+    from kinegrasp_cli.stages import run_stage
 
     m, mm, k = _mm_problem(tmp_path)
     seeds = restart_seeds(3, 8)
@@ -153,8 +154,8 @@ def test_problem_in_millimetres_solves_like_metres(tmp_path):
             y[g] = a.grasp.gamma[c]
         z0 = nlp_m.z_from_y(y) + np.random.default_rng(i).normal(scale=1e-2, size=lay.size)
         free = np.arange(lay.n_core)
-        ra = _stage(nlp_m, z0, free, "slsqp", 300, 1e-6, float("inf"))
-        rb = _stage(nlp_mm, z0.copy(), free, "slsqp", 300, 1e-6, float("inf"))
+        ra = run_stage(nlp_m, z0, free, "slsqp", 300, 1e-6, float("inf"))
+        rb = run_stage(nlp_mm, z0.copy(), free, "slsqp", 300, 1e-6, float("inf"))
         np.testing.assert_allclose(rb.z, ra.z, atol=1e-6)
         ya, yb = nlp_m.y_from_z(ra.z), nlp_mm.y_from_z(rb.z)
         np.testing.assert_allclose(yb[lay.trans], k * ya[lay.trans], atol=1e-3)
@@ -230,7 +231,7 @@ def test_trust_constr_behind_the_same_interface():
 def test_a_dying_worker_is_recorded_and_the_run_completes(monkeypatch):
     """A worker that dies (here: os._exit in restart 2) costs only that restart."""
     from kinegrasp_cli.batch import FAULT_ENV
-    from kinegrasp_cli.solve import Status
+    from kinegrasp_cli.solve import Outcome, Status
 
     monkeypatch.setenv(FAULT_ENV, "2")
     spec = example1(tau_lower=0.006, restarts=5)
@@ -238,25 +239,14 @@ def test_a_dying_worker_is_recorded_and_the_run_completes(monkeypatch):
     assert [r.restart for r in batch.results] == [0, 1, 2, 3, 4]
     status = {r.restart: r.status for r in batch.results}
     assert status[2] == Status.CRASHED
+    crashed = batch.results[2]
+    assert crashed.outcome is Outcome.CRASHED and crashed.optimizer_exit is None
+    assert crashed.objective is None and crashed.iterations is None and crashed.grasp is None
     assert all(status[i] != Status.CRASHED for i in (0, 1, 3, 4))
     clean = run_batch(spec, workers=1)  # the survivors are unaffected by the crash
     for a, b in zip(batch.results, clean.results):
         if a.restart != 2:
             assert a.feasible == b.feasible and a.objective == pytest.approx(b.objective)
-
-
-def test_the_rigid_stage_force_unit_is_the_rms_start_force_at_least_f0():
-    from kinegrasp_cli.solve import force_unit
-
-    model = build_kinestatic(example2())
-    F0 = model.F0
-    F = np.zeros((model.n, 3))
-    F[:, 0] = [30.0 * F0, 40.0 * F0, 0.0][: model.n]
-    want = np.sqrt(np.mean(np.sum(F * F, axis=1))) / F0
-    assert force_unit(model, F) == pytest.approx(want, rel=1e-14)
-    assert force_unit(model, 0.1 * F0 * np.ones((model.n, 3))) == 1.0  # small: F0 stays
-    assert force_unit(model, np.zeros((model.n, 3))) == 1.0
-    assert force_unit(model, np.full((model.n, 3), np.nan)) == 1.0
 
 
 def test_a_negligible_lower_torque_bound_is_not_the_torque_unit():
