@@ -107,8 +107,8 @@ def forces_of(nlp: GraspNLP, y: np.ndarray) -> np.ndarray:
 def friction_demand(nlp: GraspNLP, y: np.ndarray) -> float:
     """max_c |f_t| / f_n of the rigid stage's forces in ``y``: the friction the grasp needs."""
     F = forces_of(nlp, y)
-    # (the squeeze asks at every evaluation: the NLP's few-point path, not the batched array
-    # code of surface.normals, which cost 11% of Example 2's time here)
+    # (the squeeze asks at every evaluation: the NLP's few-point path, cheaper here than the
+    # batched array code of surface.normals)
     mW = nlp.surface_points(y).m
     fn = np.sum(F * mW, axis=1)
     ft = np.linalg.norm(F - fn[:, None] * mW, axis=1)

@@ -559,3 +559,25 @@ def test_every_stage_reports_a_stop_reason_and_the_result_keeps_the_last():
         assert r.outcome is (Outcome.VERIFIED if r.feasible else Outcome.INFEASIBLE)
         assert r.iterations is not None and r.iterations >= 0
         assert r.objective is not None and r.friction_demand is not None
+
+
+def test_the_results_file_code_is_a_function_of_outcome_and_exit():
+    """/restarts/status as before the two were kept apart: a verified restart is never
+    INFEASIBLE, an unverified one never CONVERGED; timeouts, crashes and early stops keep
+    their code whatever the optimizer's exit."""
+    from kinegrasp_cli.solve import status_code
+
+    V, I = Outcome.VERIFIED, Outcome.INFEASIBLE
+    assert status_code(V, StopReason.STALLED, True) == Status.CONVERGED
+    assert status_code(I, StopReason.STALLED, False) == Status.INFEASIBLE
+    assert status_code(V, StopReason.INCOMPATIBLE, True) == Status.NUMERICAL_FAILURE
+    assert status_code(I, StopReason.INCOMPATIBLE, False) == Status.INFEASIBLE
+    assert status_code(V, StopReason.ITERATION_LIMIT, True) == Status.ITERATION_LIMIT
+    assert status_code(I, StopReason.NON_FINITE, False) == Status.NUMERICAL_FAILURE
+    for reason in StopReason:
+        assert status_code(Outcome.TIMEOUT, reason, True) == Status.TIMEOUT
+        assert status_code(Outcome.STOPPED_EARLY, reason, False) == Status.INFEASIBLE
+        assert status_code(Outcome.STOPPED_EARLY, reason, True) == Status.NUMERICAL_FAILURE
+        assert status_code(V, reason, True) != Status.INFEASIBLE
+        assert status_code(I, reason, False) != Status.CONVERGED
+    assert status_code(Outcome.CRASHED, None, False) == Status.CRASHED
