@@ -90,10 +90,13 @@ def _init_worker(spec: ProblemSpec) -> None:
 
 
 def _safe_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence,
-                  prior=None) -> RestartResult:
+                  prior=None, settings: SolverSettings | None = None) -> RestartResult:
+    """One restart; an exception is a CRASHED result.  settings: None for the solver's
+    defaults (:func:`~kinegrasp_cli.solve.solve_restart`'s)."""
     t0 = time.monotonic()
+    extra = {} if settings is None else {"settings": settings}
     try:
-        return solve_restart(model, restart, seed, prior)
+        return solve_restart(model, restart, seed, prior, **extra)
     except Exception as exc:  # a bug or a pathological point: record it, keep the run going
         return crashed_result(restart, seed, f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}",
                               time.monotonic() - t0)
@@ -104,11 +107,12 @@ def _safe_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence,
 FAULT_ENV = "KINEGRASP_FAULT_CRASH_RESTART"
 
 
-def _task(restart: int, seed: np.random.SeedSequence, prior=None) -> RestartResult:
+def _task(restart: int, seed: np.random.SeedSequence, prior=None,
+          settings: SolverSettings | None = None) -> RestartResult:
     assert _WORKER_MODEL is not None, "worker not initialised"
     if os.environ.get(FAULT_ENV, "") == str(restart):
         os._exit(70)
-    return _safe_restart(_WORKER_MODEL, restart, seed, prior)
+    return _safe_restart(_WORKER_MODEL, restart, seed, prior, settings)
 
 
 def prior_restarts(model: Kinestatic, restarts: int,
@@ -128,10 +132,11 @@ def learned_prior(results: Iterable[RestartResult], settings: SolverSettings = D
 
 def run_restarts(spec: ProblemSpec, restarts: Iterable[int], seeds: list[np.random.SeedSequence],
                  workers: int, progress: Callable[[RestartResult], None] | None = None,
-                 model: Kinestatic | None = None
+                 model: Kinestatic | None = None, settings: SolverSettings | None = None
                  ) -> tuple[list[RestartResult], bool, tuple[float, float, float] | None]:
     """Run the given restart indices; returns (results in completion order, interrupted, the
-    pinch-axis prior the later restarts drew by or None).
+    pinch-axis prior the later restarts drew by or None).  settings: the restarts' tuning
+    constants (None: the defaults; they are picklable and reach the workers as they are).
 
     When the problem learns a prior (:func:`prior_restarts`), the given restarts below
     ``prior_restarts`` run first and the others after them, with :func:`learned_prior` of the
@@ -139,7 +144,8 @@ def run_restarts(spec: ProblemSpec, restarts: Iterable[int], seeds: list[np.rand
     """
     todo = list(restarts)
     model = model if model is not None else build_kinestatic(spec)
-    k = prior_restarts(model, len(todo))
+    learn = DEFAULT_SETTINGS if settings is None else settings
+    k = prior_restarts(model, len(todo), learn)
     phases = [[i for i in todo if i < k], [i for i in todo if i >= k]] if k else [todo]
     done: list[RestartResult] = []
     prior = None
@@ -151,9 +157,10 @@ def run_restarts(spec: ProblemSpec, restarts: Iterable[int], seeds: list[np.rand
         with threadpool_limits(1):
             try:
                 for n, phase in enumerate(phases):
-                    prior = learned_prior(done) if n else None
+                    prior = learned_prior(done, learn) if n else None
                     for i in phase:
-                        _record(done, progress, _safe_restart(model, i, seeds[i], prior))
+                        _record(done, progress,
+                                _safe_restart(model, i, seeds[i], prior, settings))
             except KeyboardInterrupt:
                 return done, True, prior
         return done, False, prior
@@ -163,14 +170,14 @@ def run_restarts(spec: ProblemSpec, restarts: Iterable[int], seeds: list[np.rand
     pool = _pool(ctx, size, spec)
     try:
         for n, phase in enumerate(phases):
-            prior = learned_prior(done) if n else None
-            survivors = _run_phase(pool, phase, seeds, prior, done, progress)
+            prior = learned_prior(done, learn) if n else None
+            survivors = _run_phase(pool, phase, seeds, prior, done, progress, settings)
             if survivors:
                 # a worker died: the pool is broken; re-run the restarts it took with it one
                 # at a time, then go on in a new pool
                 pool.shutdown(wait=False, cancel_futures=True)
                 more, interrupted = _run_serially(ctx, spec, sorted(survivors), seeds, progress,
-                                                  prior)
+                                                  prior, settings)
                 done += more
                 if interrupted:
                     return done, True, prior
@@ -182,11 +189,11 @@ def run_restarts(spec: ProblemSpec, restarts: Iterable[int], seeds: list[np.rand
     return done, False, prior
 
 
-def _run_phase(pool: ProcessPoolExecutor, todo: list[int], seeds, prior, done: list, progress
-               ) -> list[int]:
+def _run_phase(pool: ProcessPoolExecutor, todo: list[int], seeds, prior, done: list, progress,
+               settings: SolverSettings | None = None) -> list[int]:
     """Run ``todo`` in ``pool``, recording into ``done``; returns the restarts lost with a
     worker that died (an exception in a restart is a CRASHED result, not a loss)."""
-    futures = {pool.submit(_task, i, seeds[i], prior): i for i in todo}
+    futures = {pool.submit(_task, i, seeds[i], prior, settings): i for i in todo}
     survivors: list[int] = []
     pending = set(futures)
     while pending:
@@ -234,8 +241,8 @@ def _terminate(pool: ProcessPoolExecutor) -> None:
     pool.shutdown(wait=False, cancel_futures=True)
 
 
-def _run_serially(ctx, spec: ProblemSpec, todo: list[int], seeds, progress, prior=None
-                  ) -> tuple[list[RestartResult], bool]:
+def _run_serially(ctx, spec: ProblemSpec, todo: list[int], seeds, progress, prior=None,
+                  settings: SolverSettings | None = None) -> tuple[list[RestartResult], bool]:
     """Restarts that were in flight when a worker died, one at a time in a one-worker pool,
     so that the restart that kills its worker is identified and recorded as CRASHED."""
     done: list[RestartResult] = []
@@ -243,7 +250,7 @@ def _run_serially(ctx, spec: ProblemSpec, todo: list[int], seeds, progress, prio
     try:
         for i in todo:
             try:
-                r = pool.submit(_task, i, seeds[i], prior).result()
+                r = pool.submit(_task, i, seeds[i], prior, settings).result()
             except BrokenProcessPool:
                 r = crashed_result(i, seeds[i], "worker process died while running this restart")
                 pool.shutdown(wait=False, cancel_futures=True)
@@ -258,8 +265,10 @@ def _run_serially(ctx, spec: ProblemSpec, todo: list[int], seeds, progress, prio
 
 def run_batch(spec: ProblemSpec, restarts: int | None = None, workers: int | None = None,
               seed: int | None = None, progress: Callable[[RestartResult], None] | None = None,
-              model: Kinestatic | None = None) -> BatchResult:
-    """Run a whole problem: N restarts, ranked."""
+              model: Kinestatic | None = None,
+              settings: SolverSettings | None = None) -> BatchResult:
+    """Run a whole problem: N restarts, ranked (settings: the restarts' tuning constants,
+    None for the defaults)."""
     s = spec.solver
     restarts = s.restarts if restarts is None else restarts
     seed = s.seed if seed is None else seed
@@ -267,7 +276,8 @@ def run_batch(spec: ProblemSpec, restarts: int | None = None, workers: int | Non
     seeds = restart_seeds(seed, restarts)
     t0 = time.monotonic()
     model = model if model is not None else build_kinestatic(spec)
-    done, interrupted, prior = run_restarts(spec, range(restarts), seeds, workers, progress, model)
+    done, interrupted, prior = run_restarts(spec, range(restarts), seeds, workers, progress, model,
+                                            settings)
     results = sorted(done, key=lambda r: r.restart)
     return BatchResult(results, rank(results, model.L), interrupted, time.monotonic() - t0,
                        workers, prior)

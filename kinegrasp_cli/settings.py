@@ -122,6 +122,20 @@ class SolverSettings:
     newton_halvings: int = 3
     """Halvings of a Newton step at most until the residual decreases."""
 
+    def __post_init__(self) -> None:
+        bad = [f"{f.name}: expected at least {_AT_LEAST.get(f.name, 0)}, got {getattr(self, f.name)!r}"
+               for f in dataclasses.fields(self)
+               if not getattr(self, f.name) >= _AT_LEAST.get(f.name, 0)]  # (NaN fails too)
+        if bad:
+            raise ValueError("invalid SolverSettings:\n  " + "\n  ".join(bad))
+
+
+# Fields that must be at least 1 (the others at least 0): the loops and budgets a restart
+# cannot do without.
+_AT_LEAST = {name: 1 for name in (
+    "touch_attempts", "squeeze_attempts", "facing_nfev", "demand_power", "squeeze_patience",
+    "energy_iterations", "ik_nfev", "pilot_iterations", "long_polish_nfev", "stall_iterations",
+    "polish_nfev")}
 
 DEFAULT_SETTINGS = SolverSettings()
 """The tuned defaults (what every entry point uses unless given other settings)."""

@@ -46,3 +46,11 @@ def test_the_defaults_are_the_tuned_values():
     assert (s.stiff_contacts, s.pilot_iterations, s.pilot_drop, s.touch_offset) == (
         0.1, 5, 0.3, 0.01)
     assert len(dataclasses.fields(SolverSettings)) == 39
+
+
+@pytest.mark.parametrize("field, value", [("squeeze_attempts", 0), ("touch_attempts", 0),
+                                          ("squeeze_step", -0.1), ("phase1_atol", float("nan"))])
+def test_settings_the_pipeline_cannot_run_with_are_refused_by_name(field, value):
+    with pytest.raises(ValueError, match=f"{field}: expected at least"):
+        SolverSettings(**{field: value})
+    SolverSettings(uncross_draws=0, slsqp_restarts=0, prior_restarts=0)  # (these may be 0)

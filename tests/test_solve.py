@@ -304,3 +304,21 @@ def test_aligned_grasps_verify_to_a_tight_tolerance():
     for r in verified:
         assert r.verification.violations["align"] < 1e-10, r.verification.violations
         assert r.max_violation < 1e-10, r.verification.violations
+
+
+def test_settings_reach_every_restart_on_one_worker_as_on_two():
+    """SolverSettings given to run_batch reach the restarts in process and in the workers: on
+    the paper's μ 0.25 (no squeeze balances) each restart makes squeeze_attempts squeezes."""
+    from kinegrasp_cli.settings import SolverSettings
+    from kinegrasp_cli.solve import Outcome
+
+    spec = example2(friction=0.25, restarts=2)
+    one_squeeze = SolverSettings(squeeze_attempts=1)
+    runs = [run_batch(spec, workers=w, settings=one_squeeze) for w in (1, 2)]
+    for batch in runs:
+        assert [len(r.pinches) for r in batch.results] == [1, 1]
+        assert all(r.outcome is Outcome.STOPPED_EARLY for r in batch.results)
+    for a, b in zip(*(batch.results for batch in runs)):
+        assert a.message == b.message and a.friction_demand == b.friction_demand
+    default = run_batch(spec, workers=1)
+    assert [len(r.pinches) for r in default.results] == [3, 3]
