@@ -2,7 +2,8 @@
 
 Reproducibility: restart ``i`` always gets child ``i`` of ``SeedSequence(seed).spawn(N)``, and a
 restart depends on nothing else but, when placements pinch across an object axis, the axis
-weights that restarts 0 to PRIOR_RESTARTS - 1 learned (:func:`kinegrasp_cli.solve.axis_prior`):
+weights that the first ``SolverSettings.prior_restarts`` restarts learned
+(:func:`kinegrasp_cli.placement.axis_prior`):
 those run first, and the rest after them.  So the same seed gives identical ranked results with
 any number of workers (and restart i the same result in any run of more than i restarts).
 Ranking is by (objective, restart index) among verified-feasible restarts.
@@ -16,6 +17,8 @@ one at a time so that only the one that kills its worker is recorded as CRASHED.
 
 from __future__ import annotations
 
+import math
+import functools
 import multiprocessing as mp
 import os
 import signal
@@ -30,9 +33,10 @@ from typing import NamedTuple
 import numpy as np
 
 from .model import Kinestatic, build_kinestatic
-from .solve import (PRIOR_RESTARTS, STATUS_NAMES, RestartResult, Status, axis_prior,
-                    pinches_across_axes, solve_restart)
+from .placement import axis_prior, pinches_across_axes
 from .robust import solve_carrying_loads
+from .settings import DEFAULT_SETTINGS, SolverSettings
+from .solve import STATUS_NAMES, RestartResult, crashed_result, solve_restart
 from .specs import ProblemSpec
 from .stability import supported as stability_supported
 
@@ -42,7 +46,7 @@ class BatchResult(NamedTuple):
 
     ranked: restart indices of verified-feasible restarts, best first.
     interrupted: True when Ctrl-C stopped the run; ``results`` then holds the finished restarts.
-    prior: the pinch-axis weights the restarts from PRIOR_RESTARTS on drew by (None: uniform).
+    prior: the pinch-axis weights the restarts from ``prior_restarts`` on drew by (None: uniform).
     """
 
     results: list[RestartResult]
@@ -89,10 +93,14 @@ def _init_worker(spec: ProblemSpec) -> None:
 
 
 def _safe_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence,
-                  prior=None) -> RestartResult:
+                  prior=None, settings: SolverSettings | None = None) -> RestartResult:
+    """One restart; an exception is a CRASHED result.  settings: None for the solver's
+    defaults (:func:`~kinegrasp_cli.solve.solve_restart`'s)."""
     t0 = time.monotonic()
+    extra = {} if settings is None else {"settings": settings}
     try:
-        return solve_carrying_loads(model, restart, seed, prior, solve=solve_restart)
+        return solve_carrying_loads(model, restart, seed, prior,
+                                    solve=functools.partial(solve_restart, **extra))
     except Exception as exc:  # a bug or a pathological point: record it, keep the run going
         return crashed_result(restart, seed, f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}",
                               time.monotonic() - t0)
@@ -103,47 +111,45 @@ def _safe_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence,
 FAULT_ENV = "KINEGRASP_FAULT_CRASH_RESTART"
 
 
-def _task(restart: int, seed: np.random.SeedSequence, prior=None) -> RestartResult:
+def _task(restart: int, seed: np.random.SeedSequence, prior=None,
+          settings: SolverSettings | None = None) -> RestartResult:
     assert _WORKER_MODEL is not None, "worker not initialised"
     if os.environ.get(FAULT_ENV, "") == str(restart):
         os._exit(70)
-    return _safe_restart(_WORKER_MODEL, restart, seed, prior)
+    return _safe_restart(_WORKER_MODEL, restart, seed, prior, settings)
 
 
-def prior_restarts(model: Kinestatic, restarts: int) -> int:
+def prior_restarts(model: Kinestatic, restarts: int,
+                   settings: SolverSettings = DEFAULT_SETTINGS) -> int:
     """How many of a problem's first restarts run before the others (they learn the
-    pinch-axis prior): PRIOR_RESTARTS when placements pinch across axes and more restarts
-    follow, else 0 (no prior, no wait)."""
-    return PRIOR_RESTARTS if pinches_across_axes(model) and restarts > PRIOR_RESTARTS else 0
+    pinch-axis prior): ``settings.prior_restarts`` when placements pinch across axes and more
+    restarts follow, else 0 (no prior, no wait)."""
+    k = settings.prior_restarts
+    return k if pinches_across_axes(model) and restarts > k else 0
 
 
-def learned_prior(results: Iterable[RestartResult]):
-    """:func:`~kinegrasp_cli.solve.axis_prior` of the restarts below PRIOR_RESTARTS."""
-    return axis_prior([r for r in results if r.restart < PRIOR_RESTARTS])
-
-
-def crashed_result(restart: int, seed: np.random.SeedSequence, message: str, wall: float = 0.0) -> RestartResult:
-    return RestartResult(
-        restart=restart, seed=int(seed.generate_state(1, dtype=np.uint32)[0]), status=Status.CRASHED,
-        message=message, feasible=False, objective=float("nan"), max_violation=float("inf"),
-        iterations=0, wall_time=wall, grasp=None, verification=None, stage_violations={},
-    )
+def learned_prior(results: Iterable[RestartResult], settings: SolverSettings = DEFAULT_SETTINGS):
+    """:func:`~kinegrasp_cli.placement.axis_prior` of the restarts below
+    ``settings.prior_restarts``."""
+    return axis_prior([r for r in results if r.restart < settings.prior_restarts])
 
 
 def run_restarts(spec: ProblemSpec, restarts: Iterable[int], seeds: list[np.random.SeedSequence],
                  workers: int, progress: Callable[[RestartResult], None] | None = None,
-                 model: Kinestatic | None = None
+                 model: Kinestatic | None = None, settings: SolverSettings | None = None
                  ) -> tuple[list[RestartResult], bool, tuple[float, float, float] | None]:
     """Run the given restart indices; returns (results in completion order, interrupted, the
-    pinch-axis prior the later restarts drew by or None).
+    pinch-axis prior the later restarts drew by or None).  settings: the restarts' tuning
+    constants (None: the defaults; they are picklable and reach the workers as they are).
 
     When the problem learns a prior (:func:`prior_restarts`), the given restarts below
-    PRIOR_RESTARTS run first and the others after them, with :func:`learned_prior` of the
+    ``prior_restarts`` run first and the others after them, with :func:`learned_prior` of the
     first: a run of ``range(N)`` gives every restart the result it has in any other such run.
     """
     todo = list(restarts)
     model = model if model is not None else build_kinestatic(spec)
-    k = prior_restarts(model, len(todo))
+    learn = DEFAULT_SETTINGS if settings is None else settings
+    k = prior_restarts(model, len(todo), learn)
     phases = [[i for i in todo if i < k], [i for i in todo if i >= k]] if k else [todo]
     done: list[RestartResult] = []
     prior = None
@@ -155,9 +161,10 @@ def run_restarts(spec: ProblemSpec, restarts: Iterable[int], seeds: list[np.rand
         with threadpool_limits(1):
             try:
                 for n, phase in enumerate(phases):
-                    prior = learned_prior(done) if n else None
+                    prior = learned_prior(done, learn) if n else None
                     for i in phase:
-                        _record(done, progress, _safe_restart(model, i, seeds[i], prior))
+                        _record(done, progress,
+                                _safe_restart(model, i, seeds[i], prior, settings))
             except KeyboardInterrupt:
                 return done, True, prior
         return done, False, prior
@@ -167,14 +174,14 @@ def run_restarts(spec: ProblemSpec, restarts: Iterable[int], seeds: list[np.rand
     pool = _pool(ctx, size, spec)
     try:
         for n, phase in enumerate(phases):
-            prior = learned_prior(done) if n else None
-            survivors = _run_phase(pool, phase, seeds, prior, done, progress)
+            prior = learned_prior(done, learn) if n else None
+            survivors = _run_phase(pool, phase, seeds, prior, done, progress, settings)
             if survivors:
                 # a worker died: the pool is broken; re-run the restarts it took with it one
                 # at a time, then go on in a new pool
                 pool.shutdown(wait=False, cancel_futures=True)
                 more, interrupted = _run_serially(ctx, spec, sorted(survivors), seeds, progress,
-                                                  prior)
+                                                  prior, settings)
                 done += more
                 if interrupted:
                     return done, True, prior
@@ -186,11 +193,11 @@ def run_restarts(spec: ProblemSpec, restarts: Iterable[int], seeds: list[np.rand
     return done, False, prior
 
 
-def _run_phase(pool: ProcessPoolExecutor, todo: list[int], seeds, prior, done: list, progress
-               ) -> list[int]:
+def _run_phase(pool: ProcessPoolExecutor, todo: list[int], seeds, prior, done: list, progress,
+               settings: SolverSettings | None = None) -> list[int]:
     """Run ``todo`` in ``pool``, recording into ``done``; returns the restarts lost with a
     worker that died (an exception in a restart is a CRASHED result, not a loss)."""
-    futures = {pool.submit(_task, i, seeds[i], prior): i for i in todo}
+    futures = {pool.submit(_task, i, seeds[i], prior, settings): i for i in todo}
     survivors: list[int] = []
     pending = set(futures)
     while pending:
@@ -238,8 +245,8 @@ def _terminate(pool: ProcessPoolExecutor) -> None:
     pool.shutdown(wait=False, cancel_futures=True)
 
 
-def _run_serially(ctx, spec: ProblemSpec, todo: list[int], seeds, progress, prior=None
-                  ) -> tuple[list[RestartResult], bool]:
+def _run_serially(ctx, spec: ProblemSpec, todo: list[int], seeds, progress, prior=None,
+                  settings: SolverSettings | None = None) -> tuple[list[RestartResult], bool]:
     """Restarts that were in flight when a worker died, one at a time in a one-worker pool,
     so that the restart that kills its worker is identified and recorded as CRASHED."""
     done: list[RestartResult] = []
@@ -247,7 +254,7 @@ def _run_serially(ctx, spec: ProblemSpec, todo: list[int], seeds, progress, prio
     try:
         for i in todo:
             try:
-                r = pool.submit(_task, i, seeds[i], prior).result()
+                r = pool.submit(_task, i, seeds[i], prior, settings).result()
             except BrokenProcessPool:
                 r = crashed_result(i, seeds[i], "worker process died while running this restart")
                 pool.shutdown(wait=False, cancel_futures=True)
@@ -262,8 +269,10 @@ def _run_serially(ctx, spec: ProblemSpec, todo: list[int], seeds, progress, prio
 
 def run_batch(spec: ProblemSpec, restarts: int | None = None, workers: int | None = None,
               seed: int | None = None, progress: Callable[[RestartResult], None] | None = None,
-              model: Kinestatic | None = None) -> BatchResult:
-    """Run a whole problem: N restarts, ranked."""
+              model: Kinestatic | None = None,
+              settings: SolverSettings | None = None) -> BatchResult:
+    """Run a whole problem: N restarts, ranked (settings: the restarts' tuning constants,
+    None for the defaults)."""
     s = spec.solver
     restarts = s.restarts if restarts is None else restarts
     seed = s.seed if seed is None else seed
@@ -271,7 +280,8 @@ def run_batch(spec: ProblemSpec, restarts: int | None = None, workers: int | Non
     seeds = restart_seeds(seed, restarts)
     t0 = time.monotonic()
     model = model if model is not None else build_kinestatic(spec)
-    done, interrupted, prior = run_restarts(spec, range(restarts), seeds, workers, progress, model)
+    done, interrupted, prior = run_restarts(spec, range(restarts), seeds, workers, progress, model,
+                                            settings)
     results = sorted(done, key=lambda r: r.restart)
     return BatchResult(results, rank(results, model.L), interrupted, time.monotonic() - t0,
                        workers, prior)
@@ -348,15 +358,20 @@ def restart_arrays(batch: BatchResult) -> dict[str, np.ndarray]:
     return {
         "status": np.array([int(r.status) for r in rs], dtype=np.int64),
         "message": np.array([r.message for r in rs], dtype=object),
-        "objective": np.array([r.objective for r in rs], dtype=float),
+        "objective": np.array([_nan_if_none(r.objective) for r in rs], dtype=float),
         "max_violation": np.array([r.max_violation for r in rs], dtype=float),
-        "iterations": np.array([r.iterations for r in rs], dtype=np.int64),
+        "iterations": np.array([r.iterations or 0 for r in rs], dtype=np.int64),
         "wall_time": np.array([r.wall_time for r in rs], dtype=float),
         "seed": np.array([r.seed for r in rs], dtype=np.int64),
         "restart": np.array([r.restart for r in rs], dtype=np.int64),
         "feasible": np.array([r.feasible for r in rs], dtype=bool),
-        "friction_demand": np.array([r.friction_demand for r in rs], dtype=float),
+        "friction_demand": np.array([_nan_if_none(r.friction_demand) for r in rs], dtype=float),
     }
+
+
+def _nan_if_none(x: float | None) -> float:
+    """A missing value as the results file stores it (NaN: docs/results-format.md)."""
+    return math.nan if x is None else x
 
 
 __all__ = ["STATUS_NAMES", "BatchResult", "rank", "restart_arrays", "run_batch", "solution_arrays"]
