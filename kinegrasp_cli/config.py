@@ -88,7 +88,6 @@ named ``<base name>-<i:04d>`` and with ``output.path = <output>/<i:04d>.h5``.
 from __future__ import annotations
 
 import copy
-import difflib
 import itertools
 import math
 import re
@@ -97,10 +96,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
 
-import numpy as np
 import yaml
 
 from .errors import ConfigError
+from .errors import did_you_mean as _did_you_mean
+from .errors import fmt_num as _fmt_num
+from .joint_values import ProblemArrays, resolve_joint_values, resolve_problem_arrays
 from .specs import (
     CONTACT_MODELS,
     METHODS,
@@ -317,14 +318,6 @@ def _join(path: str, key: object) -> str:
     return f"{path}.{key}" if path else str(key)
 
 
-def _fmt_num(x: float) -> str:
-    if isinstance(x, float) and math.isnan(x):
-        return "nan"
-    if isinstance(x, float) and math.isinf(x):
-        return "inf" if x > 0 else "-inf"
-    return repr(x)
-
-
 def _got(value: Any) -> str:
     """A short description of a YAML value for ``got ...``."""
     if value is None:
@@ -341,13 +334,6 @@ def _got(value: Any) -> str:
     if isinstance(value, dict):
         return "a mapping"
     return f"{value!r} (a {type(value).__name__})"
-
-
-def _did_you_mean(word: str, choices: Iterable[str]) -> str:
-    choices = list(choices)
-    lowered = {c.lower(): c for c in choices}
-    match = difflib.get_close_matches(str(word).lower(), list(lowered), n=1, cutoff=0.6)
-    return f" (did you mean '{lowered[match[0]]}'?)" if match else ""
 
 
 class _Checker:
@@ -1113,82 +1099,6 @@ def parse_problem_text(text: str, source: str, base_dir: str | Path, *,
                        check_files: bool = True) -> ProblemSpec:
     """Parse a problem from YAML text (e.g. a results file's ``/problem/yaml``)."""
     return parse_problem(_yaml_document(text, source), source, base_dir, check_files=check_files)
-
-
-# --------------------------------------------------------------------------------------------
-# Per-joint values (need the joint order, known once the URDF is loaded)
-
-
-class ProblemArrays(NamedTuple):
-    """Per-joint arrays in the hand's independent-joint order.
-
-    stiffness: shape (m,) [N·m/rad], K_q's diagonal.
-    torque_lower, torque_upper: shape (m,) [N·m], bounds on |τ_j| (eqs. 15-16).
-    """
-
-    stiffness: np.ndarray
-    torque_lower: np.ndarray
-    torque_upper: np.ndarray
-
-
-def _resolve(value: JointValues, joint_names: Sequence[str], key: str, source: str,
-             problems: list[str]) -> np.ndarray | None:
-    names = list(joint_names)
-    m = len(names)
-    if isinstance(value, tuple) and value and isinstance(value[0], tuple):
-        given = dict(value)
-        bad = False
-        for name in given:
-            if name not in names:
-                bad = True
-                problems.append(f"{source}: {key}.{name}: expected an independent joint of the "
-                                f"hand ({', '.join(names)}), got unknown joint "
-                                f"'{name}'{_did_you_mean(name, names)}")
-        missing = [n for n in names if n not in given]
-        if missing:
-            bad = True
-            problems.append(f"{source}: {key}: expected a value for every independent joint, "
-                            f"got none for {', '.join(missing)}")
-        return None if bad else np.array([given[n] for n in names], dtype=np.float64)
-    if isinstance(value, tuple):
-        if len(value) != m:
-            problems.append(f"{source}: {key}: expected {m} values, one per independent joint "
-                            f"({', '.join(names)}), got a list of {len(value)}")
-            return None
-        return np.array(value, dtype=np.float64)
-    return np.full(m, float(value), dtype=np.float64)
-
-
-def resolve_joint_values(value: JointValues, joint_names: Sequence[str], key: str,
-                         source: str) -> np.ndarray:
-    """Per-joint value -> shape (m,) float64 array in ``joint_names`` order.
-
-    A scalar is broadcast; a list must have one entry per joint; a map must name every joint
-    (and only those).  Raises :class:`ConfigError` naming ``key``.
-    """
-    problems: list[str] = []
-    out = _resolve(value, joint_names, key, source, problems)
-    if problems:
-        raise ConfigError(problems)
-    return out
-
-
-def resolve_problem_arrays(spec: ProblemSpec, joint_names: Sequence[str]) -> ProblemArrays:
-    """Resolve K_q and the torque limits against the hand's joint order; checks upper > lower."""
-    src = spec.source or spec.name
-    problems: list[str] = []
-    k = _resolve(spec.hand.stiffness, joint_names, "hand.stiffness", src, problems)
-    lo = _resolve(spec.hand.torque_lower, joint_names, "hand.torque_limits.lower", src, problems)
-    up = _resolve(spec.hand.torque_upper, joint_names, "hand.torque_limits.upper", src, problems)
-    if lo is not None and up is not None:
-        for name, a, b in zip(joint_names, lo, up):
-            if not b > a:
-                problems.append(f"{src}: hand.torque_limits: expected upper > lower for joint "
-                                f"'{name}', got lower {_fmt_num(float(a))} >= upper "
-                                f"{_fmt_num(float(b))}")
-    if problems:
-        raise ConfigError(problems)
-    return ProblemArrays(stiffness=k, torque_lower=lo, torque_upper=up)
 
 
 # --------------------------------------------------------------------------------------------

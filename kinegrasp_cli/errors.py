@@ -7,6 +7,8 @@ and one line per problem, without a traceback.  Anything else is a bug.
 
 from __future__ import annotations
 
+import difflib
+import math
 from collections.abc import Iterable
 
 
@@ -44,3 +46,21 @@ class StoreError(KinegraspError):
 
 class SolverError(KinegraspError):
     """A solve cannot be set up (never raised for a restart that merely fails: that is a status)."""
+
+
+# -------------------------------------------------------------------- the messages' wording
+def fmt_num(x: float) -> str:
+    """A number as a message shows it (``repr``; ``nan``, ``inf`` and ``-inf`` spelled out)."""
+    if isinstance(x, float) and math.isnan(x):
+        return "nan"
+    if isinstance(x, float) and math.isinf(x):
+        return "inf" if x > 0 else "-inf"
+    return repr(x)
+
+
+def did_you_mean(word: str, choices: Iterable[str]) -> str:
+    """`` (did you mean 'x'?)`` for the closest of ``choices`` (case-insensitive), or ``""``."""
+    choices = list(choices)
+    lowered = {c.lower(): c for c in choices}
+    match = difflib.get_close_matches(str(word).lower(), list(lowered), n=1, cutoff=0.6)
+    return f" (did you mean '{lowered[match[0]]}'?)" if match else ""

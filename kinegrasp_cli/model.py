@@ -22,9 +22,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .config import ProblemArrays, resolve_problem_arrays
 from .errors import ConfigError
 from .hand import HandModel
+from .joint_values import ProblemArrays, resolve_problem_arrays
 from .shapes import Surface, make_surface
 from .specs import ProblemSpec
 

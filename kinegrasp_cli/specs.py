@@ -6,7 +6,7 @@ are SI: [m], [rad], [N], [N·m], [N/m], [N·m/rad].
 
 Per-joint quantities (stiffness, torque limits) are kept as the user wrote them
 (:data:`JointValues`) because the joint order is only known once the URDF is loaded;
-:func:`kinegrasp_cli.config.resolve_joint_values` turns them into arrays.
+:func:`kinegrasp_cli.joint_values.resolve_joint_values` turns them into arrays.
 """
 
 from __future__ import annotations

@@ -278,3 +278,18 @@ def test_a_force_unit_is_the_same_problem_in_other_units(name, make):
     for lo_hi_a, lo_hi_b in zip(plain.bounds(), scaled.bounds()):
         np.testing.assert_allclose(lo_hi_b * ratio, lo_hi_a, rtol=1e-15)
     _fd_check(scaled, zu)
+
+
+def test_the_math_layer_imports_no_yaml_and_no_config():
+    """problem, model, hand, shapes and geometry are pure numerics: the per-joint values are
+    resolved in joint_values, which config re-exports (model.py used to import config, and with
+    it yaml)."""
+    import subprocess
+    import sys
+
+    code = ("import sys\n"
+            "import kinegrasp_cli.problem, kinegrasp_cli.model, kinegrasp_cli.hand\n"
+            "import kinegrasp_cli.shapes, kinegrasp_cli.geometry\n"
+            "print(sorted(m for m in sys.modules if m == 'yaml' or m == 'kinegrasp_cli.config'))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
