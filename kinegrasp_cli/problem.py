@@ -16,26 +16,24 @@ moments / (F0 L), torques / τ0); see :mod:`kinegrasp_cli.model`.
 Everything at one point is computed once (:meth:`GraspNLP.evaluate`, cached on ``z``): SLSQP asks
 for the objective, the constraints and their Jacobians separately at the same ``z``.
 
-Constraint groups, in the order they are stacked (paper equation numbers in brackets):
+The NLP is the list of its constraint groups (:attr:`GraspNLP.groups`), objects of
+:mod:`kinegrasp_cli.constraints` that own their rows, natural unit, value and Jacobian; which
+groups a stage has is decided in one place, :meth:`GraspNLP._make_groups`.  Their rows are
+stacked in this order (paper equation numbers in brackets; the residuals are tabulated in
+:mod:`kinegrasp_cli.constraints`)::
 
-=================  ====  ==================================================================
-name               kind  residual
-=================  ====  ==================================================================
-reach              eq    (x^t_c − s(γ_c)) / L                                        [1]
-align              eq    u^t_c · t_i(γ_c)  (tangent components of the pad normal)    [2]
-equilibrium        eq    Σ_c F_c / F0,  Σ_c (s_c × F_c + f_τ m_c) / (F0 L)            [9]
-controllability    eq    (K_q (q^r − q^g) − Σ_c J_c(q^g)^T W_c) / τ0                  [13]
-align_cos          ineq  u^t_c · m_c ≥ 0                                             [2]
-nonpenetration     ineq  m_c · (s_c − r_i) / L ≥ 0 for every chain origin r_i (but those  [3]
-                         that repeat another's row: model.distinct_chain_points)
-separation         ineq  (|s_c − s_d|² − d_min²) / L² ≥ 0 per finger pair (optional, not in the paper)
-friction           ineq  (μ f_n − sqrt(|f_t|² + (ε F0)²)) / F0 ≥ 0 (PCWF; SF: two
-                         sign-split halves of ||f_t||/μ + |f_τ|/ν ≤ f_n; PC: f_n ≥ 0) [10]
-torque_upper       ineq  (τ^u ∓ τ_j) / τ0 ≥ 0                                         [15]
-torque_lower       ineq  (τ_j² − (τ^l_j)²) / τ0² ≥ 0                                   [16]
-touch_limits       ineq  q^t − q_lo ≥ 0, q_hi − q^t ≥ 0 (finite limits; only with
-                         Stage.touch_offset, where q^t is not a variable)          [4]
-=================  ====  ==================================================================
+    eq:    reach [1], align [2], equilibrium [9], controllability [13]
+    ineq:  align_cos [2], nonpenetration [3], separation, squeeze_c | squeeze, friction [10],
+           torque_upper [15], torque_lower [16], touch_limits [4]
+
+align/align_cos only with normal alignment; separation only with ``contacts.min_separation``;
+the touch stage stops after separation; controllability in the compliant stage only, the
+squeeze rows in the rigid stage only; touch_limits only with ``Stage.touch_offset``.
+
+This module computes what the groups read (:class:`~kinegrasp_cli.constraints.Point`): the
+touching configuration, the contact forces of each stage (springs [5-8] in the compliant
+stage, free force variables in the rigid one) and their wrenches and torques
+(:class:`~kinegrasp_cli.constraints.Statics`), and the objectives.
 
 Joint limits [4, 14] are variable bounds (but for q^t with Stage.touch_offset).  The smoothed
 friction cone is *conservative*: it implies the exact cone, so verification with the exact
@@ -50,6 +48,29 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .constraints import (
+    Align,
+    AlignCos,
+    ConstraintGroup,
+    Controllability,
+    Equilibrium,
+    Friction,
+    NonPenetration,
+    OwnColumns,
+    Point,
+    Reach,
+    Separation,
+    SignedTorqueLower,
+    Squeeze,
+    SqueezeEach,
+    Statics,
+    TorqueLower,
+    TorqueUpper,
+    TouchLimits,
+    dots,
+    stack,
+)
+from .constraints import CONE_EPS as CONE_EPS  # (re-exported: its home was here)
 from .geometry import (
     rotation_z,
     skew,
@@ -59,21 +80,15 @@ from .geometry import (
     so3_log,
     so3_right_jacobian,
 )
-from .hand import HandKinematics
 from .model import Kinestatic
 from .shapes import SurfacePoint
 
 _Z = np.array([0.0, 0.0, 1.0])
 _EZ_COL = _Z[:, None]  # planar: the one rotation parameter turns about z
-_Z_CROSS = skew(_Z)  # planar tangent t = z × m
-_SIGNS = np.array([1.0, -1.0])  # the two sign-split halves of the SF cone
 
-# Smoothing of ||f_t|| in the friction cone, as a fraction of F0 (conservative).
-CONE_EPS = 1e-3
 # Stages whose constants a model keeps (GraspNLP._build; one per torque-sign pattern and
 # stage kind: a handful per problem), the oldest dropped first.
 NLP_CONSTANTS_KEPT = 64
-
 
 class Layout:
     """Named slices of the decision vector (never raw offsets)."""
@@ -101,17 +116,13 @@ class Layout:
         self.force = tuple(slice(o + c * self.force_dim, o + (c + 1) * self.force_dim)
                            for c in range(len(gamma_dims)))
         o += self.force_dim * len(gamma_dims)
+        # SF: each contact's torsional moment f_τ, the last of its force variables
+        self.moment = tuple(slice(f.stop - 1, f.stop) for f in self.force) if torsion else ()
         self.size = o
 
     @property
     def n_rot(self) -> int:
         return self.rot.stop - self.rot.start
-
-
-class Group(NamedTuple):
-    name: str
-    kind: str  # "eq" | "ineq"
-    rows: slice
 
 
 class Values(NamedTuple):
@@ -169,31 +180,6 @@ class Stage:
     touch_offset: float = 0.0
 
 
-class _Point(NamedTuple):
-    """The palm and the touching configuration at one point y: what every stage needs.
-
-    R: shape (3, 3), R_WH.  Jr: shape (3, n_rot), with ``d(Rᵀ w)/d rot = [Rᵀ w]× Jr`` for w fixed
-    in the world (the right Jacobian of SO(3); planar: e_z).  B: shape (3, n_rot), ``R Jr``, with
-    ``d(R v)/d rot = −[R v]× B`` for v fixed in the palm.  t: shape (3,), the palm position [m].
-    kt: the hand's kinematics at q^t.  W: shape (n + k, 3), ``R p`` for the contact points, then
-    the chain points, with dW: shape (n + k, 3, n_rot + m), their Jacobians over (rot | q^t).
-    sp: the contacts' surface points, fields shaped (n, 3) and (n, 3, a).
-    """
-
-    R: np.ndarray
-    Jr: np.ndarray
-    B: np.ndarray
-    t: np.ndarray
-    kt: HandKinematics
-    W: np.ndarray
-    dW: np.ndarray
-    sp: SurfacePoint
-
-
-def _dots(A: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """Row-wise dot products, shape (k, 3) twice -> (k,), rounded as ``a @ b`` is."""
-    return (A[:, None, :] @ B[:, :, None])[:, 0, 0]
-
 
 def _rotate(R: np.ndarray, V: np.ndarray) -> np.ndarray:
     """R v for every row v of V, shape (k, 3) -> (k, 3), rounded as ``R @ v`` is."""
@@ -206,7 +192,9 @@ def _rot_jacobian(W: np.ndarray, B: np.ndarray) -> np.ndarray:
 
 
 class GraspNLP:
-    """Objective, constraints and exact Jacobians of one restart's NLP.
+    """Objective, constraints and exact Jacobians of one restart's NLP: the list of its
+    constraint groups (:attr:`groups`, :mod:`kinegrasp_cli.constraints`) over a
+    :class:`Layout`.
 
     R0: shape (3, 3), the palm rotation about which ``φ`` is measured (spatial problems).
     align_axes: shape (n, 3), per contact a world axis far from the expected normal, used to build
@@ -218,6 +206,11 @@ class GraspNLP:
         region treat every variable of z alike).  :func:`kinegrasp_cli.solve.solve_restart`
         gives its rigid stage the root mean square of the start's contact forces
         (:func:`kinegrasp_cli.solve.force_unit`).
+
+    What depends on the model and the stage alone (the layout, the groups, the Jacobian
+    templates) is built once per (model, stage) and shared read-only; what depends on the point
+    lives in the per-evaluation :class:`~kinegrasp_cli.constraints.Point` and in this NLP's own
+    caches (the last evaluation, the last values, the last surface points).
     """
 
     def __init__(self, model: Kinestatic, R0: np.ndarray, align_axes: np.ndarray, stage: Stage,
@@ -238,6 +231,7 @@ class GraspNLP:
             for sl in self.layout.force:
                 self.scale[sl] *= force_unit
         self._align_skews = skews(self.align_axes)  # [e]× of the tangent-basis axes
+        # per-NLP caches (never shared)
         self._cache_key: bytes | None = None
         self._values_key: bytes | None = None
         self._cache: Evaluation | None = None
@@ -258,13 +252,13 @@ class GraspNLP:
         self.stage = stage
         self.planar = model.planar
         dims = tuple(0 if g is not None else model.surface.dim for g in model.gamma_fixed)
-        self.layout = Layout(self.planar, model.m, dims, model.torsion)
-        self.scale = np.ones(self.layout.size)
-        self.scale[self.layout.trans] = model.L
-        for c, sl in enumerate(self.layout.force):
+        self.layout = lay = Layout(self.planar, model.m, dims, model.torsion)
+        self.scale = np.ones(lay.size)
+        self.scale[lay.trans] = model.L
+        for sl in lay.force:
             self.scale[sl] = model.F0
-            if model.torsion:
-                self.scale[sl.stop - 1] = model.F0 * model.L
+        for sl in lay.moment:
+            self.scale[sl] = model.F0 * model.L
         self.dpos = 2 if self.planar else 3
         self.loaded_idx = np.flatnonzero(model.loaded)
         self.upper_idx = self.loaded_idx[np.isfinite(model.tau_upper[self.loaded_idx])]
@@ -277,59 +271,59 @@ class GraspNLP:
         self.alignment = model.alignment if stage.alignment is None else (stage.alignment and model.alignment)
         # Stage.touch_offset: q^t = q^g + s x_t (0: q^t is a variable itself)
         self.offset = stage.touch_offset if not (stage.touch or stage.rigid) else 0.0
-        # its rows touch_limits, sign · (q^t_j − limit) ≥ 0: the finite lower limits, then upper
-        lo, hi = self.hand.lower, self.hand.upper
-        lo_idx, hi_idx = (np.flatnonzero(np.isfinite(b)) if self.offset else np.zeros(0, int)
-                          for b in (lo, hi))
-        self._limit_idx = np.concatenate([lo_idx, hi_idx])
-        self._limit_sign = np.repeat([1.0, -1.0], [lo_idx.size, hi_idx.size])
-        self._limit_value = np.concatenate([lo[lo_idx], hi[hi_idx]])
         self._energy_unit = model.tau0**2 / float(np.min(model.stiffness))
-        self._build_groups()
         self._build_constants()
-
-    # ----------------------------------------------------------------------------------------
-    def _build_groups(self) -> None:
-        n, m = self.model.n, self.model.m
-        touch = self.stage.touch
-        eq: list[tuple[str, int]] = [("reach", n * self.dpos)]
-        if self.alignment:
-            eq.append(("align", n * (1 if self.planar else 2)))
-        ineq: list[tuple[str, int]] = []
-        if self.alignment:
-            ineq.append(("align_cos", n))
-        ineq.append(("nonpenetration", len(self.chain_finger)))
-        self.pairs = ([(c, d) for c in range(n) for d in range(c + 1, n)]
-                      if self.model.min_separation > 0 else [])
-        if self.pairs:
-            ineq.append(("separation", len(self.pairs)))
-        if not touch:
-            eq.append(("equilibrium", 3 if self.planar else 6))
-            if not self.stage.rigid:
-                eq.append(("controllability", m))
-            elif self.stage.squeeze > 0:
-                ineq.append(("squeeze_c", n))
-            elif not len(self.lower_idx):
-                ineq.append(("squeeze", 1))
-            n_cone = n * (2 if self.model.torsion else 1)
-            ineq.append(("friction", n_cone))
-            ineq.append(("torque_upper", 2 * len(self.upper_idx)))
-            ineq.append(("torque_lower", len(self.lower_idx)))
-            if self.offset:
-                ineq.append(("touch_limits", self._limit_idx.size))
-        self.groups: list[Group] = []
-        for kind, lst in (("eq", eq), ("ineq", ineq)):
-            o = 0
-            for name, k in lst:
-                self.groups.append(Group(name, kind, slice(o, o + k)))
-                o += k
-            setattr(self, "n_eq" if kind == "eq" else "n_in", o)
+        # the equality groups, then the inequality ones (each kind in the order made)
+        self.groups = sorted(self._make_groups(), key=lambda g: g.kind != "eq")
+        counts = stack(self.groups)
+        self.n_eq, self.n_in = counts["eq"], counts["ineq"]
         self._rows = {g.name: g.rows for g in self.groups}
+        self._eq_groups = tuple(g for g in self.groups if g.kind == "eq")
+        self._in_groups = tuple(g for g in self.groups if g.kind == "ineq")
+        # the Jacobians' entries that never change, copied into every evaluation
+        self._Jeq0 = np.zeros((self.n_eq, lay.size))
+        self._Jin0 = np.zeros((self.n_in, lay.size))
+        for g in self.groups:
+            g.constant_jacobian((self._Jeq0 if g.kind == "eq" else self._Jin0)[g.rows])
+
+    def _make_groups(self) -> list[ConstraintGroup]:
+        """The stage's constraint groups, in the order they are stacked (per kind)."""
+        model, lay, stage = self.model, self.layout, self.stage
+        n, m, nz, L, F0, tau0 = model.n, model.m, lay.size, model.L, model.F0, model.tau0
+        cols = OwnColumns(lay, self.surface.dim)
+        groups: list[ConstraintGroup] = [Reach(lay, cols, n, L)]
+        if self.alignment:
+            groups += [Align(lay, cols, n), AlignCos(lay, cols, n)]
+        groups.append(NonPenetration(lay, cols, n, self.chain_finger, L))
+        if model.min_separation > 0:
+            groups.append(Separation(lay, cols, n, model.min_separation, L))
+        if stage.touch:
+            return groups
+        groups.append(Equilibrium(lay, cols, F0, L, stage.rigid))
+        if not stage.rigid:
+            groups.append(Controllability(lay, cols, model.stiffness, tau0))
+        elif stage.squeeze > 0:
+            groups.append(SqueezeEach(lay, cols, n, F0, stage.squeeze))
+        elif not len(self.lower_idx):
+            groups.append(Squeeze(lay, cols, n, F0))
+        groups.append(Friction(lay, cols, n, model.contact_model, model.mu, model.nu, F0,
+                               stage.rigid))
+        dtau = None if stage.rigid else self._dtau_spring  # (compliant: constant)
+        groups.append(TorqueUpper(self.upper_idx, model.tau_upper, m, tau0, nz, dtau))
+        if stage.signs is not None:
+            groups.append(SignedTorqueLower(self.lower_idx, self.tau_lower, stage.signs, m, tau0,
+                                            nz, dtau))
+        else:
+            groups.append(TorqueLower(self.lower_idx, self.tau_lower, tau0, nz, dtau))
+        if self.offset:
+            groups.append(TouchLimits(lay, self.hand.lower, self.hand.upper))
+        return groups
 
     def _build_constants(self) -> None:
-        """Index arrays and matrices that every evaluation uses (they depend on the layout)."""
-        model, lay, stage = self.model, self.layout, self.stage
-        n, m, nz, dpos, L, F0 = model.n, model.m, lay.size, self.dpos, model.L, model.F0
+        """Index arrays and matrices that the forces and torques use (they depend on the
+        layout)."""
+        model, lay = self.model, self.layout
+        n, m, nz, dpos = model.n, model.m, lay.size, self.dpos
         a, fd, nr = self.surface.dim, lay.force_dim, lay.n_rot
         self._nr = nr
         self._blk = slice(lay.rot.start, lay.qg.stop)  # rot | q^t | q^g, contiguous
@@ -338,9 +332,6 @@ class GraspNLP:
         self._fblock = slice(lay.n_core, lay.size)
         self._gamma0 = np.array([np.zeros(a) if g is None else np.asarray(g, dtype=float)
                                  for g in model.gamma_fixed]).reshape(n, a)
-        # rows of (F, M) in the equilibrium group (planar: F_x, F_y, M_z)
-        self._eq_sel = np.array([0, 1, 5]) if self.planar else slice(None)
-        self._eq_unit = np.array([F0] * 3 + [F0 * L] * 3)[self._eq_sel]
         self._K_diag = np.diag(model.stiffness)
         self._dtau_spring = np.zeros((m, nz))  # d(K (q^r − q^g)) / dy
         self._dtau_spring[:, lay.qr] = self._K_diag
@@ -352,79 +343,12 @@ class GraspNLP:
         self._dftau_rigid[:, nr + fd - 1] = 1.0
         self._ez = np.tile(_Z, (n, 1))
         self._zeros_own = np.zeros((n, 3, a))  # d Δ / d γ: Δ = x^g − x^t does not depend on γ
-        self._pair_idx = (np.array([c for c, _ in self.pairs], dtype=int),
-                          np.array([d for _, d in self.pairs], dtype=int))
+        if self.stage.rigid:  # the rigid torques' and the friction demand's own columns
+            cols = OwnColumns(lay, a)
+            self._own_torques = cols.summed(m, True)
+            self._own_objective = cols.summed(1, True)
 
-        # ---- torque bounds [15, 16] affine in τ, rows (b + S τ) / τ0: τ^u ∓ τ_j for the upper
-        # bounds, then s_j τ_j − τ^l_j for the lower ones when signs are given
-        if not stage.touch:
-            u, lo, eye = self.upper_idx, self.lower_idx, np.eye(m)
-            S = [sg * eye[j] for j in u for sg in (-1.0, 1.0)]
-            b = [model.tau_upper[j] for j in u for _ in (0, 1)]
-            if stage.signs is not None:
-                S += [float(stage.signs[j]) * eye[j] for j in lo]
-                b += [-self.tau_lower[j] for j in lo]
-            start = self._rows["torque_upper"].start
-            self._torque_affine = (slice(start, start + len(b)), np.array(S).reshape(-1, m),
-                                   np.array(b, dtype=float))
-            self._tau_lower2 = self.tau_lower[lo] ** 2
-            self._dtau_spring_lo = self._dtau_spring[lo]
 
-        # ---- the Jacobians' entries that never change, copied into every evaluation
-        self._Jeq0 = np.zeros((self.n_eq, nz))
-        self._Jin0 = np.zeros((self.n_in, nz))
-        self._Jeq0[self._rows["reach"], lay.trans] = np.tile(np.eye(dpos), (n, 1)) / L
-        if not (stage.touch or stage.rigid):
-            self._Jeq0[self._rows["controllability"], lay.qr] = self._K_diag / model.tau0
-            self._torque_rows(np.zeros(m), self._dtau_spring, np.zeros(self.n_in), self._Jin0)
-        if self.offset:  # touch_limits: d(sign · (q^t_j − limit))/dq^t_j = sign
-            rows = self._rows["touch_limits"].start + np.arange(self._limit_idx.size)
-            self._Jin0[rows, lay.qt.start + self._limit_idx] = self._limit_sign
-
-        # ---- flat indices (into (rows, nz) matrices) of rows against each contact's own
-        # columns: its force variables (rigid stage only), then its γ (none at a fixed point)
-        gcols = np.zeros((n, a), dtype=int)
-        gcols[self._free] = np.array([np.arange(g.start, g.stop) for g in lay.gamma
-                                      if g.stop > g.start], dtype=int).reshape(-1, a)
-        has_g = np.zeros((n, a), dtype=bool)
-        has_g[self._free] = True
-        fcols = np.array([np.arange(f.start, f.stop) for f in lay.force]).reshape(n, fd)
-
-        def own_index(rows, owner, forces):
-            """rows shape (k, r) of the contacts ``owner`` (k,) -> (indices, valid)."""
-            cols, valid = gcols[owner], has_g[owner]
-            if forces:
-                cols = np.concatenate([fcols[owner], cols], axis=1)
-                valid = np.concatenate([np.ones((len(owner), fd), dtype=bool), valid], axis=1)
-            idx = rows[:, :, None] * nz + cols[:, None, :]
-            valid = np.broadcast_to(valid[:, None, :], idx.shape)
-            return (idx, None) if valid.all() else (idx[valid], valid.reshape(-1))
-
-        self._own: dict[str, tuple[np.ndarray, np.ndarray | None]] = {}
-        contacts = np.arange(n)
-        per_contact = {"reach": (dpos, False), "align": (1 if self.planar else 2, False),
-                       "align_cos": (1, False), "friction": (2 if model.torsion else 1, stage.rigid),
-                       "squeeze_c": (1, True)}  # name: (rows per contact, force columns?)
-        for name, (r, forces) in per_contact.items():
-            if name in self._rows:
-                rows = self._rows[name].start + np.arange(n * r).reshape(n, r)
-                self._own[name] = own_index(rows, contacts, forces)
-        rows = self._rows["nonpenetration"].start + np.arange(len(self.chain_finger))[:, None]
-        self._own["nonpenetration"] = own_index(rows, self.chain_finger, False)
-        if self.pairs:
-            rows = self._rows["separation"].start + np.arange(len(self.pairs))[:, None]
-            self._own["separation_c"] = own_index(rows, self._pair_idx[0], False)
-            self._own["separation_d"] = own_index(rows, self._pair_idx[1], False)
-        # rows that every contact's own columns enter (sums over contacts)
-        shared = {"equilibrium": self._rows.get("equilibrium"),
-                  "controllability": self._rows.get("controllability"),
-                  "squeeze": self._rows.get("squeeze")}
-        if stage.rigid:
-            shared.update(torques=slice(0, m), objective=slice(0, 1))  # of dtau (m, nz), df
-        for name, sl in shared.items():
-            if sl is not None:
-                rows = np.broadcast_to(np.arange(sl.start, sl.stop), (n, sl.stop - sl.start))
-                self._own[name] = own_index(rows, contacts, stage.rigid)
 
     # ------------------------------------------------------------------------- variable maps
     def y_from_z(self, z: np.ndarray) -> np.ndarray:
@@ -507,6 +431,7 @@ class GraspNLP:
             lo[L.qt], hi[L.qt] = -span / self.offset, span / self.offset
         return lo / self.scale, hi / self.scale
 
+
     # ------------------------------------------------------------------------------ evaluate
     def evaluate(self, z: np.ndarray) -> Evaluation:
         key = z.tobytes()
@@ -540,13 +465,11 @@ class GraspNLP:
             self.n_values += 1
         return self._values
 
-    def _evaluate(self, y: np.ndarray, jac: bool) -> Evaluation:
-        """Objective, constraints and (jac) Jacobians at the unscaled point y (fresh arrays).
-
-        Without jac the Jacobian fields (df, Jeq, Jin) are None and only the values are
-        computed: every row function below skips its derivatives then.
-        """
-        lay, nz = self.layout, self.layout.size
+    def point(self, y: np.ndarray, jac: bool = True) -> Point:
+        """The per-evaluation workspace at the unscaled point y: the palm, the touching
+        configuration, the surface points, the pad normals and (but in the touch stage) the
+        forces and torques; their Jacobians too when jac."""
+        lay = self.layout
         R = self.palm_rotation(y)
         if self.planar:
             Jr = B = _EZ_COL
@@ -564,113 +487,95 @@ class GraspNLP:
             J_HR = kt.J_HR if self._all_chains else kt.J_HR[self._chains]
             dW = np.concatenate([_rot_jacobian(W, B), R @ np.concatenate([kt.J_HC, J_HR])],
                                 axis=2)
-        pt = _Point(R, Jr, B, t, kt, W, dW, self.surface_points(y))
-
-        ceq = np.zeros(self.n_eq)
-        cin = np.zeros(self.n_in)
-        Jeq = self._Jeq0.copy() if jac else None
-        Jin = self._Jin0.copy() if jac else None
-        self._touching_rows(pt, ceq, Jeq, cin, Jin)
-        if self.stage.touch:
-            return Evaluation(0.0, np.zeros(nz) if jac else None, ceq, Jeq, cin, Jin)
-        if self.stage.rigid:
-            return self._rigid(y, pt, ceq, Jeq, cin, Jin)
-        return self._compliant(y, pt, ceq, Jeq, cin, Jin)
-
-    def _put_own(self, J: np.ndarray, name: str, G: np.ndarray) -> None:
-        """Write the entries of ``name``'s rows against each contact's own columns (its force
-        variables in the rigid stage, then its γ), G shape (k, r, q), into J (see
-        :meth:`_build_constants`)."""
-        idx, valid = self._own[name]
-        np.put(J, idx, G if valid is None else G.reshape(-1)[valid])
-
-    # --------------------------------------------------------------- touching configuration
-    def _touching_rows(self, pt: _Point, ceq, Jeq, cin, Jin) -> None:
-        """Reach [1], alignment [2], non-penetration [3] and separation rows (every stage);
-        their Jacobians too unless Jeq and Jin are None."""
-        lay, L, n, dpos = self.layout, self.model.L, self.model.n, self.dpos
-        R, B, t, kt = pt.R, pt.B, pt.t, pt.kt
-        S, DS, M, DM = pt.sp
-        jac = Jeq is not None
-
-        rq = slice(lay.rot.start, lay.qt.stop)
-        W, Wr = pt.W[:n], pt.W[n:]
-
-        # ---- reachability [1] (its translation columns are in the Jacobian template)
-        rows = self._rows["reach"]
-        ceq[rows] = ((W + t - S)[:, :dpos] / L).reshape(-1)
-        if jac:
-            Jeq[rows, rq] = (pt.dW[:n, :dpos] / L).reshape(n * dpos, -1)
-            self._put_own(Jeq, "reach", -DS[:, :dpos] / L)
-
-        # ---- normal alignment [2]: tangent components and cosine of u = R u_HC against m
-        if self.alignment:
+        U = dU = None
+        if self.alignment:  # the pad normals u = R u_HC
             U = _rotate(R, kt.u_HC)
-            if self.planar:  # t = z × m
-                T = (M @ _Z_CROSS.T)[:, None, :]
-            else:  # t1 = normalize(e × m), t2 = m × t1
-                SkE, SkM = self._align_skews, skews(M)
-                V = (SkE @ M[:, :, None])[:, :, 0]
-                nv = np.sqrt(_dots(V, V))[:, None]
-                T1 = V / nv
-                T2 = (SkM @ T1[:, :, None])[:, :, 0]
-                T = np.concatenate([T1[:, None], T2[:, None]], axis=1)
-            ceq[self._rows["align"]] = (T @ U[:, :, None]).reshape(-1)
-            cin[self._rows["align_cos"]] = _dots(U, M)
-            if jac:
-                # d u / d(rot, q^t) = −[u]× (B | R Jw_HL): both rotate the palm-fixed u_HC
-                X = np.empty((n, 3, rq.stop - rq.start))
+            if jac:  # d u / d(rot, q^t) = −[u]× (B | R Jw_HL): both rotate the palm-fixed u_HC
+                X = np.empty((self.model.n, 3, self._nr + self.model.m))
                 X[:, :, :self._nr] = B
                 X[:, :, self._nr:] = R @ kt.Jw_HL
                 dU = -(skews(U) @ X)
-                if self.planar:
-                    dT = (_Z_CROSS @ DM)[:, None]
-                else:
-                    X1 = SkE @ DM
-                    dT1 = (X1 - T1[:, :, None] * (T1[:, None, :] @ X1)) / nv[:, :, None]
-                    dT2 = SkM @ dT1 - skews(T1) @ DM
-                    dT = np.concatenate([dT1[:, None], dT2[:, None]], axis=1)
-                Jeq[self._rows["align"], rq] = (T @ dU).reshape(-1, dU.shape[2])
-                self._put_own(Jeq, "align", (U[:, None, None, :] @ dT)[:, :, 0])
-                Jin[self._rows["align_cos"], rq] = (M[:, None, :] @ dU)[:, 0]
-                self._put_own(Jin, "align_cos", U[:, None, :] @ DM)
+        pt = Point(y, R, Jr, B, t, kt, W, dW, self.surface_points(y), U, dU, self._align_skews)
+        if self.stage.touch:
+            return pt
+        statics = self._rigid_statics(pt, jac) if self.stage.rigid else self._compliant_statics(pt, jac)
+        return pt._replace(statics=statics)
 
-        # ---- non-penetration [3], all chain origins at once
-        rows = self._rows["nonpenetration"]
-        cf = self.chain_finger
-        Mk = M[cf]
-        gap = S[cf] - (Wr + t)
-        cin[rows] = (Mk * gap).sum(axis=1) / L
+    def _evaluate(self, y: np.ndarray, jac: bool) -> Evaluation:
+        """Objective, constraints and (jac) Jacobians at the unscaled point y (fresh arrays).
+
+        Without jac the Jacobian fields (df, Jeq, Jin) are None and only the values are
+        computed: every group skips its derivatives then.
+        """
+        pt = self.point(y, jac)
+        ceq = np.zeros(self.n_eq)
+        cin = np.zeros(self.n_in)
         if jac:
-            Jn = Jin[rows]
-            Jn[:, lay.trans] = -Mk[:, :dpos] / L
-            Jn[:, rq] = -(Mk[:, None, :] @ pt.dW[n:])[:, 0] / L
-            self._put_own(Jin, "nonpenetration",
-                          (gap[:, None, :] @ DM[cf] + (M[:, None, :] @ DS)[cf]) / L)
+            Jeq, Jin = self._Jeq0.copy(), self._Jin0.copy()
+            for g in self._eq_groups:
+                g.compute(pt, ceq[g.rows], Jeq[g.rows])
+            for g in self._in_groups:
+                g.compute(pt, cin[g.rows], Jin[g.rows])
+        else:
+            Jeq = Jin = None
+            for g in self._eq_groups:
+                g.compute(pt, ceq[g.rows], None)
+            for g in self._in_groups:
+                g.compute(pt, cin[g.rows], None)
+        f, df = self._objective(pt, jac)
+        return Evaluation(f, df, ceq, Jeq, cin, Jin)
 
-        # ---- finger-finger separation of the contact points (beyond the paper)
-        if self.pairs:
-            rows = self._rows["separation"]
-            pc, pd = self._pair_idx
-            diff = S[pc] - S[pd]
-            cin[rows] = (_dots(diff, diff) - self.model.min_separation**2) / L**2
+    # ------------------------------------------------------------------------- the objective
+    def _objective(self, pt: Point, jac: bool) -> tuple[float, np.ndarray | None]:
+        """The stage's objective at pt, with its gradient over y (None without jac): zero in
+        the touch stage; the joint energy (or the stiffness match) in the compliant one; in the
+        rigid one the energy ½ τᵀ K_q⁻¹ τ, or the friction demand (Stage.demand_power)."""
+        lay, model, st = self.layout, self.model, pt.statics
+        df = np.zeros(lay.size) if jac else None
+        if self.stage.touch:
+            return 0.0, df
+        if self.stage.rigid:
+            if self.stage.demand_power > 0 and model.contact_model != "PC":
+                return self._friction_demand(st, df)
+            K = model.stiffness
+            E = 0.5 * float(st.tau @ (st.tau / K))
             if jac:
-                self._put_own(Jin, "separation_c", 2.0 * (diff[:, None, :] @ DS[pc]) / L**2)
-                self._put_own(Jin, "separation_d", -2.0 * (diff[:, None, :] @ DS[pd]) / L**2)
+                df = (st.tau / K) @ st.dtau / self._energy_unit
+            return E / self._energy_unit, df
+        if model.spec.objective == "joint_energy":
+            dq = pt.y[lay.qr] - pt.y[lay.qg]
+            E = 0.5 * float(dq @ st.tau)
+            if jac:
+                df[lay.qr] = st.tau / self._energy_unit
+                df[lay.qg] = -df[lay.qr]
+            return E / self._energy_unit, df
+        return self._stiffness_match(pt.R, pt.Jr, st.kin, pt.sp.m, pt.sp.dm, jac)
 
-    # ---------------------------------------------------------------------- compliant stage
-    def _compliant(self, y, pt: _Point, ceq, Jeq, cin, Jin) -> Evaluation:
-        """Contact springs [5-8], equilibrium [9], friction [10], controllability [13] and
-        torque bounds [15, 16] at the grasping configuration q^g.
+    def _friction_demand(self, st: Statics, df: np.ndarray | None):
+        """Σ_c r_c^p, r = |f_t|² / (f_n² + (0.1 F0)²) (regularised: smooth for any f_n): how
+        much friction the contact geometry needs to balance a squeeze."""
+        F, fn, dfn, dFF = st.F, st.fn, st.dfn, st.dFF
+        den = fn * fn + (0.1 * self.model.F0) ** 2
+        ft2 = dots(F, F) - fn * fn
+        r = ft2 / den
+        p = self.stage.demand_power
+        if df is not None:
+            dr = ((2.0 * dFF - 2.0 * fn[:, None] * dfn) / den[:, None]
+                  - (2.0 * ft2 * fn)[:, None] * dfn / (den**2)[:, None])
+            self._own_objective.put(df, ((p * r ** (p - 1))[:, None] * dr)[:, None, self._nr:])
+        return float((r**p).sum()), df
+
+    # ---------------------------------------------------------------- forces and torques
+    def _compliant_statics(self, pt: Point, jac: bool) -> Statics:
+        """Contact springs [5-8] at the grasping configuration q^g: the forces, their wrench
+        and the torques they need.
 
         A contact's quantities depend on the columns (rot | q^t | q^g), one contiguous block of
-        width w, and on its own γ: their Jacobians are arrays (n, ·, w + a) over both.  Without
-        Jacobians (Jeq None) only the values.
+        width w, and on its own γ: their Jacobians are arrays (n, ·, w + a) over both.
         """
-        model, lay = self.model, self.layout
-        m, nr = model.m, self._nr
+        model, lay, y = self.model, self.layout, pt.y
+        nr = self._nr
         w = self._blk.stop - self._blk.start
-        qgc = slice(nr + m, w)  # q^g within the block
         own = slice(w, None)
         R, B, kt = pt.R, pt.B, pt.kt
         M, DM = pt.sp.m, pt.sp.dm
@@ -678,11 +583,10 @@ class GraspNLP:
         kg = self.hand.kinematics_at(qg, chains=False)  # (its J_HC carries the torques)
         k_n, k_t, _ = model.k_contact
         kt_ = k_t if model.contact_model != "PC" else 0.0
-        jac = Jeq is not None
 
         # ---- spring law [5-8]: F = k_t Δ + (k_n − k_t)(m·Δ) m  (PC: k_n (m·Δ) m), Δ = x^g − x^t
         D = _rotate(R, kg.p_HC - kt.p_HC)
-        dn = _dots(M, D)
+        dn = dots(M, D)
         F = kt_ * D
         if k_n != kt_:  # (equal stiffnesses: the normal terms are exact zeros)
             F += ((k_n - kt_) * dn)[:, None] * M
@@ -700,57 +604,56 @@ class GraspNLP:
         if model.torsion:
             ftau, dftau = self._torsion_spring(pt, kg, w, jac)
         Fsum, Msum, dM, tau_c, P, Hq = self._contact_wrenches(pt, kg, F, dF, ftau, dftau, own)
+        # friction [10] on the normal force k_n (m·Δ)
+        fn = k_n * dn
+        dfn = k_n * ddn if jac else None
+        dFF = (F[:, None, :] @ dF)[:, 0] if jac else None
+        tau = model.stiffness * (qr - qg)  # the springs' torques K (q^r − q^g)
+        return Statics(F, dF, fn, dfn, dFF, ftau, dftau, Fsum, Msum, dM, tau, None, tau_c, P, Hq,
+                       self._blk, w, own, kg)
 
-        # ---- equilibrium [9]
-        rows = self._rows["equilibrium"]
-        ceq[rows] = np.concatenate([Fsum, Msum])[self._eq_sel] / self._eq_unit
-        if jac:
-            unit = self._eq_unit[:, None]
-            dW = np.concatenate([dF, dM], axis=1)[:, self._eq_sel]
-            Jeq[rows, self._blk] = dW[:, :, :w].sum(axis=0) / unit
-            self._put_own(Jeq, "equilibrium", dW[:, :, own] / unit)
+    def _rigid_statics(self, pt: Point, jac: bool) -> Statics:
+        """Rigid-body statics at the touching configuration with free contact forces.
 
-        # ---- friction [10] on the normal force k_n (m·Δ)
-        Jc = self._cone_rows(F, k_n * dn, k_n * ddn if jac else None,
-                             (F[:, None, :] @ dF)[:, 0] if jac else None, ftau, dftau, cin)
-        if jac:
-            Jin[self._rows["friction"], self._blk] = Jc[:, :, :w].reshape(-1, w)
-            self._put_own(Jin, "friction", Jc[:, :, own])
-
-        # ---- controllability [13] (its q^r columns are in the Jacobian template)
-        K, tau0 = model.stiffness, model.tau0
-        dq = qr - qg
-        tau = K * dq
-        rows = self._rows["controllability"]
-        ceq[rows] = (tau - tau_c) / tau0
-        if jac:
-            X = -P[:, :, :w].sum(axis=0)
-            X[:, qgc] -= Hq
-            X[:, qgc] -= self._K_diag
-            Jeq[rows, self._blk] = X / tau0
-            self._put_own(Jeq, "controllability", -P[:, :, own] / tau0)
-
-        # ---- torque limits [15, 16] on loaded joints
-        self._torque_rows(tau, None, cin, Jin)
-
-        # ---- q^t's joint limits [4] when q^t is not a variable (Jacobian in the template)
-        if self.offset:
-            cin[self._rows["touch_limits"]] = self._limit_sign * (y[lay.qt][self._limit_idx]
-                                                                  - self._limit_value)
-
-        # ---- objective
-        df = np.zeros(lay.size) if jac else None
-        if model.spec.objective == "joint_energy":
-            E = 0.5 * float(dq @ tau)
-            f = E / self._energy_unit
+        A contact's force depends on its own columns (force variables, then γ); the torques
+        also on rot and q^t.  Jacobians are arrays (n, ·, n_rot + force_dim + a) over
+        (rot | own force | own γ).
+        """
+        model, lay = self.model, self.layout
+        n, m, nr, fd = model.n, model.m, self._nr, lay.force_dim
+        M, DM = pt.sp.m, pt.sp.dm
+        own_g = slice(nr + fd, None)
+        pc = model.contact_model != "PC"
+        Yf = pt.y[self._fblock].reshape(n, fd)
+        dF = dfn = dFF = dtau = None
+        if pc:
+            F = np.zeros((n, 3))
+            F[:, : self.dpos] = Yf[:, : self.dpos]
             if jac:
-                df[lay.qr] = tau / self._energy_unit
-                df[lay.qg] = -df[lay.qr]
-        else:
-            f, df = self._stiffness_match(R, pt.Jr, kg, M, DM, jac)
-        return Evaluation(f, df, ceq, Jeq, cin, Jin)
+                dF = self._dF_rigid
+        else:  # frictionless: the force is f_n m_c (first force variable)
+            F = Yf[:, :1] * M
+            if jac:
+                dF = np.zeros((n, 3, nr + fd + DM.shape[2]))
+                dF[:, :, nr] = M
+                dF[:, :, own_g] = Yf[:, 0, None, None] * DM
+        fn = dots(M, F)
+        if jac:
+            dfn = (M[:, None, :] @ dF)[:, 0]
+            dfn[:, own_g] += (F[:, None, :] @ DM)[:, 0]
+            dFF = (F[:, None, :] @ dF)[:, 0]
+        ftau, dftau = (Yf[:, -1], self._dftau_rigid) if model.torsion else (None, None)
+        Fsum, Msum, dM, tau, P, Hq = self._contact_wrenches(pt, pt.kt, F, dF, ftau, dftau, own_g)
+        if jac:
+            dtau = np.zeros((m, lay.size))
+            dtau[:, lay.rot] = P[:, :, :nr].sum(axis=0)
+            dtau[:, lay.qt] = Hq
+            self._own_torques.put(dtau, P[:, :, nr:])
+        return Statics(F, dF, fn, dfn, dFF, ftau, dftau, Fsum, Msum, dM, tau, dtau, None, None,
+                       None, None, nr, slice(nr, None), pt.kt)
 
-    def _torsion_spring(self, pt: _Point, kg, w: int, jac: bool = True):
+
+    def _torsion_spring(self, pt: Point, kg, w: int, jac: bool = True):
         """Torsional spring moments f_τ = k_τ a_H · log(R^g_HL R^t_HLᵀ) [N·m], a = m_c (planar:
         z), shape (n,), with their Jacobians over (rot | q^t | q^g | own γ), shape (n, w + a)
         (None without jac)."""
@@ -759,7 +662,7 @@ class GraspNLP:
         Q = kg.R_HL @ kt.R_HL.transpose(0, 2, 1)
         psi = np.array([so3_log(Qc) for Qc in Q])
         _, aH, daH, daH_g = self._torsion_axes(pt)
-        ftau = k_tor * _dots(aH, psi)
+        ftau = k_tor * dots(aH, psi)
         if not jac:
             return ftau, None
         Jli = np.array([so3_left_jacobian_inverse(p) for p in psi])
@@ -772,7 +675,7 @@ class GraspNLP:
             dftau[:, w:] = k_tor * (psi[:, None, :] @ daH_g)[:, 0]
         return ftau, dftau
 
-    def _torsion_axes(self, pt: _Point):
+    def _torsion_axes(self, pt: Point):
         """The torsion axes a (m_c; planar: z) in the world and in the palm frame, a_H = Rᵀ a,
         shape (n, 3) each, with d a_H / d rot, shape (n, 3, n_rot), and d a_H / d γ, shape
         (n, 3, a) (both None when planar: a_H = z)."""
@@ -782,7 +685,7 @@ class GraspNLP:
         aH = _rotate(pt.R.T, M)
         return M, aH, skews(aH) @ pt.Jr, pt.R.T @ pt.sp.dm
 
-    def _contact_wrenches(self, pt: _Point, kin, F, dF, ftau, dftau, own: slice):
+    def _contact_wrenches(self, pt: Point, kin, F, dF, ftau, dftau, own: slice):
         """The contacts' wrench on the object and the joint torques Σ J_c(q)ᵀ W_c it needs.
 
         F: shape (n, 3), world forces, with Jacobians dF, shape (n, 3, q), over per-contact
@@ -826,126 +729,6 @@ class GraspNLP:
             Hq = Hq + self.hand.contact_angular_hessians_dot(kin, ftau[:, None] * aH)
         return F.sum(axis=0), Msum, dM, tau, P, Hq
 
-    # --------------------------------------------------------------------------- rigid stage
-    def _rigid(self, y, pt: _Point, ceq, Jeq, cin, Jin) -> Evaluation:
-        """Rigid-body statics at the touching configuration with free contact forces.
-
-        A contact's force depends on its own columns (force variables, then γ); the torques
-        also on rot and q^t.  Jacobians are arrays (n, ·, n_rot + force_dim + a) over
-        (rot | own force | own γ).
-        """
-        model, lay = self.model, self.layout
-        n, m, nr, fd = model.n, model.m, self._nr, lay.force_dim
-        F0 = model.F0
-        M, DM = pt.sp.m, pt.sp.dm
-        own_g = slice(nr + fd, None)
-        pc = model.contact_model != "PC"
-        jac = Jeq is not None
-        Yf = y[self._fblock].reshape(n, fd)
-        dF = dfn = dFF = dtau = None
-        if pc:
-            F = np.zeros((n, 3))
-            F[:, : self.dpos] = Yf[:, : self.dpos]
-            if jac:
-                dF = self._dF_rigid
-        else:  # frictionless: the force is f_n m_c (first force variable)
-            F = Yf[:, :1] * M
-            if jac:
-                dF = np.zeros((n, 3, nr + fd + DM.shape[2]))
-                dF[:, :, nr] = M
-                dF[:, :, own_g] = Yf[:, 0, None, None] * DM
-        fn = _dots(M, F)
-        if jac:
-            dfn = (M[:, None, :] @ dF)[:, 0]
-            dfn[:, own_g] += (F[:, None, :] @ DM)[:, 0]
-            dFF = (F[:, None, :] @ dF)[:, 0]
-        ftau, dftau = (Yf[:, -1], self._dftau_rigid) if model.torsion else (None, None)
-        Fsum, Msum, dM, tau, P, Hq = self._contact_wrenches(pt, pt.kt, F, dF, ftau, dftau, own_g)
-
-        rows = self._rows["equilibrium"]
-        ceq[rows] = np.concatenate([Fsum, Msum])[self._eq_sel] / self._eq_unit
-        if jac:
-            dW = np.concatenate([dF, dM], axis=1)[:, self._eq_sel, nr:]
-            self._put_own(Jeq, "equilibrium", dW / self._eq_unit[:, None])
-            dtau = np.zeros((m, lay.size))
-            dtau[:, lay.rot] = P[:, :, :nr].sum(axis=0)
-            dtau[:, lay.qt] = Hq
-            self._put_own(dtau, "torques", P[:, :, nr:])
-
-        # ---- friction [10], squeeze
-        Jc = self._cone_rows(F, fn, dfn, dFF, ftau, dftau, cin)
-        if jac:
-            self._put_own(Jin, "friction", Jc[:, :, nr:])
-        if "squeeze" in self._rows:
-            cin[self._rows["squeeze"].start] = fn.sum() / F0 - 0.1 * n
-            if jac:
-                self._put_own(Jin, "squeeze", dfn[:, None, nr:] / F0)
-        if "squeeze_c" in self._rows:
-            cin[self._rows["squeeze_c"]] = fn / F0 - self.stage.squeeze
-            if jac:
-                self._put_own(Jin, "squeeze_c", dfn[:, None, nr:] / F0)
-        self._torque_rows(tau, dtau, cin, Jin)
-
-        df = np.zeros(lay.size) if jac else None
-        if self.stage.demand_power > 0 and pc:
-            # r = |f_t|² / (f_n² + (0.1 F0)²) (regularised: smooth for any f_n), Σ r^p
-            den = fn * fn + (0.1 * F0) ** 2
-            ft2 = _dots(F, F) - fn * fn
-            r = ft2 / den
-            p = self.stage.demand_power
-            if jac:
-                dr = ((2.0 * dFF - 2.0 * fn[:, None] * dfn) / den[:, None]
-                      - (2.0 * ft2 * fn)[:, None] * dfn / (den**2)[:, None])
-                self._put_own(df, "objective", ((p * r ** (p - 1))[:, None] * dr)[:, None, nr:])
-            return Evaluation(float((r**p).sum()), df, ceq, Jeq, cin, Jin)
-        K = model.stiffness
-        E = 0.5 * float(tau @ (tau / K))
-        f = E / self._energy_unit
-        if jac:
-            df = (tau / K) @ dtau / self._energy_unit
-        return Evaluation(f, df, ceq, Jeq, cin, Jin)
-
-    def _cone_rows(self, F, fn, dfn, dFF, ftau, dftau, cin) -> np.ndarray:
-        """Friction cone [10] rows for world forces F, shape (n, 3), with normal parts fn and
-        torsional moments ftau, shape (n,): writes the values into cin and returns the rows'
-        Jacobians, shape (n, rows per contact, q), from those of f_n, |F|²/2 and f_τ over the
-        same q columns, dfn, dFF, dftau, shape (n, q) each (None when dfn is: values only)."""
-        model = self.model
-        F0, mu, nu = model.F0, model.mu, model.nu
-        rows = self._rows["friction"]
-        if model.contact_model == "PC":
-            cin[rows] = fn / F0
-            return None if dfn is None else dfn[:, None, :] / F0
-        ft2 = np.maximum(_dots(F, F) - fn * fn, 0.0)
-        sq = np.sqrt(ft2 + (CONE_EPS * F0) ** 2)
-        if model.torsion:  # two sign-split halves of ||f_t||/μ + |f_τ|/ν ≤ f_n
-            cin[rows] = (((fn - sq / mu)[:, None] - _SIGNS * ftau[:, None] / nu) / F0).reshape(-1)
-        else:
-            cin[rows] = (mu * fn - sq) / F0
-        if dfn is None:
-            return None
-        dft2_half = dFF - fn[:, None] * dfn  # ½ d|f_t|² (the factors 2 are exact)
-        if model.torsion:
-            rest = dfn - dft2_half / (sq * mu)[:, None]
-            return (rest[:, None, :] - _SIGNS[:, None] * dftau[:, None, :] / nu) / F0
-        return ((mu * dfn - dft2_half / sq[:, None]) / F0)[:, None, :]
-
-    def _torque_rows(self, tau, dtau, cin, Jin) -> None:
-        """Torque bounds [15, 16] on loaded joints, for torques tau, shape (m,), with Jacobian
-        dtau, shape (m, nz).  dtau None: the spring torques K (q^r − q^g), whose rows that do
-        not depend on τ are in the Jacobian template already.  Jin None: the values alone."""
-        tau0 = self.model.tau0
-        rows, S, b = self._torque_affine
-        cin[rows] = (b + S @ tau) / tau0
-        if dtau is not None and Jin is not None:
-            Jin[rows] = (S @ dtau) / tau0
-        lo = self.lower_idx
-        if len(lo) and self.stage.signs is None:
-            rows = self._rows["torque_lower"]
-            cin[rows] = (tau[lo] ** 2 - self._tau_lower2) / tau0**2
-            if Jin is not None:
-                dtau_lo = self._dtau_spring_lo if dtau is None else dtau[lo]
-                Jin[rows] = (2.0 * tau[lo] / tau0**2)[:, None] * dtau_lo
 
     # ---------------------------------------------------------------------------------------
     def _stiffness_match(self, R, Jr, kg, M, DM, jac: bool = True):
@@ -996,6 +779,14 @@ class GraspNLP:
         return f, df
 
     # ---------------------------------------------------------------------------------------
+    def group(self, name: str) -> ConstraintGroup:
+        """The constraint group called ``name`` (its ``rows`` index its kind's vector)."""
+        for g in self.groups:
+            if g.name == name:
+                return g
+        raise KeyError(f"constraint group '{name}' not in this stage; available: "
+                       f"{', '.join(g.name for g in self.groups)}")
+
     def worst_violation(self, z: np.ndarray) -> tuple[str, float]:
         """The most violated constraint group at z and its scaled violation."""
         v = self.group_violations(self.values(z))
@@ -1004,12 +795,5 @@ class GraspNLP:
 
     def group_violations(self, ev: Values | Evaluation) -> dict[str, float]:
         """Largest scaled violation per constraint group at an evaluation (for diagnosis)."""
-        out = {}
-        for g in self.groups:
-            if g.kind == "eq":
-                v = ev.ceq[g.rows]
-                out[g.name] = float(np.max(np.abs(v))) if v.size else 0.0
-            else:
-                v = ev.cin[g.rows]
-                out[g.name] = float(max(0.0, -np.min(v))) if v.size else 0.0
-        return out
+        return {g.name: g.violation((ev.ceq if g.kind == "eq" else ev.cin)[g.rows])
+                for g in self.groups}

@@ -107,7 +107,7 @@ def test_touch_offset_is_the_same_problem_in_other_variables(make):
     a, b = plain.evaluate(plain.z_from_y(y)), rel.evaluate(z)  # (q^t round-trips to 1 ulp)
     assert b.f == pytest.approx(a.f, rel=1e-12)
     np.testing.assert_allclose(b.ceq, a.ceq, rtol=0, atol=1e-9)
-    extra = rel._rows["touch_limits"]
+    extra = rel.group("touch_limits").rows
     assert extra.stop == rel.n_in and plain.n_in == extra.start
     np.testing.assert_allclose(b.cin[: extra.start], a.cin, rtol=0, atol=1e-9)
     finite = np.isfinite(model.hand.lower)
@@ -135,7 +135,7 @@ def test_reference_bounds_are_those_the_torque_limits_imply():
     reach = model.tau_upper / model.stiffness
     np.testing.assert_allclose(lo[lay.qr], model.hand.lower - reach)
     np.testing.assert_allclose(hi[lay.qr], model.hand.upper + reach)
-    rows = nlp._rows["torque_upper"]
+    rows = nlp.group("torque_upper").rows
     for q_g, q_r, side in ((model.hand.upper, hi[lay.qr], 0), (model.hand.lower, lo[lay.qr], 1)):
         edge = y.copy()
         edge[lay.qg], edge[lay.qr] = q_g, q_r
@@ -161,7 +161,7 @@ def test_non_penetration_skips_chain_points_that_repeat_a_row():
             np.testing.assert_allclose(k.p_HR[i], k.p_HR[i - 1], atol=1e-12)
     model_, place, y = _random_point(example2(), 0)
     nlp = GraspNLP(model_, place.R0, place.align_axes, Stage())
-    rows = nlp._rows["nonpenetration"]
+    rows = nlp.group("nonpenetration").rows
     assert rows.stop - rows.start == len(keep)
 
 
@@ -183,8 +183,8 @@ def _snapshot(shared: dict) -> dict:
 
 def test_nlps_of_one_stage_share_constants_and_evaluate_as_if_built_afresh():
     """GraspNLP builds what depends on (model, stage) once per model: an NLP from the shared
-    constants evaluates bit for bit as one built on a fresh model, whatever its own R0 and
-    alignment axes, and evaluating never changes the shared arrays."""
+    constants (its groups among them) evaluates bit for bit as one built on a fresh model,
+    whatever its own R0 and alignment axes, and evaluating never changes the shared arrays."""
     spec = example2()
     model, place_a, y = _random_point(spec, 4)
     place_b = initial_placement(model, np.random.default_rng(5))
@@ -197,6 +197,7 @@ def test_nlps_of_one_stage_share_constants_and_evaluate_as_if_built_afresh():
         shared = GraspNLP(model, place_b.R0, place_b.align_axes, stage)
         afresh = GraspNLP(fresh_model, place_b.R0, place_b.align_axes, stage)
         assert shared._Jeq0 is first._Jeq0 and afresh._Jeq0 is not first._Jeq0
+        assert all(a is b for a, b in zip(shared.groups, first.groups))
         z = shared.z_from_y(y)
         for nlp in (first, shared):
             nlp.evaluate(z)
@@ -227,6 +228,14 @@ def test_a_changed_model_builds_its_own_constants():
         GraspNLP(model, place.R0, place.align_axes, Stage(tau_lower_scale=1.0 + k))
     assert len(model.nlp_constants) == problem.NLP_CONSTANTS_KEPT
     assert Stage() not in model.nlp_constants
+
+
+def test_a_group_is_found_by_name():
+    model, place, _ = _random_point(example1(), 0)
+    nlp = GraspNLP(model, place.R0, place.align_axes, Stage(touch=True))
+    assert nlp.group("reach").rows == slice(0, 2 * model.n)
+    with pytest.raises(KeyError, match="'friction' not in this stage; available: reach, "):
+        nlp.group("friction")
 
 
 def test_surface_points_remember_the_last_point_only():
