@@ -102,9 +102,10 @@ class Statics(NamedTuple):
     w: int
     own: slice
     kin: HandKinematics  # the hand's kinematics at the configuration that transmits them
+    dq: np.ndarray | None = None  # compliant: q^r − q^g, shape (m,) [rad or m]
 
 
-class Point(NamedTuple):
+class Point:
     """Everything the groups read at one unscaled point y (rebuilt for every point).
 
     R: shape (3, 3), R_WH.  Jr: shape (3, n_rot), with ``d(Rᵀ w)/d rot = [Rᵀ w]× Jr`` for w fixed
@@ -118,19 +119,18 @@ class Point(NamedTuple):
     statics: the forces and torques (None in the touch stage).
     """
 
-    y: np.ndarray
-    R: np.ndarray
-    Jr: np.ndarray
-    B: np.ndarray
-    t: np.ndarray
-    kt: HandKinematics
-    W: np.ndarray
-    dW: np.ndarray | None
-    sp: SurfacePoint
-    U: np.ndarray | None
-    dU: np.ndarray | None
-    align_skews: np.ndarray
-    statics: Statics | None = None
+    # (a slotted class: built once per evaluation, its statics set after the forces)
+    __slots__ = ("y", "R", "Jr", "B", "t", "kt", "W", "dW", "sp", "U", "dU", "align_skews",
+                 "statics")
+
+    def __init__(self, y: np.ndarray, R: np.ndarray, Jr: np.ndarray, B: np.ndarray,
+                 t: np.ndarray, kt: HandKinematics, W: np.ndarray, dW: np.ndarray | None,
+                 sp: SurfacePoint, U: np.ndarray | None, dU: np.ndarray | None,
+                 align_skews: np.ndarray):
+        self.y, self.R, self.Jr, self.B, self.t, self.kt = y, R, Jr, B, t, kt
+        self.W, self.dW, self.sp, self.U, self.dU = W, dW, sp, U, dU
+        self.align_skews = align_skews
+        self.statics: Statics | None = None
 
 
 # ------------------------------------------------------------------ per-contact own columns

@@ -278,8 +278,9 @@ class GraspNLP:
         counts = stack(self.groups)
         self.n_eq, self.n_in = counts["eq"], counts["ineq"]
         self._rows = {g.name: g.rows for g in self.groups}
-        self._eq_groups = tuple(g for g in self.groups if g.kind == "eq")
-        self._in_groups = tuple(g for g in self.groups if g.kind == "ineq")
+        # (the evaluation loop's calls, looked up once: the per-group overhead stays < 1 µs)
+        self._eq_calls = tuple((g.compute, g.rows) for g in self.groups if g.kind == "eq")
+        self._in_calls = tuple((g.compute, g.rows) for g in self.groups if g.kind == "ineq")
         # the Jacobians' entries that never change, copied into every evaluation
         self._Jeq0 = np.zeros((self.n_eq, lay.size))
         self._Jin0 = np.zeros((self.n_in, lay.size))
@@ -498,8 +499,9 @@ class GraspNLP:
         pt = Point(y, R, Jr, B, t, kt, W, dW, self.surface_points(y), U, dU, self._align_skews)
         if self.stage.touch:
             return pt
-        statics = self._rigid_statics(pt, jac) if self.stage.rigid else self._compliant_statics(pt, jac)
-        return pt._replace(statics=statics)
+        pt.statics = (self._rigid_statics(pt, jac) if self.stage.rigid
+                      else self._compliant_statics(pt, jac))
+        return pt
 
     def _evaluate(self, y: np.ndarray, jac: bool) -> Evaluation:
         """Objective, constraints and (jac) Jacobians at the unscaled point y (fresh arrays).
@@ -512,16 +514,16 @@ class GraspNLP:
         cin = np.zeros(self.n_in)
         if jac:
             Jeq, Jin = self._Jeq0.copy(), self._Jin0.copy()
-            for g in self._eq_groups:
-                g.compute(pt, ceq[g.rows], Jeq[g.rows])
-            for g in self._in_groups:
-                g.compute(pt, cin[g.rows], Jin[g.rows])
+            for compute, rows in self._eq_calls:
+                compute(pt, ceq[rows], Jeq[rows])
+            for compute, rows in self._in_calls:
+                compute(pt, cin[rows], Jin[rows])
         else:
             Jeq = Jin = None
-            for g in self._eq_groups:
-                g.compute(pt, ceq[g.rows], None)
-            for g in self._in_groups:
-                g.compute(pt, cin[g.rows], None)
+            for compute, rows in self._eq_calls:
+                compute(pt, ceq[rows], None)
+            for compute, rows in self._in_calls:
+                compute(pt, cin[rows], None)
         f, df = self._objective(pt, jac)
         return Evaluation(f, df, ceq, Jeq, cin, Jin)
 
@@ -543,8 +545,7 @@ class GraspNLP:
                 df = (st.tau / K) @ st.dtau / self._energy_unit
             return E / self._energy_unit, df
         if model.spec.objective == "joint_energy":
-            dq = pt.y[lay.qr] - pt.y[lay.qg]
-            E = 0.5 * float(dq @ st.tau)
+            E = 0.5 * float(st.dq @ st.tau)
             if jac:
                 df[lay.qr] = st.tau / self._energy_unit
                 df[lay.qg] = -df[lay.qr]
@@ -608,9 +609,10 @@ class GraspNLP:
         fn = k_n * dn
         dfn = k_n * ddn if jac else None
         dFF = (F[:, None, :] @ dF)[:, 0] if jac else None
-        tau = model.stiffness * (qr - qg)  # the springs' torques K (q^r − q^g)
+        dq = qr - qg
+        tau = model.stiffness * dq  # the springs' torques K (q^r − q^g)
         return Statics(F, dF, fn, dfn, dFF, ftau, dftau, Fsum, Msum, dM, tau, None, tau_c, P, Hq,
-                       self._blk, w, own, kg)
+                       self._blk, w, own, kg, dq)
 
     def _rigid_statics(self, pt: Point, jac: bool) -> Statics:
         """Rigid-body statics at the touching configuration with free contact forces.
