@@ -180,7 +180,6 @@ class Stage:
     touch_offset: float = 0.0
 
 
-
 def _rotate(R: np.ndarray, V: np.ndarray) -> np.ndarray:
     """R v for every row v of V, shape (k, 3) -> (k, 3), rounded as ``R @ v`` is."""
     return (R @ V[:, :, None])[:, :, 0]
@@ -189,6 +188,23 @@ def _rotate(R: np.ndarray, V: np.ndarray) -> np.ndarray:
 def _rot_jacobian(W: np.ndarray, B: np.ndarray) -> np.ndarray:
     """d(R v)/d rot for palm-fixed vectors v, from W = R v, shape (k, 3) -> (k, 3, n_rot)."""
     return -(skews(W) @ B)
+
+
+class _LastPoints:
+    """One NLP's caches, keyed on the bytes of z (resp. γ): its last full evaluation, its last
+    values alone and its last surface points.  Kept apart from the constants that NLPs of one
+    (model, stage) share."""
+
+    __slots__ = ("evaluation_key", "evaluation", "values_key", "values", "surface_key",
+                 "surface")
+
+    def __init__(self):
+        self.evaluation_key: bytes | None = None
+        self.evaluation: Evaluation | None = None
+        self.values_key: bytes | None = None
+        self.values: Values | None = None
+        self.surface_key: bytes | None = None
+        self.surface: SurfacePoint | None = None
 
 
 class GraspNLP:
@@ -231,13 +247,7 @@ class GraspNLP:
             for sl in self.layout.force:
                 self.scale[sl] *= force_unit
         self._align_skews = skews(self.align_axes)  # [e]× of the tangent-basis axes
-        # per-NLP caches (never shared)
-        self._cache_key: bytes | None = None
-        self._values_key: bytes | None = None
-        self._cache: Evaluation | None = None
-        self._values: Values | None = None
-        self._surface_key: bytes | None = None
-        self._surface: SurfacePoint | None = None
+        self._last = _LastPoints()  # this NLP's caches (never shared)
         self.n_evaluations = 0
         self.n_values = 0  # evaluations of the values alone (:meth:`values`)
 
@@ -401,9 +411,10 @@ class GraspNLP:
         Examples 1 and 2) and shared: callers must not modify its arrays (none does)."""
         gam = self.gamma_array(y)
         key = gam.tobytes()
-        if key != self._surface_key:
-            self._surface_key, self._surface = key, self.surface.evaluate_each(gam)
-        return self._surface
+        last = self._last
+        if key != last.surface_key:
+            last.surface_key, last.surface = key, self.surface.evaluate_each(gam)
+        return last.surface
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Bounds on z: joint limits on q^t, q^g [4, 14], region bounds on γ.
@@ -436,8 +447,9 @@ class GraspNLP:
     # ------------------------------------------------------------------------------ evaluate
     def evaluate(self, z: np.ndarray) -> Evaluation:
         key = z.tobytes()
-        if key == self._cache_key:
-            return self._cache
+        last = self._last
+        if key == last.evaluation_key:
+            return last.evaluation
         ev = self._evaluate(self.y_from_z(z), True)
         # Chain rule for the variable map (in place: _evaluate's arrays are its own).
         qt, qg = self.layout.qt, self.layout.qg
@@ -446,7 +458,7 @@ class GraspNLP:
                 a[..., qg] += a[..., qt]
                 a[..., qt] *= self.offset
             a *= self.scale
-        self._cache_key, self._cache = key, ev
+        last.evaluation_key, last.evaluation = key, ev
         self.n_evaluations += 1
         return ev
 
@@ -458,13 +470,14 @@ class GraspNLP:
         evaluation on Examples 1 and 2; 62% of the points SLSQP evaluates on Example 2 are
         such trials.)"""
         key = z.tobytes()
-        if key == self._cache_key:
-            return self._cache
-        if key != self._values_key:
+        last = self._last
+        if key == last.evaluation_key:
+            return last.evaluation
+        if key != last.values_key:
             ev = self._evaluate(self.y_from_z(z), False)
-            self._values_key, self._values = key, Values(ev.f, ev.ceq, ev.cin)
+            last.values_key, last.values = key, Values(ev.f, ev.ceq, ev.cin)
             self.n_values += 1
-        return self._values
+        return last.values
 
     def point(self, y: np.ndarray, jac: bool = True) -> Point:
         """The per-evaluation workspace at the unscaled point y: the palm, the touching
