@@ -14,24 +14,24 @@ change, written once into the NLP's template); ``compute`` writes the others.  R
 in the group's natural unit (``unit``): lengths / L, forces / F0, moments / (F0 L), torques /
 τ0 (SPEC §1.5).  ``eq`` rows are zero at a solution, ``ineq`` rows non-negative.
 
-========================  ====  ============  =====================================================
-class (name)              kind  unit          residual
-========================  ====  ============  =====================================================
-Reach (reach)             eq    L             (x^t_c − s(γ_c)) / L                             [1]
-Align (align)             eq    1             u^t_c · t_i(γ_c) (tangent components)            [2]
-AlignCos (align_cos)      ineq  1             u^t_c · m_c ≥ 0                                  [2]
-NonPenetration            ineq  L             m_c · (s_c − r_i) / L ≥ 0 per chain origin r_i   [3]
-Separation                ineq  L²            (|s_c − s_d|² − d_min²) / L² ≥ 0 per finger pair
-Equilibrium               eq    F0, F0·L      Σ_c F_c / F0,  Σ_c (s_c × F_c + f_τ m_c) / (F0 L) [9]
-Controllability           eq    τ0            (K_q (q^r − q^g) − Σ_c J_c(q^g)ᵀ W_c) / τ0      [13]
-Friction (friction)       ineq  F0            smoothed cone (PCWF, SF) or f_n ≥ 0 (PC)        [10]
-TorqueUpper               ineq  τ0            (τ^u ∓ τ_j) / τ0 ≥ 0                             [15]
-TorqueLower               ineq  τ0²           (τ_j² − (τ^l_j)²) / τ0² ≥ 0                      [16]
-SignedTorqueLower         ineq  τ0            (s_j τ_j − τ^l_j) / τ0 ≥ 0 (Stage.signs)         [16]
-Squeeze (squeeze)         ineq  F0            Σ_c f_n / F0 − 0.1 n ≥ 0 (rigid stage)
-SqueezeEach (squeeze_c)   ineq  F0            f_n / F0 − squeeze ≥ 0 per contact (rigid stage)
-TouchLimits               ineq  rad or m      ± (q^t_j − limit) ≥ 0 (Stage.touch_offset)        [4]
-========================  ====  ============  =====================================================
+===============  =================  ====  ========  ================================================
+name             class              kind  unit      residual
+===============  =================  ====  ========  ================================================
+reach            Reach              eq    L         (x^t_c − s(γ_c)) / L  [1]
+align            Align              eq    1         u^t_c · t_i(γ_c), tangent components  [2]
+align_cos        AlignCos           ineq  1         u^t_c · m_c ≥ 0  [2]
+nonpenetration   NonPenetration     ineq  L         m_c · (s_c − r_i) / L ≥ 0 per chain point  [3]
+separation       Separation         ineq  L²        (|s_c − s_d|² − d_min²) / L² ≥ 0, finger pairs
+equilibrium      Equilibrium        eq    F0, F0·L  Σ F_c / F0, Σ (s_c × F_c + f_τ m_c) / (F0 L) [9]
+controllability  Controllability    eq    τ0        (K_q (q^r − q^g) − Σ J_c(q^g)ᵀ W_c) / τ0  [13]
+friction         Friction           ineq  F0        smoothed cone (PCWF, SF) or f_n ≥ 0 (PC)  [10]
+torque_upper     TorqueUpper        ineq  τ0        (τ^u ∓ τ_j) / τ0 ≥ 0  [15]
+torque_lower     TorqueLower        ineq  τ0²       (τ_j² − (τ^l_j)²) / τ0² ≥ 0  [16]
+torque_lower     SignedTorqueLower  ineq  τ0        (s_j τ_j − τ^l_j) / τ0 ≥ 0 (Stage.signs)  [16]
+squeeze          Squeeze            ineq  F0        Σ f_n / F0 − 0.1 n ≥ 0 (rigid stage)
+squeeze_c        SqueezeEach        ineq  F0        f_n / F0 − squeeze ≥ 0 per contact (rigid)
+touch_limits     TouchLimits        ineq  rad or m  ± (q^t_j − limit) ≥ 0 (Stage.touch_offset)  [4]
+===============  =================  ====  ========  ================================================
 
 Adding a group: write a subclass (its constructor checks its inputs and computes everything
 that does not depend on the point; ``compute`` only reads the point) and list it in
@@ -206,7 +206,8 @@ class ConstraintGroup:
         self.rows = slice(0, self.size)
 
     def __repr__(self) -> str:
-        return f"{type(self).__name__}({self.name}, {self.kind}, rows {self.rows.start}:{self.rows.stop})"
+        r = self.rows
+        return f"{type(self).__name__}({self.name}, {self.kind}, rows {r.start}:{r.stop})"
 
     def constant_jacobian(self, J: np.ndarray) -> None:
         """Write the Jacobian entries that never change into J, shape (size, nz) (zeros)."""

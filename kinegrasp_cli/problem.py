@@ -278,7 +278,8 @@ class GraspNLP:
         self._chains = (np.arange(self.hand.k) if chains is None else np.asarray(chains, dtype=int))
         self._all_chains = self._chains.size == self.hand.k
         self.chain_finger = np.asarray(self.hand.chain_finger, dtype=int)[self._chains]
-        self.alignment = model.alignment if stage.alignment is None else (stage.alignment and model.alignment)
+        self.alignment = (model.alignment if stage.alignment is None
+                          else (stage.alignment and model.alignment))
         # Stage.touch_offset: q^t = q^g + s x_t (0: q^t is a variable itself)
         self.offset = stage.touch_offset if not (stage.touch or stage.rigid) else 0.0
         self._energy_unit = model.tau0**2 / float(np.min(model.stiffness))

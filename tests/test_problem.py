@@ -290,15 +290,15 @@ def test_a_force_unit_is_the_same_problem_in_other_units(name, make):
 
 
 def test_the_math_layer_imports_no_yaml_and_no_config():
-    """problem, model, hand, shapes and geometry are pure numerics: the per-joint values are
-    resolved in joint_values, which config re-exports (model.py used to import config, and with
-    it yaml)."""
+    """problem, constraints, model, hand, shapes and geometry are pure numerics: per-joint
+    values are resolved in joint_values, which config re-exports (model.py used to import
+    config, and with it yaml)."""
     import subprocess
     import sys
 
     code = ("import sys\n"
             "import kinegrasp_cli.problem, kinegrasp_cli.model, kinegrasp_cli.hand\n"
-            "import kinegrasp_cli.shapes, kinegrasp_cli.geometry\n"
+            "import kinegrasp_cli.shapes, kinegrasp_cli.geometry, kinegrasp_cli.constraints\n"
             "print(sorted(m for m in sys.modules if m == 'yaml' or m == 'kinegrasp_cli.config'))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
