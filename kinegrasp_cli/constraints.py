@@ -7,10 +7,12 @@ point it reads the per-evaluation workspace :class:`Point` (the palm, the touchi
 configuration's kinematics, the surface points and, but for the touch stage, the contact
 forces and torques, :class:`Statics`) and writes its rows::
 
-    group.compute(point, value, jacobian)   # value: shape (size,); jacobian: (size, nz) or None
+    group.compute(point, value, jacobian)   # writes value[group.rows], jacobian[group.rows]
 
-``jacobian`` holds :meth:`ConstraintGroup.constant_jacobian` on entry (the entries that never
-change, written once into the NLP's template); ``compute`` writes the others.  Residuals are
+into the stacked vector of its kind, shape (n_kind,), and its Jacobian, shape (n_kind, nz)
+(None for the values alone); the entries of :meth:`ConstraintGroup.constant_jacobian` (those
+that never change, written once into the NLP's template) are in place on entry.
+``group.value(point)`` and ``group.jacobian(point)`` give the group's rows alone.  Residuals are
 in the group's natural unit (``unit``): lengths / L, forces / F0, moments / (F0 L), torques /
 τ0 (SPEC §1.5).  ``eq`` rows are zero at a solution, ``ineq`` rows non-negative.
 
@@ -135,14 +137,21 @@ class Point:
 
 # ------------------------------------------------------------------ per-contact own columns
 class OwnEntries(NamedTuple):
-    """Flat indices into a (rows, nz) block of rows against their contacts' own columns."""
+    """Flat indices of a group's rows against their contacts' own columns: ``rel`` into the
+    group's own (size, nz) block, ``idx`` into the stacked (rows, nz) matrix, once the group
+    is placed (:meth:`ConstraintGroup.place`)."""
 
     idx: np.ndarray
     valid: np.ndarray | None  # None: every entry is written
+    rel: np.ndarray
 
     def put(self, J: np.ndarray, G: np.ndarray) -> None:
         """Write G, shape (k, r, q_own), into J (C-contiguous, shape (rows, nz))."""
         np.put(J, self.idx, G if self.valid is None else G.reshape(-1)[self.valid])
+
+    def shifted(self, offset: int) -> OwnEntries:
+        """The entries of the same rows placed ``offset`` flat entries further."""
+        return OwnEntries(self.rel + offset, self.valid, self.rel)
 
 
 class OwnColumns:
@@ -171,7 +180,9 @@ class OwnColumns:
                                     valid], axis=1)
         idx = rows[:, :, None] * self.nz + cols[:, None, :]
         valid = np.broadcast_to(valid[:, None, :], idx.shape)
-        return OwnEntries(idx, None) if valid.all() else OwnEntries(idx[valid], valid.reshape(-1))
+        if valid.all():
+            return OwnEntries(idx, None, idx)
+        return OwnEntries(idx[valid], valid.reshape(-1), idx[valid])
 
     def per_contact(self, r: int, forces: bool = False) -> OwnEntries:
         """r rows per contact, contact after contact."""
@@ -205,32 +216,42 @@ class ConstraintGroup:
         self.nz = int(nz)
         self.rows = slice(0, self.size)
 
+    def place(self, start: int) -> None:
+        """Put the group's rows at ``start`` of its kind's stacked vector (:func:`stack`)."""
+        self.rows = slice(start, start + self.size)
+        for k, v in list(vars(self).items()):
+            if isinstance(v, OwnEntries):
+                setattr(self, k, v.shifted(start * self.nz))
+
     def __repr__(self) -> str:
         r = self.rows
         return f"{type(self).__name__}({self.name}, {self.kind}, rows {r.start}:{r.stop})"
 
     def constant_jacobian(self, J: np.ndarray) -> None:
-        """Write the Jacobian entries that never change into J, shape (size, nz) (zeros)."""
+        """Write the Jacobian entries of the rows ``self.rows`` that never change into J, the
+        stacked Jacobian of the group's kind, shape (n_kind, nz)."""
 
     def compute(self, pt: Point, value: np.ndarray, jacobian: np.ndarray | None) -> None:
-        """Write the rows' values at pt into value, shape (size,), and (jacobian not None)
-        their Jacobian over y into jacobian, shape (size, nz), which holds
-        :meth:`constant_jacobian` on entry."""
+        """Write the values at pt into ``value[self.rows]`` (value: the stacked constraint
+        vector of the group's kind, shape (n_kind,)) and, when jacobian is not None, their
+        Jacobian over y into ``jacobian[self.rows]`` (shape (n_kind, nz)), whose entries of
+        :meth:`constant_jacobian` are in place on entry.  (The stacked arrays, not views of
+        the rows: a view per group and per evaluation would cost more than the group.)"""
         raise NotImplementedError
 
     # (for tests and diagnosis; the NLP writes into its stacked arrays instead)
     def value(self, pt: Point) -> np.ndarray:
         """The rows' values at pt, shape (size,)."""
-        out = np.zeros(self.size)
+        out = np.zeros(self.rows.stop)
         self.compute(pt, out, None)
-        return out
+        return out[self.rows]
 
     def jacobian(self, pt: Point) -> np.ndarray:
         """The rows' Jacobian over y at pt, shape (size, nz) (pt must carry Jacobians)."""
-        J = np.zeros((self.size, self.nz))
+        J = np.zeros((self.rows.stop, self.nz))
         self.constant_jacobian(J)
-        self.compute(pt, np.zeros(self.size), J)
-        return J
+        self.compute(pt, np.zeros(self.rows.stop), J)
+        return J[self.rows]
 
     def violation(self, value: np.ndarray) -> float:
         """The largest violation among the rows' values (0 when none is violated)."""
@@ -262,13 +283,13 @@ class Reach(_TouchGroup):
         self.n, self.L, self.trans = n, float(L), layout.trans
 
     def constant_jacobian(self, J):
-        J[:, self.trans] = np.tile(np.eye(self.dpos), (self.n, 1)) / self.L
+        J[self.rows, self.trans] = np.tile(np.eye(self.dpos), (self.n, 1)) / self.L
 
     def compute(self, pt, value, jacobian):
         n, dpos, L = self.n, self.dpos, self.L
-        value[:] = ((pt.W[:n] + pt.t - pt.sp.s)[:, :dpos] / L).reshape(-1)
+        value[self.rows] = ((pt.W[:n] + pt.t - pt.sp.s)[:, :dpos] / L).reshape(-1)
         if jacobian is not None:
-            jacobian[:, self.rq] = (pt.dW[:n, :dpos] / L).reshape(n * dpos, -1)
+            jacobian[self.rows, self.rq] = (pt.dW[:n, :dpos] / L).reshape(n * dpos, -1)
             self.own.put(jacobian, -pt.sp.ds[:, :dpos] / L)
 
 
@@ -294,7 +315,7 @@ class Align(_TouchGroup):
             T1 = V / nv
             T2 = (SkM @ T1[:, :, None])[:, :, 0]
             T = np.concatenate([T1[:, None], T2[:, None]], axis=1)
-        value[:] = (T @ U[:, :, None]).reshape(-1)
+        value[self.rows] = (T @ U[:, :, None]).reshape(-1)
         if jacobian is None:
             return
         dU = pt.dU
@@ -305,7 +326,7 @@ class Align(_TouchGroup):
             dT1 = (X1 - T1[:, :, None] * (T1[:, None, :] @ X1)) / nv[:, :, None]
             dT2 = SkM @ dT1 - skews(T1) @ DM
             dT = np.concatenate([dT1[:, None], dT2[:, None]], axis=1)
-        jacobian[:, self.rq] = (T @ dU).reshape(-1, dU.shape[2])
+        jacobian[self.rows, self.rq] = (T @ dU).reshape(-1, dU.shape[2])
         self.own.put(jacobian, (U[:, None, None, :] @ dT)[:, :, 0])
 
 
@@ -319,9 +340,9 @@ class AlignCos(_TouchGroup):
 
     def compute(self, pt, value, jacobian):
         U, M = pt.U, pt.sp.m
-        value[:] = dots(U, M)
+        value[self.rows] = dots(U, M)
         if jacobian is not None:
-            jacobian[:, self.rq] = (M[:, None, :] @ pt.dU)[:, 0]
+            jacobian[self.rows, self.rq] = (M[:, None, :] @ pt.dU)[:, 0]
             self.own.put(jacobian, U[:, None, :] @ pt.sp.dm)
 
 
@@ -345,10 +366,10 @@ class NonPenetration(_TouchGroup):
         S, DS, M, DM = pt.sp
         Mk = M[cf]
         gap = S[cf] - (pt.W[n:] + pt.t)
-        value[:] = (Mk * gap).sum(axis=1) / L
+        value[self.rows] = (Mk * gap).sum(axis=1) / L
         if jacobian is not None:
-            jacobian[:, self.trans] = -Mk[:, :self.dpos] / L
-            jacobian[:, self.rq] = -(Mk[:, None, :] @ pt.dW[n:])[:, 0] / L
+            jacobian[self.rows, self.trans] = -Mk[:, :self.dpos] / L
+            jacobian[self.rows, self.rq] = -(Mk[:, None, :] @ pt.dW[n:])[:, 0] / L
             self.own.put(jacobian, (gap[:, None, :] @ DM[cf] + (M[:, None, :] @ DS)[cf]) / L)
 
 
@@ -373,7 +394,7 @@ class Separation(_TouchGroup):
     def compute(self, pt, value, jacobian):
         S, DS, L = pt.sp.s, pt.sp.ds, self.L
         diff = S[self.pc] - S[self.pd]
-        value[:] = (dots(diff, diff) - self.d2) / L**2
+        value[self.rows] = (dots(diff, diff) - self.d2) / L**2
         if jacobian is not None:
             self.own_c.put(jacobian, 2.0 * (diff[:, None, :] @ DS[self.pc]) / L**2)
             self.own_d.put(jacobian, -2.0 * (diff[:, None, :] @ DS[self.pd]) / L**2)
@@ -394,12 +415,12 @@ class Equilibrium(ConstraintGroup):
 
     def compute(self, pt, value, jacobian):
         st = pt.statics
-        value[:] = np.concatenate([st.Fsum, st.Msum])[self.sel] / self.eq_unit
+        value[self.rows] = np.concatenate([st.Fsum, st.Msum])[self.sel] / self.eq_unit
         if jacobian is not None:
             unit = self.eq_unit[:, None]
             dW = np.concatenate([st.dF, st.dM], axis=1)[:, self.sel]
             if st.shared is not None:
-                jacobian[:, st.shared] = dW[:, :, :st.w].sum(axis=0) / unit
+                jacobian[self.rows, st.shared] = dW[:, :, :st.w].sum(axis=0) / unit
             self.own.put(jacobian, dW[:, :, st.own] / unit)
 
 
@@ -420,16 +441,16 @@ class Controllability(ConstraintGroup):
         self.own = cols.summed(self.size, False)
 
     def constant_jacobian(self, J):
-        J[:, self.qr] = self.K_diag / self.tau0
+        J[self.rows, self.qr] = self.K_diag / self.tau0
 
     def compute(self, pt, value, jacobian):
         st, tau0 = pt.statics, self.tau0
-        value[:] = (st.tau - st.tau_c) / tau0
+        value[self.rows] = (st.tau - st.tau_c) / tau0
         if jacobian is not None:
             X = -st.P[:, :, :st.w].sum(axis=0)
             X[:, self.qgc] -= st.Hq
             X[:, self.qgc] -= self.K_diag
-            jacobian[:, st.shared] = X / tau0
+            jacobian[self.rows, st.shared] = X / tau0
             self.own.put(jacobian, -st.P[:, :, st.own] / tau0)
 
 
@@ -456,14 +477,14 @@ class Friction(ConstraintGroup):
         F, fn, dfn, dFF, ftau, dftau = st.F, st.fn, st.dfn, st.dFF, st.ftau, st.dftau
         F0, mu, nu = self.F0, self.mu, self.nu
         if self.pc_only:
-            value[:] = fn / F0
+            value[self.rows] = fn / F0
             return None if dfn is None else dfn[:, None, :] / F0
         ft2 = np.maximum(dots(F, F) - fn * fn, 0.0)
         sq = np.sqrt(ft2 + (CONE_EPS * F0) ** 2)
         if self.torsion:  # two sign-split halves of ||f_t||/μ + |f_τ|/ν ≤ f_n
-            value[:] = (((fn - sq / mu)[:, None] - _SIGNS * ftau[:, None] / nu) / F0).reshape(-1)
+            value[self.rows] = (((fn - sq / mu)[:, None] - _SIGNS * ftau[:, None] / nu) / F0).reshape(-1)
         else:
-            value[:] = (mu * fn - sq) / F0
+            value[self.rows] = (mu * fn - sq) / F0
         if dfn is None:
             return None
         dft2_half = dFF - fn[:, None] * dfn  # ½ d|f_t|² (the factors 2 are exact)
@@ -477,7 +498,7 @@ class Friction(ConstraintGroup):
         Jc = self.cone(st, value)
         if jacobian is not None:
             if st.shared is not None:
-                jacobian[:, st.shared] = Jc[:, :, :st.w].reshape(-1, st.w)
+                jacobian[self.rows, st.shared] = Jc[:, :, :st.w].reshape(-1, st.w)
             self.own.put(jacobian, Jc[:, :, st.own])
 
 
@@ -506,13 +527,13 @@ class _AffineTorque(ConstraintGroup):
 
     def constant_jacobian(self, J):
         if self.dtau_const is not None:
-            J[:] = (self.S @ self.dtau_const) / self.tau0
+            J[self.rows] = (self.S @ self.dtau_const) / self.tau0
 
     def compute(self, pt, value, jacobian):
         st = pt.statics
-        value[:] = (self.b + self.S @ st.tau) / self.tau0
+        value[self.rows] = (self.b + self.S @ st.tau) / self.tau0
         if st.dtau is not None and jacobian is not None:
-            jacobian[:] = (self.S @ st.dtau) / self.tau0
+            jacobian[self.rows] = (self.S @ st.dtau) / self.tau0
 
 
 class TorqueUpper(_AffineTorque):
@@ -566,10 +587,10 @@ class TorqueLower(ConstraintGroup):
         if not lo.size:
             return
         tau = st.tau
-        value[:] = (tau[lo] ** 2 - self.tau_lower2) / tau0**2
+        value[self.rows] = (tau[lo] ** 2 - self.tau_lower2) / tau0**2
         if jacobian is not None:
             dtau_lo = self.dtau_lo if st.dtau is None else st.dtau[lo]
-            jacobian[:] = (2.0 * tau[lo] / tau0**2)[:, None] * dtau_lo
+            jacobian[self.rows] = (2.0 * tau[lo] / tau0**2)[:, None] * dtau_lo
 
 
 class Squeeze(ConstraintGroup):
@@ -584,7 +605,7 @@ class Squeeze(ConstraintGroup):
 
     def compute(self, pt, value, jacobian):
         st = pt.statics
-        value[0] = st.fn.sum() / self.F0 - 0.1 * self.n
+        value[self.rows.start] = st.fn.sum() / self.F0 - 0.1 * self.n
         if jacobian is not None:
             self.own.put(jacobian, st.dfn[:, None, self.nr:] / self.F0)
 
@@ -601,7 +622,7 @@ class SqueezeEach(ConstraintGroup):
 
     def compute(self, pt, value, jacobian):
         st = pt.statics
-        value[:] = st.fn / self.F0 - self.squeeze
+        value[self.rows] = st.fn / self.F0 - self.squeeze
         if jacobian is not None:
             self.own.put(jacobian, st.dfn[:, None, self.nr:] / self.F0)
 
@@ -621,10 +642,10 @@ class TouchLimits(ConstraintGroup):
         self.qt = layout.qt
 
     def constant_jacobian(self, J):  # d(sign · (q^t_j − limit))/dq^t_j = sign
-        J[np.arange(self.idx.size), self.qt.start + self.idx] = self.sign
+        J[self.rows.start + np.arange(self.idx.size), self.qt.start + self.idx] = self.sign
 
     def compute(self, pt, value, jacobian):
-        value[:] = self.sign * (pt.y[self.qt][self.idx] - self.limit)
+        value[self.rows] = self.sign * (pt.y[self.qt][self.idx] - self.limit)
 
 
 def stack(groups: list[ConstraintGroup]) -> dict[str, int]:
@@ -635,7 +656,6 @@ def stack(groups: list[ConstraintGroup]) -> dict[str, int]:
     if len(set(names)) != len(names):
         raise ValueError(f"stack: expected distinct group names, got {', '.join(names)}")
     for g in groups:
-        o = n[g.kind]
-        g.rows = slice(o, o + g.size)
-        n[g.kind] = o + g.size
+        g.place(n[g.kind])
+        n[g.kind] += g.size
     return n

@@ -289,14 +289,14 @@ class GraspNLP:
         counts = stack(self.groups)
         self.n_eq, self.n_in = counts["eq"], counts["ineq"]
         self._rows = {g.name: g.rows for g in self.groups}
-        # (the evaluation loop's calls, looked up once: the per-group overhead stays < 1 µs)
-        self._eq_calls = tuple((g.compute, g.rows) for g in self.groups if g.kind == "eq")
-        self._in_calls = tuple((g.compute, g.rows) for g in self.groups if g.kind == "ineq")
+        # (the evaluation loop's calls, looked up once: the per-group overhead stays < 0.1 µs)
+        self._eq_calls = tuple(g.compute for g in self.groups if g.kind == "eq")
+        self._in_calls = tuple(g.compute for g in self.groups if g.kind == "ineq")
         # the Jacobians' entries that never change, copied into every evaluation
         self._Jeq0 = np.zeros((self.n_eq, lay.size))
         self._Jin0 = np.zeros((self.n_in, lay.size))
         for g in self.groups:
-            g.constant_jacobian((self._Jeq0 if g.kind == "eq" else self._Jin0)[g.rows])
+            g.constant_jacobian(self._Jeq0 if g.kind == "eq" else self._Jin0)
 
     def _make_groups(self) -> list[ConstraintGroup]:
         """The stage's constraint groups, in the order they are stacked (per kind)."""
@@ -526,18 +526,11 @@ class GraspNLP:
         pt = self.point(y, jac)
         ceq = np.zeros(self.n_eq)
         cin = np.zeros(self.n_in)
-        if jac:
-            Jeq, Jin = self._Jeq0.copy(), self._Jin0.copy()
-            for compute, rows in self._eq_calls:
-                compute(pt, ceq[rows], Jeq[rows])
-            for compute, rows in self._in_calls:
-                compute(pt, cin[rows], Jin[rows])
-        else:
-            Jeq = Jin = None
-            for compute, rows in self._eq_calls:
-                compute(pt, ceq[rows], None)
-            for compute, rows in self._in_calls:
-                compute(pt, cin[rows], None)
+        Jeq, Jin = (self._Jeq0.copy(), self._Jin0.copy()) if jac else (None, None)
+        for compute in self._eq_calls:
+            compute(pt, ceq, Jeq)
+        for compute in self._in_calls:
+            compute(pt, cin, Jin)
         f, df = self._objective(pt, jac)
         return Evaluation(f, df, ceq, Jeq, cin, Jin)
 

@@ -198,7 +198,8 @@ def test_constructors_check_their_inputs():
 
 
 def test_a_new_group_is_one_class():
-    # the interface a new group implements: size, kind, unit, compute (and a constant part)
+    # the interface a new group implements: size, kind, unit, compute (and a constant part),
+    # writing its rows (self.rows) of its kind's stacked arrays
     class Gap(C.ConstraintGroup):
         name, kind, unit = "gap", "ineq", "L"
 
@@ -207,10 +208,10 @@ def test_a_new_group_is_one_class():
             self.col, self.L = layout.trans.start, L
 
         def constant_jacobian(self, J):
-            J[0, self.col] = 1.0 / self.L
+            J[self.rows.start, self.col] = 1.0 / self.L
 
         def compute(self, pt, value, jacobian):
-            value[0] = pt.t[0] / self.L
+            value[self.rows.start] = pt.t[0] / self.L
 
     model, place, y = _setup(example1())
     nlp = GraspNLP(model, place.R0, place.align_axes, Stage(touch=True))
