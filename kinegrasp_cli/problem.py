@@ -16,24 +16,18 @@ moments / (F0 L), torques / τ0); see :mod:`kinegrasp_cli.model`.
 Everything at one point is computed once (:meth:`GraspNLP.evaluate`, cached on ``z``): SLSQP asks
 for the objective, the constraints and their Jacobians separately at the same ``z``.
 
-The NLP is the list of its constraint groups (:attr:`GraspNLP.groups`), objects of
-:mod:`kinegrasp_cli.constraints` that own their rows, natural unit, value and Jacobian; which
-groups a stage has is decided in one place, :meth:`GraspNLP._make_groups`.  Their rows are
-stacked in this order (paper equation numbers in brackets; the residuals are tabulated in
-:mod:`kinegrasp_cli.constraints`)::
+The NLP is the list of its constraint groups (:attr:`GraspNLP.groups`), objects that own their
+rows, natural unit, value and Jacobian; :mod:`kinegrasp_cli.constraints` tabulates them
+against the paper's equation numbers.  :meth:`GraspNLP._make_groups` makes a stage's groups,
+stacked per kind in this order (each only where it applies)::
 
     eq:    reach [1], align [2], equilibrium [9], controllability [13]
     ineq:  align_cos [2], nonpenetration [3], separation, squeeze_c | squeeze, friction [10],
            torque_upper [15], torque_lower [16], touch_limits [4]
 
-align/align_cos only with normal alignment; separation only with ``contacts.min_separation``;
-the touch stage stops after separation; controllability in the compliant stage only, the
-squeeze rows in the rigid stage only; touch_limits only with ``Stage.touch_offset``.
-
 This module computes what the groups read (:class:`~kinegrasp_cli.constraints.Point`): the
-touching configuration, the contact forces of each stage (springs [5-8] in the compliant
-stage, free force variables in the rigid one) and their wrenches and torques
-(:class:`~kinegrasp_cli.constraints.Statics`), and the objectives.
+touching configuration, each stage's contact forces (springs [5-8], or the rigid stage's
+force variables) with their wrenches and torques, and the objectives.
 
 Joint limits [4, 14] are variable bounds (but for q^t with Stage.touch_offset).  The smoothed
 friction cone is *conservative*: it implies the exact cone, so verification with the exact
@@ -48,28 +42,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .constraints import (
-    Align,
-    AlignCos,
-    ConstraintGroup,
-    Controllability,
-    Equilibrium,
-    Friction,
-    NonPenetration,
-    OwnColumns,
-    Point,
-    Reach,
-    Separation,
-    SignedTorqueLower,
-    Squeeze,
-    SqueezeEach,
-    Statics,
-    TorqueLower,
-    TorqueUpper,
-    TouchLimits,
-    dots,
-    stack,
-)
+from .constraints import (Align, AlignCos, ConstraintGroup, Controllability, Equilibrium, Friction,
+                          NonPenetration, OwnColumns, Point, Reach, Separation, SignedTorqueLower,
+                          Squeeze, SqueezeEach, Statics, TorqueLower, TorqueUpper, TouchLimits,
+                          dots, stack)
 from .constraints import CONE_EPS as CONE_EPS  # (re-exported: its home was here)
 from .geometry import (
     rotation_z,
@@ -149,7 +125,7 @@ class Stage:
     """Which constraint groups and objective a solve uses.
 
     touch: only feasibility of the touching configuration (groups reach, align, align_cos,
-        nonpenetration); zero objective.
+        nonpenetration, separation); zero objective.
     rigid: the touching configuration plus contact forces as free variables (the force block of
         the layout) in rigid-body statics: equilibrium [9] and friction [10] on those forces, and
         torque bounds [15, 16] on τ = Σ J_c(q^t)ᵀ W_c.  The objective is the joint energy those
@@ -199,11 +175,9 @@ class _LastPoints:
                  "surface")
 
     def __init__(self):
-        self.evaluation_key: bytes | None = None
+        self.evaluation_key = self.values_key = self.surface_key = None  # bytes | None
         self.evaluation: Evaluation | None = None
-        self.values_key: bytes | None = None
         self.values: Values | None = None
-        self.surface_key: bytes | None = None
         self.surface: SurfacePoint | None = None
 
 
