@@ -120,6 +120,7 @@ from .errors import fmt_num as _fmt_num
 from .joint_values import ProblemArrays, resolve_joint_values, resolve_problem_arrays
 from .specs import (
     CONTACT_MODELS,
+    GRAVITY,
     METHODS,
     OBJECT_TYPES,
     OBJECTIVES,
@@ -828,7 +829,6 @@ def _object_from(ck: _Checker, data: Any) -> ObjectSpec | _Bad:
 _LOAD_KEYS = ("force", "moment", "frame", "relative", "gravity", "box", "push")
 ROBUST_PUSH = 0.5  # the robust preset's load: simulate's default push
 LOAD_FRAMES = ("object", "palm")
-GRAVITY = 9.81  # [m/s²], the default of a gravity load's g
 
 
 def _vector(ck: _Checker, value: Any, path: str, planar: bool, moment: bool):

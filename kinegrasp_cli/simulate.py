@@ -56,7 +56,7 @@ from .geometry import so3_log
 from .hand import HandModel
 from .model import Kinestatic, build_kinestatic
 from .shapes import make_surface
-from .specs import ProblemSpec
+from .specs import GRAVITY, ProblemSpec
 from .store import Results
 
 __all__ = [
@@ -74,7 +74,6 @@ COMMANDS = ("reference", "touch", "mirrored")
 """What the servos are commanded to: q^r (the grasp), or the two controls that must fail:
 q^t (no squeeze) and q^r mirrored about q^g (2 q^g − q^r, the fingers pull away)."""
 
-GRAVITY = 9.81  # [m/s²]
 
 
 @dataclass(frozen=True)

@@ -14,6 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 SCHEMA_VERSION = 1
+GRAVITY = 9.81  # [m/s²]: a gravity load's default g, and the replay's (--gravity)
 
 CONTACT_MODELS = ("PC", "PCWF", "SF")
 OBJECT_TYPES = ("ellipse", "ellipsoid", "sphere", "superquadric", "cylinder")

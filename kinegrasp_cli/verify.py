@@ -115,39 +115,9 @@ def verify_grasp(model: Kinestatic, grasp: Grasp) -> Verification:
     viol["joint_limits"] = float(
         max(0.0, np.max(lo - qt), np.max(qt - hi), np.max(lo - qg), np.max(qg - hi))
     )
-    worst = 0.0
-    for c, g in enumerate(grasp.gamma):
-        g = np.asarray(g, dtype=float)
-        if model.gamma_fixed[c] is not None:
-            worst = max(worst, float(np.max(np.abs(g - model.gamma_fixed[c]), initial=0.0)))
-            continue
-        b = model.gamma_bounds[c]
-        finite = np.isfinite(b)
-        below = np.where(finite[:, 0], b[:, 0] - g, -np.inf)
-        above = np.where(finite[:, 1], g - b[:, 1], -np.inf)
-        worst = max(worst, float(np.max(np.concatenate([below, above, [0.0]]))))
-    viol["gamma_bounds"] = worst
+    viol["gamma_bounds"] = _region_violation(model, grasp.gamma)
 
-    # Contact springs [5-8]: displacement of the fingertip point between touch and grasp.
-    k_n, k_t, k_tor = model.k_contact
-    forces = np.zeros((n, 3))
-    local = np.zeros((n, 3))
-    torsion_moment = np.zeros((n, 3))
-    for c in range(n):
-        D = xg[c] - xt[c]
-        dn = float(mW[c] @ D)
-        Dt = D - dn * mW[c]
-        fn = k_n * dn
-        ft = k_t * Dt if model.contact_model != "PC" else np.zeros(3)
-        forces[c] = fn * mW[c] + ft
-        ftau = 0.0
-        if model.torsion:
-            Rt = R @ kt.R_HL[c]
-            Rg = R @ kg.R_HL[c]
-            axis = np.array([0.0, 0.0, 1.0]) if model.planar else mW[c]
-            ftau = k_tor * float(axis @ so3_log(Rg @ Rt.T))
-            torsion_moment[c] = ftau * axis
-        local[c] = (fn, float(np.linalg.norm(ft)), ftau)
+    forces, local, torsion_moment = _spring_forces(model, R, kt, kg, xt, xg, mW)
 
     Fmax = float(np.max(np.linalg.norm(forces, axis=1)))
     tau = model.stiffness * (qr - qg)
@@ -234,6 +204,51 @@ def _loads_violation(model: Kinestatic, grasp: Grasp, R: np.ndarray, mean_fn: fl
         state = loaded_equilibrium(model, grasp, np.concatenate([F, M]))
         worst = max(worst, max(load_violations(model, grasp, state).values()))
     return worst
+
+
+def _region_violation(model: Kinestatic, gamma) -> float:
+    """How far any contact's γ is outside its region (bounds or fixed point) [rad]."""
+    worst = 0.0
+    for c, g in enumerate(gamma):
+        g = np.asarray(g, dtype=float)
+        if model.gamma_fixed[c] is not None:
+            worst = max(worst, float(np.max(np.abs(g - model.gamma_fixed[c]), initial=0.0)))
+            continue
+        b = model.gamma_bounds[c]
+        finite = np.isfinite(b)
+        below = np.where(finite[:, 0], b[:, 0] - g, -np.inf)
+        above = np.where(finite[:, 1], g - b[:, 1], -np.inf)
+        worst = max(worst, float(np.max(np.concatenate([below, above, [0.0]]))))
+    return worst
+
+
+def _spring_forces(model: Kinestatic, R: np.ndarray, kt, kg, xt: np.ndarray, xg: np.ndarray,
+                   mW: np.ndarray):
+    """The contact springs [5-8]: the fingertip point's displacement between touch and grasp.
+
+    Returns (forces (n, 3) world [N], local (n, 3) (f_n, |f_t|, f_τ), torsional moments (n, 3)
+    world [N·m]), each applied by the finger on the object."""
+    n = model.n
+    k_n, k_t, k_tor = model.k_contact
+    forces = np.zeros((n, 3))
+    local = np.zeros((n, 3))
+    torsion_moment = np.zeros((n, 3))
+    for c in range(n):
+        D = xg[c] - xt[c]
+        dn = float(mW[c] @ D)
+        Dt = D - dn * mW[c]
+        fn = k_n * dn
+        ft = k_t * Dt if model.contact_model != "PC" else np.zeros(3)
+        forces[c] = fn * mW[c] + ft
+        ftau = 0.0
+        if model.torsion:
+            Rt = R @ kt.R_HL[c]
+            Rg = R @ kg.R_HL[c]
+            axis = np.array([0.0, 0.0, 1.0]) if model.planar else mW[c]
+            ftau = k_tor * float(axis @ so3_log(Rg @ Rt.T))
+            torsion_moment[c] = ftau * axis
+        local[c] = (fn, float(np.linalg.norm(ft)), ftau)
+    return forces, local, torsion_moment
 
 
 def _friction_usage(model: Kinestatic, fn: np.ndarray, ftn: np.ndarray,
