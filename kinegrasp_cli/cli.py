@@ -399,17 +399,28 @@ def run_check(results: Results, spec: ProblemSpec) -> None:
 
 
 def run_show(results: Results, spec: ProblemSpec, *, rank: int, count: int | None,
-             figure: Path, html: Path | None) -> None:
-    from .plot import draw_results, write_html
+             figure: Path | None, html: Path | None, simulated: bool = False) -> None:
+    from .plot import draw_results, replays_from_simulation, write_html
     from .store import read_simulation
 
     stored = read_simulation(results.path)
-    held = None if stored is None else {
-        int(r): bool(h) for r, h in zip(stored[0].get("rank", []), stored[0].get("held", []))}
-    draw_results(results, spec, figure, rank=rank, count=count, held=held)
-    typer.echo(f"figure: {figure}")
+    replays = None if stored is None else replays_from_simulation(*stored, spec.object.size)
+    if simulated:
+        if replays is None:
+            raise KinegraspError(f"--simulated: expected a results file with a /simulation "
+                                 f"group (kinegrasp simulate {results.path}), got none")
+        missing = [r for r in ([rank] if count is None else range(min(count, results.n_solutions)))
+                   if r not in replays or replays[r].settled_forces is None]
+        if missing:
+            raise KinegraspError(f"--simulated: expected settled forces of rank "
+                                 f"{', '.join(map(str, missing))} in /simulation, got none "
+                                 f"(replayed: {', '.join(map(str, sorted(replays))) or 'none'})")
+    if figure is not None:
+        draw_results(results, spec, figure, rank=rank, count=count, replays=replays,
+                     simulated=simulated)
+        typer.echo(f"figure: {figure}")
     if html is not None:
-        write_html(results, spec, html, rank=rank, held=held)
+        write_html(results, spec, html, rank=rank, replays=replays, simulated=simulated)
         typer.echo(f"interactive figure: {html}")
 
 
@@ -610,21 +621,29 @@ def simulate(
 def show(
     ctx: typer.Context,
     results: ResultsArg,
-    figure: Annotated[Path, typer.Option(
-        "-o", "--output", help="Figure file (.png, .pdf, .svg).", show_default=False)],
+    figure: Annotated[Path | None, typer.Option(
+        "-o", "--output", help="Figure file (.png, .pdf, .svg, .jpg).",
+        show_default=False)] = None,
     rank: Annotated[int, typer.Option("--rank", min=0,
                                       help="Which solution (0 = best).")] = 0,
     count: Annotated[int | None, typer.Option(
         "--all", min=1, help="Draw the N best solutions side by side.")] = None,
     html: Annotated[Path | None, typer.Option(
-        "--html", help="Also write an interactive HTML figure.")] = None,
+        "--html", help="Write an interactive HTML figure (with or without -o).")] = None,
+    simulated: Annotated[bool, typer.Option(
+        "--simulated", help="Also draw the MuJoCo replay's settled forces "
+        "(needs a /simulation group: kinegrasp simulate).")] = False,
 ) -> None:
     """Draw the object, the hand in its three configurations, forces and friction cones.
 
     Given a sweep index file instead, draw the feasible fraction, best objective and mean
     contact force over the grid."""
     with _reporting(ctx):
-        if figure.suffix.lower() not in (".png", ".pdf", ".svg", ".jpg", ".jpeg"):
+        if figure is None and html is None:
+            raise KinegraspError("-o/--html: expected a figure file (-o FIG.png), an HTML "
+                                 "file (--html FIG.html) or both, got neither")
+        if figure is not None and figure.suffix.lower() not in (
+                ".png", ".pdf", ".svg", ".jpg", ".jpeg"):
             raise KinegraspError(f"-o: expected a figure file ending in .png, .pdf, .svg or "
                                  f".jpg, got '{figure}'")
         if html is not None and html.suffix.lower() not in (".html", ".htm"):
@@ -633,10 +652,13 @@ def show(
 
         if file_kind(results) == "sweep-index":
             given = [name for name, used in (("--rank", rank != 0), ("--all", count is not None),
-                                             ("--html", html is not None)) if used]
+                                             ("--html", html is not None),
+                                             ("--simulated", simulated)) if used]
             if given:
                 raise KinegraspError(f"{', '.join(given)}: expected only with a results file, "
                                      f"got a sweep index ({results})")
+            if figure is None:
+                raise KinegraspError("-o: expected a figure file for a sweep index, got none")
             run_show_index(results, figure=figure)
             return
 
@@ -649,7 +671,8 @@ def show(
         if rank >= n:
             raise KinegraspError(f"--rank: expected a rank in 0..{n - 1} ({n} stored "
                                  f"solutions), got {rank}")
-        run_show(res, spec, rank=rank, count=count, figure=figure, html=html)
+        run_show(res, spec, rank=rank, count=count, figure=figure, html=html,
+                 simulated=simulated)
 
 
 @app.command()

@@ -204,7 +204,7 @@ def test_planar_svg_and_pdf(planar_file, tmp_path):
 def test_spatial_png_three_views(spatial_file, tmp_path):
     res, spec = _load(spatial_file)
     img = assert_png(plot.draw_results(res, spec, tmp_path / "s.png"))
-    assert img.shape[1] > 2 * img.shape[0]  # views side by side
+    assert img.shape[1] > 1.5 * img.shape[0]  # views side by side (and a caption under)
 
 
 def test_small_multiples(planar_file, spatial_file, tmp_path):
@@ -221,6 +221,154 @@ def test_html(planar_file, spatial_file, tmp_path):
         assert_html(out)
     text = (tmp_path / "s.html").read_text(encoding="utf-8")
     assert "mesh3d" in text and "scatter3d" in text
+
+
+# ------------------------------------------------------------------------------ readability
+
+
+def _close_contacts(path: Path, src: Path, gap: float = 0.4e-3) -> Path:
+    """A copy of ``src`` whose last finger touches ``gap`` [m] from the one before it (Example
+    2's index and middle were 0.4 mm apart): their labels must merge or move apart."""
+    import shutil
+
+    shutil.copy(src, path)
+    import h5py
+
+    with h5py.File(path, "r+") as f:
+        p = f["solutions/contact_points"][...]
+        m = f["solutions/contact_normals"][...]
+        p[:, -1] = p[:, -2] + gap * np.cross(m[:, -2], [0.0, 0.0, 1.0]) / max(
+            np.linalg.norm(np.cross(m[0, -2], [0.0, 0.0, 1.0])), 1e-9)
+        m[:, -1] = m[:, -2]
+        f["solutions/contact_points"][...] = p
+        f["solutions/contact_normals"][...] = m
+    return path
+
+
+@pytest.fixture(scope="module")
+def close_file(spatial_file, tmp_path_factory) -> Path:
+    return _close_contacts(tmp_path_factory.mktemp("plot") / "close.h5", spatial_file)
+
+
+@pytest.mark.parametrize("which,count", [("planar", None), ("spatial", None), ("close", None),
+                                         ("planar", 3), ("spatial", 3)])
+def test_png_texts_never_overlap(which, count, planar_file, spatial_file, close_file):
+    """Issue 26: finger labels printed over each other ("nmiddle"), edge-on axis ticks piled
+    up and ran into the next panel, axis labels overlapped the palm frame's labels."""
+    import matplotlib.pyplot as plt
+
+    f = {"planar": planar_file, "spatial": spatial_file, "close": close_file}[which]
+    res, spec = _load(f)
+    fig = plot.figure_results(res, spec, count=count)
+    try:
+        texts = [t.get_text() for t in plot.drawn_texts(fig)]
+        assert plot.overlapping_texts(fig) == []
+        if count is None:
+            assert any(t.startswith("force scale: ") and t.endswith(" N") for t in texts)
+            for name in ("$x_H$", "$y_H$"):
+                assert name in texts
+            names = HandModel(spec.hand, planar=spec.planar).finger_names
+            for n in names:  # each finger named, alone or in a merged label
+                assert any(n in t.split(" + ") for t in texts), (n, texts)
+        if which == "close":
+            assert "index + middle" in texts
+    finally:
+        plt.close(fig)
+
+
+def test_label_groups_merge_close_contacts(spatial_file):
+    res, spec = _load(spatial_file)
+    s = plot.scene_from_results(res, spec)
+    pts = np.array([[0.0, 0.0], [5.0, 0.0], [5.3, 0.2]])
+    assert plot.label_groups(s, pts, size=1.0) == [[0], [1, 2]]
+    assert plot.label_groups(s, pts, size=0.1) == [[0], [1], [2]]
+    assert plot.label_groups(s, pts, size=10.0) == [[0, 1, 2]]
+
+
+def test_force_reference_is_round(planar_file):
+    res, spec = _load(planar_file)
+    s = plot.scene_from_results(res, spec)
+    ref, length = plot.force_reference(s)
+    fmax = float(np.max(np.linalg.norm(s.forces, axis=1)))
+    assert ref <= fmax and ref > fmax / 5
+    mant = ref / 10 ** np.floor(np.log10(ref))
+    assert np.isclose(mant, 1) or np.isclose(mant, 2) or np.isclose(mant, 5)
+    assert np.isclose(length, ref * 0.6 * s.L / fmax)  # drawn at the forces' scale
+
+
+def test_caption_deflection_and_wrapping(spatial_file):
+    res, spec = _load(spatial_file)
+    s = plot.scene_from_results(res, spec)
+    d = np.linalg.norm(s.displacements, axis=1)
+    inside = s._replace(fingertips_grasp=s.fingertips_touch + 0.05 * s.L * s.contact_normals)
+    assert plot.enters_object(inside)
+    text = plot.caption(inside, width=60)
+    assert "contact-spring deflection |x^g − x^t| [mm]" in text and "by design" in text
+    assert f"thumb {0.05 * s.L:.3g}" in text
+    outside = s._replace(fingertips_grasp=s.fingertips_touch - 0.05 * s.L * s.contact_normals)
+    assert not plot.enters_object(outside)
+    assert "fingertip displacement |x^g − x^t| [mm]" in plot.caption(outside)
+    assert f"{d[0]:.3g}" in plot.caption(s)
+    # a finger's torques are never split over two lines (the τ line wrapped mid-finger)
+    for line in plot.caption(s, width=40).splitlines():
+        assert line.count("(") == line.count(")"), line
+
+
+def test_caption_replay(planar_file):
+    res, spec = _load(planar_file)
+    s = plot.scene_from_results(res, spec)
+    cols = {"rank": np.array([0, 1]), "held": np.array([True, False]),
+            "push_translation": np.array([[0.01, 0.03], [0.2, 0.1]]),
+            "push_rotation": np.array([[0.01, 0.02], [0.1, 0.1]]),
+            "push_directions": np.array(["+x", "-x"], dtype=object),
+            "contact_forces": 1.1 * np.asarray(res.solutions["contact_wrenches"])[:2, :, :3],
+            "force_error": np.array([0.1, 0.2]), "drift_translation": np.array([0.0, 0.01])}
+    replays = plot.replays_from_simulation(cols, {}, L=spec.object.size)
+    assert set(replays) == {0, 1}
+    r = replays[0]
+    assert r.held and r.push_direction == "-x"
+    assert np.isclose(r.push_translation, 0.03 * spec.object.size * 1e3)
+    text = plot.caption(s._replace(replay=r, held=True))
+    assert "HELD" in text and "worst push displacement" in text and "(push -x)" in text
+    assert "settled forces" not in text
+    text = plot.caption(s._replace(replay=r, held=True, simulated=True))
+    assert "settled forces drawn dashed" in text and "no settled configuration" in text
+
+
+def _html_figure(path: Path, **kw):
+    res, spec = _load(path)
+    return plot.figure_html(plot.scene_from_results(res, spec)._replace(**kw))
+
+
+@pytest.mark.parametrize("which", ["planar", "spatial"])
+def test_html_parity(which, planar_file, spatial_file, tmp_path):
+    """Issue 26: the HTML lacked finger labels and the palm frame, its forces were layout
+    annotations (no legend toggle), its hover had no units, the page no <title>."""
+    f = planar_file if which == "planar" else spatial_file
+    fig = _html_figure(f)
+    assert not fig.layout.annotations  # everything is a trace
+    groups = {t.legendgroup for t in fig.data if t.legendgroup}
+    assert {"touch", "grasp", "ref", "force", "cone", "frame", "labels", "scale",
+            "tip"} <= groups
+    shown = {t.name for t in fig.data if t.showlegend is not False}
+    assert {"touching q<sup>t</sup>", "grasping q<sup>g</sup>", "reference q<sup>r</sup>",
+            "contact force on object", "palm frame H", "finger names"} <= shown
+    texts = [str(x) for t in fig.data if getattr(t, "text", None) is not None
+             for x in np.atleast_1d(t.text)]
+    res, spec = _load(f)
+    for n in HandModel(spec.hand, planar=spec.planar).finger_names:
+        assert any(n in t.split(" + ") for t in texts)
+    assert any("<sub>H</sub>" in t for t in texts)
+    hover = [t.hovertemplate for t in fig.data if getattr(t, "hovertemplate", None)]
+    assert hover and all("mm" in h for h in hover if "%{x" in h)
+    assert any(" N" in str(t.text) for t in fig.data if t.legendgroup == "force")
+    colors = {t.name: getattr(t, "color", None) or t.line.color for t in fig.data
+              if t.name in ("object", "palm")}
+    assert colors.get("palm") == plot.COLORS["palm"] != plot.COLORS["object"]
+    out = plot.write_html(res, spec, tmp_path / "p.html")
+    text = out.read_text(encoding="utf-8")
+    assert "<title>kinegrasp · " in text[:3000]
+    assert "mm" in text and "contact force on object" in text
 
 
 def test_no_temporary_files_left(planar_file, tmp_path):
@@ -290,6 +438,74 @@ def test_cli_show(planar_file, tmp_path):
                                  "--all", "3"])
     assert r.exit_code == 0, r.output
     assert_svg(tmp_path / "a.svg")
+
+
+def test_cli_show_html_without_figure(spatial_file, tmp_path):
+    """Issue 26: ``show --html X.html`` failed with "Missing option '-o'"."""
+    r = CliRunner().invoke(app, ["show", str(spatial_file), "--html", str(tmp_path / "s.html")])
+    assert r.exit_code == 0, r.output
+    assert_html(tmp_path / "s.html")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.html"]
+    r = CliRunner().invoke(app, ["show", str(spatial_file)])
+    assert r.exit_code == 2
+    assert "-o/--html: expected a figure file (-o FIG.png), an HTML file" in r.output
+
+
+def _with_simulation(src: Path, dst: Path) -> Path:
+    res = store.read_results(src)
+    n = res.n_solutions
+    forces = np.asarray(res.solutions["contact_wrenches"])[:, :, :3]
+    cols = {"rank": np.arange(n), "held": np.array([True] + [False] * (n - 1)),
+            "stable": np.ones(n, bool), "contacts": np.full(n, forces.shape[1]),
+            "drift_translation": np.full(n, 0.001), "drift_rotation": np.zeros(n),
+            "joint_error": np.zeros(n), "force_error": np.full(n, 0.05),
+            "contact_forces": 0.9 * forces,
+            "push_translation": np.tile([0.002, 0.004], (n, 1)),
+            "push_rotation": np.tile([0.001, 0.003], (n, 1)),
+            "gravity_translation": np.zeros((n, 0)), "gravity_rotation": np.zeros((n, 0)),
+            "wall_time": np.ones(n),
+            "push_directions": np.array(["+x", "+y"], dtype=object),
+            "gravity_directions": np.array([], dtype=object)}
+    store.write_simulation(src, dst, cols, {"push": 0.5})
+    return dst
+
+
+@pytest.mark.parametrize("which", ["planar", "spatial"])
+def test_cli_show_simulated(which, planar_file, spatial_file, tmp_path):
+    src = planar_file if which == "planar" else spatial_file
+    f = _with_simulation(src, tmp_path / "sim.h5")
+    out, html = tmp_path / "s.png", tmp_path / "s.html"
+    r = CliRunner().invoke(app, ["show", str(f), "-o", str(out), "--html", str(html),
+                                 "--simulated"])
+    assert r.exit_code == 0, r.output
+    assert_png(out)
+    text = html.read_text(encoding="utf-8")
+    assert "settled force (MuJoCo)" in text and "worst push displacement" in text
+    res, spec = _load(f)
+    import matplotlib.pyplot as plt
+
+    replays = plot.replays_from_simulation(*store.read_simulation(f), spec.object.size)
+    fig = plot.figure_results(res, spec, replays=replays, simulated=True)
+    try:
+        assert plot.overlapping_texts(fig) == []
+        texts = " ".join(t.get_text() for t in plot.drawn_texts(fig))
+        assert "HELD" in texts and "settled forces drawn dashed" in texts
+        assert "settled force (MuJoCo)" in texts  # the legend entry
+    finally:
+        plt.close(fig)
+    # without --simulated: the held flag and the worst push, no settled forces
+    r = CliRunner().invoke(app, ["show", str(f), "--html", str(html)])
+    assert r.exit_code == 0, r.output
+    text = html.read_text(encoding="utf-8")
+    assert "HELD" in text and "worst push displacement" in text
+    assert "settled force (MuJoCo)" not in text
+
+
+def test_cli_show_simulated_needs_a_replay(planar_file, tmp_path):
+    r = CliRunner().invoke(app, ["show", str(planar_file), "-o", str(tmp_path / "s.png"),
+                                 "--simulated"])
+    assert r.exit_code == 2
+    assert "--simulated: expected a results file with a /simulation group" in r.output
 
 
 def test_cli_show_spatial(spatial_file, tmp_path):
