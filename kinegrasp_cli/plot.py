@@ -97,7 +97,9 @@ class Replay(NamedTuple):
     settled pose over the pushes (None without pushes), push_direction: the push that moved
     it most.  settled_forces: shape (n, 3) [N], each finger's settled force on the object
     (object frame), or None.  force_error: max_c |f_c − f_c^stored| / max_c |f_c^stored|.
-    drift [mm]: the settled object's distance from where the solve put it.
+    drift [mm]: the settled object's distance from where the solve put it.  q_settled:
+    shape (m,), the settled joint configuration, object_pose: shape (4, 4), the settled object
+    pose X_WO [m] (both None in files written before they were stored).
     """
 
     held: bool
@@ -107,6 +109,8 @@ class Replay(NamedTuple):
     settled_forces: np.ndarray | None = None
     force_error: float | None = None
     drift: float | None = None
+    q_settled: np.ndarray | None = None
+    object_pose: np.ndarray | None = None
 
 
 class Scene(NamedTuple):
@@ -152,6 +156,7 @@ class Scene(NamedTuple):
     fingertips_touch: np.ndarray | None = None  # x^t_c [mm], shape (n, 3)
     replay: Replay | None = None  # the /simulation row of this grasp, if any
     simulated: bool = False  # draw the replay's settled forces beside the predicted ones
+    settled_fingers: list[np.ndarray] | None = None  # --simulated: the replay's hand [mm]
 
     @property
     def displacements(self) -> np.ndarray:
@@ -285,6 +290,7 @@ def replays_from_simulation(columns: Mapping[str, Any], attrs: Mapping[str, Any]
 
     push_t, push_r = col("push_translation"), col("push_rotation")
     forces, ferr, drift = col("contact_forces"), col("force_error"), col("drift_translation")
+    q_set, poses = col("q_settled"), col("object_pose")
     out = {}
     for i, r in enumerate(rows):
         pt = pr = None
@@ -301,6 +307,9 @@ def replays_from_simulation(columns: Mapping[str, Any], attrs: Mapping[str, Any]
             settled_forces=f,
             force_error=float(ferr[i]) if ferr is not None and np.isfinite(ferr[i]) else None,
             drift=float(drift[i]) * L * MM if drift is not None and np.isfinite(drift[i])
+            else None,
+            q_settled=q_set[i] if q_set is not None and np.all(np.isfinite(q_set[i])) else None,
+            object_pose=poses[i] if poses is not None and np.all(np.isfinite(poses[i]))
             else None)
     return out
 
@@ -352,15 +361,27 @@ def caption(s: Scene, width: int = 110) -> str:
         sim = ["MuJoCo replay (kinegrasp simulate): " + ("HELD" if held else "not held")]
         r = s.replay
         if r is not None and r.push_translation is not None:
-            rot = "" if r.push_rotation is None else f", {r.push_rotation:.2g}°"
+            rot = "" if r.push_rotation is None else f", {r.push_rotation:.3g}°"
             push = f" (push {r.push_direction})" if r.push_direction else ""
-            sim.append(f"worst push displacement {r.push_translation:.2g} mm{rot}{push}")
-        if s.simulated and r is not None and r.settled_forces is not None:
-            err = "" if r.force_error is None else f" (force error {100 * r.force_error:.2g}%)"
-            drift = "" if r.drift is None else f", object drift {r.drift:.2g} mm"
-            sim.append(f"settled forces drawn dashed beside the predicted{err}{drift}; the "
-                       "replay stores no settled configuration: the hand is as predicted")
+            sim.append(f"worst push displacement {r.push_translation:.3g} mm{rot}{push}")
         lines.append(_join_parts("", sim, " · ", width))
+        if s.simulated and r is not None and r.settled_forces is not None:
+            fn = np.einsum("ij,ij->i", r.settled_forces, s.contact_normals)
+            settled = [f"{f} {v:.3g}" for f, v in zip(s.finger_names, fn)]
+            extra = []
+            if r.force_error is not None:
+                extra.append(f"force error {100 * r.force_error:.3g}%")
+            if r.drift is not None:
+                extra.append(f"object drift {r.drift:.3g} mm")
+            if s.settled_fingers is None:
+                extra.append("the replay stores no settled configuration: the hand is drawn "
+                             "as predicted")
+                what = "settled forces (dashed)"
+            else:
+                extra.append("settled hand in the settled object's frame")
+                what = "settled hand and forces (MuJoCo, purple dashed)"
+            lines.append(_join_parts(f"{what} beside the predicted, normal [N]: ",
+                                     settled, ", ", width, tail=" · " + " · ".join(extra)))
     return "\n".join(lines)
 
 
@@ -372,7 +393,13 @@ def _join_parts(prefix: str, parts: Sequence[str], sep: str, width: int,
     items = [p + (sep.rstrip() if i < len(parts) - 1 else "") for i, p in enumerate(parts)]
     if tail:
         items.append(tail.strip())
-    for i, item in enumerate(items):
+    import textwrap
+
+    words = []  # an item too long for a line is split between its words
+    for item in items:
+        words += textwrap.wrap(item, width - 4, break_long_words=False) if len(item) > width \
+            else [item]
+    for i, item in enumerate(words):
         cand = cur + ("" if i == 0 else " ") + item
         if len(cand) > width and cur.strip():
             lines.append(cur)
@@ -545,6 +572,9 @@ def _legend_handles(s: Scene) -> list:
     if s.simulated and s.replay is not None and s.replay.settled_forces is not None:
         h.append(Line2D([], [], color=COLORS["settled"], lw=1.8, ls=(0, (3, 1.5)), marker=">",
                         ms=5, label="settled force (MuJoCo)"))
+    if s.settled_fingers is not None:
+        h.append(Line2D([], [], color=COLORS["settled"], lw=1.3, ls=(0, (2, 1.5)), marker="o",
+                        ms=2.5, label="settled hand (MuJoCo)"))
     h += [
         Patch(facecolor=COLORS["cone"], edgecolor=COLORS["cone"], alpha=0.5,
               label=f"friction cone (μ = {s.mu:g})"),
@@ -836,13 +866,13 @@ def _draw_displacements(ax, s: Scene) -> None:
                 ax.annotate("", xy=(b[0], b[1]), xytext=(a[0], a[1]),
                             arrowprops={"arrowstyle": "-|>", "color": COLORS["grasp"],
                                         "lw": 1.2, "shrinkA": 0, "shrinkB": 0,
-                                        "mutation_scale": 8}, zorder=9)
+                                        "mutation_scale": 8}, zorder=7.5)
             ax.plot([b[0]], [b[1]], ls="none", marker="D", ms=4.5, mfc=COLORS["grasp"],
                     mec="black", mew=0.6, zorder=9.5)
         else:
             if np.linalg.norm(b - a) > 1e-3 * s.L:
                 ax.quiver(*a, *(b - a), color=COLORS["grasp"], lw=1.2, arrow_length_ratio=0.3,
-                          zorder=9)
+                          zorder=7.5)
             ax.plot(*np.column_stack([b]), ls="none", marker="D", ms=4.5, mfc=COLORS["grasp"],
                     mec="black", mew=0.6, zorder=9.5)
 
@@ -915,6 +945,9 @@ def _draw_hand(ax, s: Scene) -> None:
                     solid_capstyle="round", zorder=4 + z)
             ax.plot(*jt.T[: 2 if s.planar else 3], ls="none", marker="o", ms=ms, mfc="white",
                     mec=COLORS[name], mew=1.2, zorder=4.5 + z)
+    for poly in s.settled_fingers or []:  # show --simulated: the replay's settled hand
+        ax.plot(*poly.T[: 2 if s.planar else 3], color=COLORS["settled"], lw=1.3,
+                ls=(0, (2, 1.5)), marker="o", ms=2.5, zorder=7)
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -1061,13 +1094,33 @@ def _footer(fig, axes: list, handles: list, text: str, ncol: int) -> None:
 
 
 def _with_replay(s: Scene, held: Mapping[int, bool] | None,
-                 replays: Mapping[int, Replay] | None, simulated: bool) -> Scene:
+                 replays: Mapping[int, Replay] | None, simulated: bool,
+                 hand: HandModel | None = None) -> Scene:
     if replays is not None and s.rank in replays:
         r = replays[s.rank]
-        return s._replace(held=r.held, replay=r, simulated=simulated)
+        s = s._replace(held=r.held, replay=r, simulated=simulated)
+        if simulated and hand is not None and r.q_settled is not None \
+                and r.object_pose is not None:
+            s = s._replace(settled_fingers=_settled_fingers(s, hand, r))
+        return s
     if held is not None and s.rank in held:
         return s._replace(held=bool(held[s.rank]))
     return s
+
+
+def _settled_fingers(s: Scene, hand: HandModel, r: Replay) -> list[np.ndarray]:
+    """The replay's settled hand, finger polylines (chain points, then the contact point) in
+    the settled object's frame [mm]: the hand as the object sees it (the palm is fixed in the
+    world, the object moved by ``drift``)."""
+    X_WH = s.X_WH.copy()
+    X_WH[:3, 3] /= MM
+    q = np.asarray(r.q_settled, dtype=float)
+    chain = _world(X_WH, hand.chain_points(q))
+    tips = _world(X_WH, hand.contact_points(q))
+    R, p = r.object_pose[:3, :3], r.object_pose[:3, 3]
+    to_object = lambda P: (P - p) @ R * MM  # noqa: E731  (R^T (P − p) per row)
+    return [to_object(np.vstack([chain[hand.chain_finger == c], tips[c]]))
+            for c in range(hand.n_fingers)]
 
 
 def draw_results(results: Results, spec: ProblemSpec, path: str | Path, *, rank: int = 0,
@@ -1106,7 +1159,7 @@ def figure_results(results: Results, spec: ProblemSpec, *, rank: int = 0,
     else:
         k = min(int(count), results.n_solutions)
         scenes = [scene_from_results(results, spec, r, hand, surface) for r in range(k)]
-    scenes = [_with_replay(s, held, replays, simulated) for s in scenes]
+    scenes = [_with_replay(s, held, replays, simulated, hand) for s in scenes]
     s0 = scenes[0]
     panels: list[tuple[Any, Scene, bool]] = []  # (axes, scene, with finger/frame labels)
     if count is None:
@@ -1325,6 +1378,14 @@ def figure_html(s: Scene):
             for t in _html_arrow(go, s, p, p + sc * f, COLORS["settled"], 4 if not planar else 2,
                                  "settled force (MuJoCo)", "settled", c == 0, msg, dash="dash"):
                 fig.add_trace(t)
+    for c, poly in enumerate(s.settled_fingers or []):
+        fig.add_trace(Scatter(
+            **xyz(poly), mode="lines+markers",
+            line={"color": COLORS["settled"], "width": 3 if not planar else 2, "dash": "dot"},
+            marker={"size": 3, "color": COLORS["settled"]}, legendgroup="settled_hand",
+            showlegend=c == 0, name="settled hand (MuJoCo)",
+            text=[f"{s.finger_names[c]}, settled (MuJoCo, object frame)"] * len(poly),
+            hovertemplate=_hover(planar)))
     ref, length = force_reference(s)
     if length > 0:
         lo, hi = _bounds(s, margin=0.02)
@@ -1352,7 +1413,7 @@ def figure_html(s: Scene):
         fig.add_trace(Scatter(**xyz(np.vstack([t, e, t + 1.25 * ell * R[:, a]])),
                               mode="lines+text", text=["", "", f"{lab}<sub>H</sub>"],
                               line={"color": COLORS["frame"], "width": 4},
-                              textfont={"color": COLORS["frame"]},
+                              textfont={"color": COLORS["frame"], "size": 14},
                               legendgroup="frame", showlegend=a == 0, name="palm frame H",
                               hovertemplate=_hover(planar, f"palm frame H, {lab}<sub>H</sub>")))
     # finger labels, merged where contacts are close; a leader line from label to contact
@@ -1389,7 +1450,9 @@ def write_html(results: Results, spec: ProblemSpec, path: str | Path, *,
     same content as the PNG (:func:`figure_html`), a page ``<title>``."""
     import html as html_lib
 
-    s = _with_replay(scene_from_results(results, spec, rank), held, replays, simulated)
+    hand, surface = _runtime(spec)
+    s = _with_replay(scene_from_results(results, spec, rank, hand, surface), held, replays,
+                     simulated, hand)
     fig = figure_html(s)
     page = fig.to_html(include_plotlyjs=True, full_html=True)
     title = f"<title>{html_lib.escape(html_title(s))}</title>"

@@ -151,6 +151,8 @@ class GraspReplay(NamedTuple):
     the origin; the model has it fixed there).  joint_error [rad or m]: max |q − q^g| settled.
     force_error: max_c |f_c − f_c^stored| / max_c |f_c^stored| settled (object frame).
     contact_forces: shape (n, 3) [N], settled force of each finger on the object, object frame.
+    q_settled: shape (m,) [rad or m], the settled joint configuration (``show --simulated``
+    draws it).  object_pose: shape (4, 4), the settled object pose X_WO (translation [m]).
     push_translation [L], push_rotation [rad]: shape (P,), the object's displacement from its
     settled pose at the end of each push; gravity_*: shape (G,) likewise (empty without
     --gravity).  wall_time [s].
@@ -165,6 +167,8 @@ class GraspReplay(NamedTuple):
     joint_error: float
     force_error: float
     contact_forces: np.ndarray
+    q_settled: np.ndarray
+    object_pose: np.ndarray
     push_translation: np.ndarray
     push_rotation: np.ndarray
     gravity_translation: np.ndarray
@@ -197,6 +201,8 @@ class Simulation(NamedTuple):
             "joint_error": col("joint_error"),
             "force_error": col("force_error"),
             "contact_forces": np.array([r.contact_forces for r in g]).reshape(len(g), n, 3),
+            "q_settled": np.array([r.q_settled for r in g], dtype=float).reshape(len(g), -1),
+            "object_pose": np.array([r.object_pose for r in g]).reshape(len(g), 4, 4),
             "push_translation": np.array([r.push_translation for r in g]).reshape(len(g), P),
             "push_rotation": np.array([r.push_rotation for r in g]).reshape(len(g), P),
             "gravity_translation": np.array([r.gravity_translation for r in g]).reshape(len(g), G),
@@ -716,6 +722,12 @@ def _gravity_directions(planar: bool) -> tuple[list[str], list[np.ndarray]]:
     return names, forces
 
 
+def _pose(p: np.ndarray, R: np.ndarray) -> np.ndarray:
+    X = np.eye(4)
+    X[:3, :3], X[:3, 3] = R, p
+    return X
+
+
 def replay_grasp(problem: _Problem, sol: dict, k: int, params: ReplayParams) -> GraspReplay:
     """Settle, measure, push: one stored grasp (row k of /solutions)."""
     t0 = time.perf_counter()
@@ -729,7 +741,8 @@ def replay_grasp(problem: _Problem, sol: dict, k: int, params: ReplayParams) -> 
         n = problem.model.n
         inf = np.full(P, math.inf)
         return GraspReplay(k, False, False, 0, math.inf, math.inf, math.inf, math.inf,
-                           np.full((n, 3), np.nan), inf, inf.copy(), np.full(G, math.inf),
+                           np.full((n, 3), np.nan), np.full(problem.hand.m, np.nan),
+                           np.full((4, 4), np.nan), inf, inf.copy(), np.full(G, math.inf),
                            np.full(G, math.inf), time.perf_counter() - t0)
     p0, R0 = run.pose()
     drift_t = float(np.linalg.norm(p0)) / L
@@ -756,6 +769,7 @@ def replay_grasp(problem: _Problem, sol: dict, k: int, params: ReplayParams) -> 
     return GraspReplay(
         rank=k, held=bool(held), stable=True, contacts=contacts, drift_translation=drift_t, drift_rotation=drift_r,
         joint_error=joint_error, force_error=force_error, contact_forces=f,
+        q_settled=np.array(q, dtype=float), object_pose=_pose(p0, R0),
         push_translation=np.array([x[0] for x in pushes]),
         push_rotation=np.array([x[1] for x in pushes]),
         gravity_translation=np.array([x[0] for x in loads]),

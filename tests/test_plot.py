@@ -332,7 +332,7 @@ def test_caption_replay(planar_file):
     assert "HELD" in text and "worst push displacement" in text and "(push -x)" in text
     assert "settled forces" not in text
     text = plot.caption(s._replace(replay=r, held=True, simulated=True))
-    assert "settled forces drawn dashed" in text and "no settled configuration" in text
+    assert "settled forces (dashed)" in text and "no settled configuration" in text
 
 
 def _html_figure(path: Path, **kw):
@@ -451,7 +451,9 @@ def test_cli_show_html_without_figure(spatial_file, tmp_path):
     assert "-o/--html: expected a figure file (-o FIG.png), an HTML file" in r.output
 
 
-def _with_simulation(src: Path, dst: Path) -> Path:
+def _with_simulation(src: Path, dst: Path, settled_configuration: bool = True) -> Path:
+    """``src`` with a synthetic /simulation group (every row replayed, row 0 held); without
+    ``settled_configuration`` as written before q_settled and object_pose were stored."""
     res = store.read_results(src)
     n = res.n_solutions
     forces = np.asarray(res.solutions["contact_wrenches"])[:, :, :3]
@@ -466,6 +468,11 @@ def _with_simulation(src: Path, dst: Path) -> Path:
             "wall_time": np.ones(n),
             "push_directions": np.array(["+x", "+y"], dtype=object),
             "gravity_directions": np.array([], dtype=object)}
+    if settled_configuration:
+        cols["q_settled"] = np.asarray(res.solutions["q_grasp"]) + 0.05
+        pose = np.tile(np.eye(4), (n, 1, 1))
+        pose[:, :3, 3] = 0.001
+        cols["object_pose"] = pose
     store.write_simulation(src, dst, cols, {"push": 0.5})
     return dst
 
@@ -473,7 +480,8 @@ def _with_simulation(src: Path, dst: Path) -> Path:
 @pytest.mark.parametrize("which", ["planar", "spatial"])
 def test_cli_show_simulated(which, planar_file, spatial_file, tmp_path):
     src = planar_file if which == "planar" else spatial_file
-    f = _with_simulation(src, tmp_path / "sim.h5")
+    # the planar file as written before the settled configuration was stored
+    f = _with_simulation(src, tmp_path / "sim.h5", settled_configuration=which == "spatial")
     out, html = tmp_path / "s.png", tmp_path / "s.html"
     r = CliRunner().invoke(app, ["show", str(f), "-o", str(out), "--html", str(html),
                                  "--simulated"])
@@ -489,10 +497,23 @@ def test_cli_show_simulated(which, planar_file, spatial_file, tmp_path):
     try:
         assert plot.overlapping_texts(fig) == []
         texts = " ".join(t.get_text() for t in plot.drawn_texts(fig))
-        assert "HELD" in texts and "settled forces drawn dashed" in texts
-        assert "settled force (MuJoCo)" in texts  # the legend entry
+        assert "HELD" in texts and "settled force (MuJoCo)" in texts  # caption, legend
+        if which == "spatial":
+            assert "settled hand (MuJoCo)" in texts and "settled object's frame" in texts
+        else:
+            assert "settled forces (dashed)" in texts and "no settled configuration" in texts
     finally:
         plt.close(fig)
+    s = plot._with_replay(plot.scene_from_results(res, spec), None, replays, True,
+                          HandModel(spec.hand, planar=spec.planar))
+    if which == "spatial":  # the settled hand, in the settled object's frame [mm]
+        assert s.settled_fingers is not None
+        assert len(s.settled_fingers) == len(s.finger_names)
+        assert all(p.shape == q.shape for p, q in zip(s.settled_fingers,
+                                                      s.fingers["grasp"]))
+        assert "settled hand (MuJoCo)" in text
+    else:
+        assert s.settled_fingers is None
     # without --simulated: the held flag and the worst push, no settled forces
     r = CliRunner().invoke(app, ["show", str(f), "--html", str(html)])
     assert r.exit_code == 0, r.output

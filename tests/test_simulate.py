@@ -107,6 +107,13 @@ def test_a_planar_replay_measures_every_direction(ex1):
     cols = sim.arrays()
     assert cols["push_translation"].shape == (1, 6) and cols["gravity_rotation"].shape == (1, 4)
     assert cols["held"].dtype == bool
+    # the settled state, for show --simulated: configuration and object pose
+    m = np.asarray(res.solutions["q_grasp"]).shape[1]
+    assert cols["q_settled"].shape == (1, m) and cols["object_pose"].shape == (1, 4, 4)
+    assert np.isclose(np.linalg.norm(cols["object_pose"][0, :3, 3]) / spec.object.size,
+                      cols["drift_translation"][0])
+    assert np.isclose(np.max(np.abs(cols["q_settled"][0] - res.solutions["q_grasp"][0])),
+                      cols["joint_error"][0])
 
 
 # --------------------------------------------------------------------------------------------
