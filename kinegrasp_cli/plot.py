@@ -1368,7 +1368,7 @@ def figure_html(s: Scene):
                 legendgroup=name, showlegend=c == 0, name=HTML_LABELS[name],
                 # the wide touching line half transparent: WebGL draws it after the opaque
                 # grasping line, which then shows through where the two coincide
-                opacity=0.55 if (name == "touch" and not planar) else 1.0,
+                opacity=0.8 if (name == "touch" and not planar) else 1.0,
                 text=[f"{s.finger_names[c]}, {PLAIN_LABELS[name]}"] * len(poly),
                 hovertemplate=_hover(planar)))
     # fingertip displacement x^t -> x^g (the contact springs' deflection)
