@@ -204,12 +204,13 @@ class LoadedState(NamedTuple):
     iterations: int
 
 
-def loaded_equilibrium(model: Kinestatic, grasp, wrench: np.ndarray,
-                       max_iter: int = 50) -> LoadedState:
-    """Newton on V's gradient = the load, from the unloaded grasp (module doc's potential).
+def loaded_equilibria(model: Kinestatic, grasp, wrenches, max_iter: int = 50
+                      ) -> list[LoadedState]:
+    """Newton on V's gradient = each load, from the unloaded grasp (module doc's potential);
+    the unloaded state, every Newton's first iterate, is evaluated once for all of them.
 
-    wrench: shape (6,), (force [N], moment [N·m] about the object origin), world.  Planar
-    problems keep to (x, y, θ).  The Jacobian is V's exact Hessian at each iterate.
+    wrenches: shape (k, 6), rows (force [N], moment [N·m] about the object origin), world.
+    Planar problems keep to (x, y, θ).  The Jacobian is V's exact Hessian at each iterate.
     """
     if not supported(model):
         raise ValueError("loaded equilibrium: soft-finger (SF) contacts are not modelled")
@@ -218,32 +219,45 @@ def loaded_equilibrium(model: Kinestatic, grasp, wrench: np.ndarray,
     m, L = model.m, model.L
     s0, m0 = _contacts(model, grasp.gamma)
     q_ref = np.asarray(grasp.q_ref, dtype=float)
-    q = np.asarray(grasp.q_grasp, dtype=float).copy()
-    p, Ro = np.zeros(3), np.eye(3)
+    q0 = np.asarray(grasp.q_grasp, dtype=float)
     dofs = np.concatenate([np.arange(m), m + _object_dofs(model)])
-    load = np.concatenate([np.zeros(m), np.asarray(wrench, dtype=float)])
-    unit = None
-    for it in range(max_iter + 1):
-        st = _state(model, R, t - p, q, q_ref, s0 @ Ro.T, m0 @ Ro.T)
-        if unit is None:  # the natural units: the larger of the grasp's forces and the load
-            F = max(float(np.max(np.linalg.norm(st.f, axis=1))), float(np.linalg.norm(load[m:m + 3])),
-                    float(np.linalg.norm(load[m + 3:])) / L)
-            unit = np.concatenate([np.full(m, F * L), np.full(3, F), np.full(3, F * L)])[dofs]
-        r = (st.gradient - load)[dofs]
-        if np.max(np.abs(r) / unit) <= 1e-10:
-            return LoadedState(q, p, Ro, st.f, m0 @ Ro.T, True, it)
-        if it == max_iter or np.linalg.norm(p) > L:  # (more than L away: the object is lost)
-            break
-        try:
-            step = np.linalg.solve(st.hessian[np.ix_(dofs, dofs)], -r)
-        except np.linalg.LinAlgError:
-            break
-        full = np.zeros(m + 6)
-        full[dofs] = step
-        q = q + full[:m]
-        p = p + full[m:m + 3]
-        Ro = so3_exp(full[m + 3:]) @ Ro
-    return LoadedState(q, p, Ro, st.f, m0 @ Ro.T, False, it)
+    start = _state(model, R, t, q0, q_ref, s0, m0)
+    F0 = float(np.max(np.linalg.norm(start.f, axis=1)))
+    out = []
+    for wrench in np.atleast_2d(np.asarray(wrenches, dtype=float)):
+        load = np.concatenate([np.zeros(m), wrench])
+        # the natural units: the larger of the grasp's forces and the load
+        F = max(F0, float(np.linalg.norm(wrench[:3])), float(np.linalg.norm(wrench[3:])) / L)
+        unit = np.concatenate([np.full(m, F * L), np.full(3, F), np.full(3, F * L)])[dofs]
+        q, p, Ro, st = q0.copy(), np.zeros(3), np.eye(3), start
+        for it in range(max_iter + 1):
+            if it:
+                st = _state(model, R, t - p, q, q_ref, s0 @ Ro.T, m0 @ Ro.T)
+            r = (st.gradient - load)[dofs]
+            if np.max(np.abs(r) / unit) <= 1e-10:
+                out.append(LoadedState(q, p, Ro, st.f, m0 @ Ro.T, True, it))
+                break
+            if it == max_iter or np.linalg.norm(p) > L:  # (more than L away: the object is lost)
+                out.append(LoadedState(q, p, Ro, st.f, m0 @ Ro.T, False, it))
+                break
+            try:
+                step = np.linalg.solve(st.hessian[np.ix_(dofs, dofs)], -r)
+            except np.linalg.LinAlgError:
+                out.append(LoadedState(q, p, Ro, st.f, m0 @ Ro.T, False, it))
+                break
+            full = np.zeros(m + 6)
+            full[dofs] = step
+            q = q + full[:m]
+            p = p + full[m:m + 3]
+            Ro = so3_exp(full[m + 3:]) @ Ro
+    return out
+
+
+def loaded_equilibrium(model: Kinestatic, grasp, wrench: np.ndarray,
+                       max_iter: int = 50) -> LoadedState:
+    """One load's equilibrium (:func:`loaded_equilibria`); wrench shape (6,), world."""
+    return loaded_equilibria(model, grasp, np.asarray(wrench, dtype=float)[None, :],
+                             max_iter)[0]
 
 
 def load_violations(model: Kinestatic, grasp, state: LoadedState) -> dict[str, float]:

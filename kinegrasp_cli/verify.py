@@ -30,7 +30,7 @@ import numpy as np
 
 from .geometry import so3_log
 from .model import Kinestatic
-from .stability import grasp_stiffness, load_violations, loaded_equilibrium, supported
+from .stability import grasp_stiffness, load_violations, loaded_equilibria, supported
 
 
 class Grasp(NamedTuple):
@@ -192,18 +192,18 @@ def verify_grasp(model: Kinestatic, grasp: Grasp) -> Verification:
 
 def _loads_violation(model: Kinestatic, grasp: Grasp, R: np.ndarray, mean_fn: float) -> float:
     """The worst violation, over the problem's loads, of the grasp's loaded equilibria
-    (:func:`kinegrasp_cli.stability.loaded_equilibrium`): friction with the margin, joint
-    and torque limits, each in its natural unit; infinite when one finds no equilibrium."""
-    worst = 0.0
+    (:func:`kinegrasp_cli.stability.loaded_equilibria`): friction within the stated μ and
+    the upper torque bounds, each in its natural unit; infinite where one finds none."""
+    wrenches = []
     for load in model.spec.loads:
         F, M = np.asarray(load.force, dtype=float), np.asarray(load.moment, dtype=float)
         if load.relative:  # in units of the grasp's mean normal force (moments: times L)
             F, M = F * mean_fn, M * mean_fn * model.L
         if load.frame == "palm":
             F, M = R @ F, R @ M
-        state = loaded_equilibrium(model, grasp, np.concatenate([F, M]))
-        worst = max(worst, max(load_violations(model, grasp, state).values()))
-    return worst
+        wrenches.append(np.concatenate([F, M]))
+    states = loaded_equilibria(model, grasp, np.array(wrenches))
+    return max(max(load_violations(model, grasp, st).values()) for st in states)
 
 
 def _region_violation(model: Kinestatic, gamma) -> float:
