@@ -1,0 +1,301 @@
+"""Signed distances between the hand's collision shapes and the object, and between shapes.
+
+Pure numpy over :class:`~kinegrasp_cli.shapes.Surface`'s implicit side (the radial function
+r, homogeneous of degree 1, with r = 1 on the surface, and its gradient and Hessian).  Every
+distance comes with its exact gradient (envelope theorem); docs/volumes.md states the method
+and its limits.
+
+Point to object (:func:`point_distances`).  The closest surface point x of p solves the
+Lagrange conditions ``x − p + λ ∇r(x) = 0, r(x) = 1``, solved by Newton's method on (x, λ) from
+the radial projection ``p / r(p)``.  The signed distance is ``d = (p − x) · n`` with the outward
+unit normal ``n = ∇r(x) / |∇r(x)|``, and ``∇_p d = n`` exactly (envelope theorem);
+``∇²_p d = (I − n nᵀ) ∇²r(x) / |∇r(x)| · dx/dp``, with dx/dp from the linearised conditions.
+Exact (to rounding) for every convex surface kinegrasp has (ellipse, ellipsoid, superquadric,
+rounded cylinder): none is approximated, the projection is exact wherever Newton converges.
+Where it does not (a point deeper inside than the smallest radius of curvature, near the
+medial axis, so far from any grasp), the first-order estimate ``(r(p) − 1) / |∇r(p)|`` (with
+its own exact gradient) is used instead, flagged in ``PointDistance.exact``.
+
+Segment to object (:func:`segment_distances`): a capsule (segment A-B, radius ρ) is at
+``D = min_{t ∈ [0, 1]} d(A + t (B − A)) − ρ``.  The signed distance to a convex set is a convex
+function, so the minimum over t is one-dimensional and convex: a safeguarded Newton iteration on
+``φ'(t) = n · (B − A)``, ``φ'' = (B − A)ᵀ ∇²d (B − A)``.  Its gradient is
+``∂D/∂A = (1 − t*) n*``, ``∂D/∂B = t* n*`` (envelope theorem).  A sphere is a capsule with A = B.
+
+Segment to segment (:func:`segment_pair_distances`): closed form (the clamped closest points of
+two segments, as in Ericson, *Real-Time Collision Detection* §5.1.9), D = |c1 − c2| − ρ1 − ρ2
+with gradient ``u (1 − s), u s, −u (1 − t), −u t`` for A1, B1, A2, B2 (u the unit vector c2→c1).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from .shapes import Surface
+
+__all__ = ["PointDistance", "SegmentDistance", "SegmentPairDistance", "point_distances",
+           "segment_distances", "segment_pair_distances"]
+
+# Newton's method on the Lagrange conditions: iterations, and the step [m] (relative to the
+# object size L) below which it has converged.
+PROJECTION_ITERATIONS = 40
+PROJECTION_TOL = 1e-13
+# The safeguarded Newton iteration over a capsule's segment parameter t.
+SEGMENT_ITERATIONS = 40
+SEGMENT_TOL = 1e-12
+
+
+class PointDistance(NamedTuple):
+    """Signed distances of points to the object (> 0 outside).
+
+    d: shape (k,) [m].  n: shape (k, 3), ``∇_p d`` (the outward normal at x).  x: shape (k, 3),
+    the closest surface points.  H: shape (k, 3, 3) [1/m], ``∇²_p d`` (None unless asked for).
+    exact: shape (k,) bool, False where the first-order estimate replaced the projection.
+    """
+
+    d: np.ndarray
+    n: np.ndarray
+    x: np.ndarray
+    H: np.ndarray | None
+    exact: np.ndarray
+
+
+class SegmentDistance(NamedTuple):
+    """Signed distances of capsules to the object: d shape (k,) [m], ``d = D + ρ`` before the
+    radius is taken off (the caller subtracts ρ); dA, dB: shape (k, 3), its gradients;
+    t: shape (k,), the parameter of the deepest point; exact as in :class:`PointDistance`."""
+
+    d: np.ndarray
+    dA: np.ndarray
+    dB: np.ndarray
+    t: np.ndarray
+    exact: np.ndarray
+
+
+class SegmentPairDistance(NamedTuple):
+    """Distances between segment pairs: d shape (k,) [m]; dA1, dB1, dA2, dB2: shape (k, 3);
+    s, t: shape (k,), the closest points' parameters on each segment."""
+
+    d: np.ndarray
+    dA1: np.ndarray
+    dB1: np.ndarray
+    dA2: np.ndarray
+    dB2: np.ndarray
+    s: np.ndarray
+    t: np.ndarray
+
+
+def _size(surface: Surface) -> float:
+    axes = getattr(surface, "semi_axes", None)
+    if axes is None:
+        axes = (surface.a, surface.b)
+    return float(np.max(axes))
+
+
+def point_distances(surface: Surface, P: np.ndarray, hessian: bool = False,
+                    x0: np.ndarray | None = None) -> PointDistance:
+    """Signed distance of each point of P, shape (k, 3) [m], to the surface (module doc).
+
+    hessian: also ∇²d.  x0: shape (k, 3), starting points on or near the surface (a warm start;
+    default the radial projections).
+
+    A point inside has several stationary distances to the boundary (an ellipsoid's centre:
+    one per semi-axis); its signed distance is the largest (the least depth).  Inside points
+    are therefore projected from seven starts (x0 or the radial projection, and the radial
+    projections of p ± L e_i), keeping the largest converged d.
+    """
+    P = np.asarray(P, dtype=float).reshape(-1, 3)
+    best = _project(surface, P, hessian, x0)
+    inside = np.flatnonzero(best.d < 0.0)
+    if inside.size:
+        L = _size(surface)
+        Pi = P[inside]
+        for e in np.concatenate([np.eye(3), -np.eye(3)]):
+            trial = _project(surface, Pi, hessian, surface.radial_projection(Pi + L * e))
+            better = trial.exact & ((trial.d > best.d[inside]) | ~best.exact[inside])
+            if better.any():
+                rows = inside[better]
+                for field, src in zip(best, trial):
+                    if field is not None:
+                        field[rows] = src[better]
+    return best
+
+
+def _project(surface: Surface, P: np.ndarray, hessian: bool,
+             x0: np.ndarray | None) -> PointDistance:
+    """One Newton projection per point (:func:`point_distances`, one start each)."""
+    k = P.shape[0]
+    L = _size(surface)
+    x = surface.radial_projection(P) if x0 is None else np.array(x0, dtype=float)
+    g = surface.implicit_grad(x)
+    gg = np.einsum("ki,ki->k", g, g)
+    lam = np.einsum("ki,ki->k", P - x, g) / np.where(gg > 0, gg, 1.0)
+    eye = np.eye(3)
+    done = np.zeros(k, dtype=bool)
+    ok = np.ones(k, dtype=bool)
+    K = np.zeros((k, 4, 4))
+    for _ in range(PROJECTION_ITERATIONS):
+        g = surface.implicit_grad(x)
+        Hr = surface.implicit_hessian(x)
+        res = np.concatenate([x - P + lam[:, None] * g, (surface.radial(x) - 1.0)[:, None]], 1)
+        K[:, :3, :3] = eye + lam[:, None, None] * Hr
+        K[:, :3, 3] = g
+        K[:, 3, :3] = g
+        K[:, 3, 3] = 0.0
+        try:
+            step = np.linalg.solve(K, -res[:, :, None])[:, :, 0]
+        except np.linalg.LinAlgError:
+            ok &= False
+            break
+        step[done] = 0.0
+        x = x + step[:, :3]
+        lam = lam + step[:, 3]
+        small = np.abs(step[:, :3]).max(axis=1) <= PROJECTION_TOL * L
+        done |= small
+        if done.all():
+            break
+    g = surface.implicit_grad(x)
+    Hr = surface.implicit_hessian(x)
+    gn = np.sqrt(np.einsum("ki,ki->k", g, g))
+    n = g / np.where(gn > 0, gn, 1.0)[:, None]
+    d = np.einsum("ki,ki->k", P - x, n)
+    # a converged stationary point that is the closest one: x − p along the normal, and
+    # I + λ ∇²r positive definite on the tangent plane (a minimum of |p − x| on the surface)
+    resid = np.linalg.norm(x - P - np.einsum("ki,ki->k", x - P, n)[:, None] * n, axis=1)
+    lam = d / np.where(gn > 0, gn, 1.0)
+    Pt = eye - n[:, :, None] * n[:, None, :]
+    T = Pt @ (eye + lam[:, None, None] * Hr) @ Pt + n[:, :, None] * n[:, None, :]
+    try:
+        pd = np.linalg.eigvalsh(T).min(axis=1) > 1e-9
+    except np.linalg.LinAlgError:
+        pd = np.zeros(k, dtype=bool)
+    side = surface.radial(P) - 1.0  # the side of the surface p is on must be d's sign
+    agree = (np.sign(side) == np.sign(d)) | (np.abs(d) <= 1e-9 * L)
+    exact = ok & done & (resid <= 1e-9 * L) & pd & agree & np.all(np.isfinite(x), axis=1)
+    H = None
+    if hessian:
+        K[:, :3, :3] = eye + lam[:, None, None] * Hr
+        K[:, :3, 3] = g
+        K[:, 3, :3] = g
+        K[:, 3, 3] = 0.0
+        rhs = np.zeros((k, 4, 3))
+        rhs[:, :3, :] = eye
+        with np.errstate(all="ignore"):
+            dx = np.linalg.solve(np.where(exact[:, None, None], K, np.eye(4)), rhs)[:, :3, :]
+        H = (Pt @ Hr / np.where(gn > 0, gn, 1.0)[:, None, None]) @ dx
+    if not exact.all():  # the first-order estimate (r(p) − 1) / |∇r(p)|, its own gradients
+        bad = ~exact
+        e = _first_order(surface, P[bad], hessian)
+        d[bad], n[bad] = e[0], e[1]
+        x[bad] = P[bad] - e[0][:, None] * e[1]
+        if hessian:
+            H[bad] = e[2]
+    return PointDistance(d, n, x, H, exact)
+
+
+def _first_order(surface: Surface, P: np.ndarray, hessian: bool):
+    """(r(p) − 1) / |∇r(p)|, its gradient and (hessian) a symmetric approximation of its
+    Hessian (only the step direction of the segment search uses it)."""
+    r = surface.radial(P)
+    g = surface.implicit_grad(P)
+    Hr = surface.implicit_hessian(P)
+    gn = np.sqrt(np.einsum("ki,ki->k", g, g))
+    gn = np.where(gn > 0, gn, 1.0)
+    f = (r - 1.0) / gn
+    # ∇f = g / |g| − (r − 1) Hr g / |g|³
+    Hg = (Hr @ g[:, :, None])[:, :, 0]
+    grad = g / gn[:, None] - ((r - 1.0) / gn**3)[:, None] * Hg
+    H = Hr / gn[:, None, None] if hessian else None
+    return f, grad, H
+
+
+def segment_distances(surface: Surface, A: np.ndarray, B: np.ndarray) -> SegmentDistance:
+    """Least signed distance to the surface over each segment A_i-B_i (shapes (k, 3) [m]),
+    with its gradients (module doc).  Subtract the capsule's radius to get its clearance."""
+    A = np.asarray(A, dtype=float).reshape(-1, 3)
+    B = np.asarray(B, dtype=float).reshape(-1, 3)
+    E = B - A
+    k = A.shape[0]
+    L = _size(surface)
+    e2 = np.einsum("ki,ki->k", E, E)
+    lo, hi = np.zeros(k), np.ones(k)
+    d0 = point_distances(surface, A)
+    d1 = point_distances(surface, B)
+    s0 = np.einsum("ki,ki->k", d0.n, E)
+    s1 = np.einsum("ki,ki->k", d1.n, E)
+    t = np.where(s0 >= 0.0, 0.0, np.where(s1 <= 0.0, 1.0, 0.5))
+    interior = (s0 < 0.0) & (s1 > 0.0) & (e2 > 0.0)
+    x = surface.radial_projection(A + t[:, None] * E)
+    tol = SEGMENT_TOL * L
+    for _ in range(SEGMENT_ITERATIONS):
+        if not interior.any():
+            break
+        idx = np.flatnonzero(interior)
+        pdist = point_distances(surface, A[idx] + t[idx, None] * E[idx], hessian=True,
+                                x0=x[idx])
+        x[idx] = pdist.x
+        g1 = np.einsum("ki,ki->k", pdist.n, E[idx])
+        g2 = np.einsum("ki,kij,kj->k", E[idx], pdist.H, E[idx])
+        ti = t[idx]
+        lo[idx] = np.where(g1 < 0.0, ti, lo[idx])
+        hi[idx] = np.where(g1 > 0.0, ti, hi[idx])
+        with np.errstate(all="ignore"):
+            tn = ti - g1 / g2
+        bis = 0.5 * (lo[idx] + hi[idx])
+        tn = np.where(np.isfinite(tn) & (tn >= lo[idx]) & (tn <= hi[idx]), tn, bis)
+        conv = (np.abs(tn - ti) * np.sqrt(e2[idx]) <= tol) | (g1 == 0.0)
+        t[idx] = np.where(g1 == 0.0, ti, tn)
+        interior[idx[conv]] = False
+    P = A + t[:, None] * E
+    x = np.where((t <= 0.0)[:, None], d0.x, np.where((t >= 1.0)[:, None], d1.x, x))
+    pdist = point_distances(surface, P, x0=x)
+    n = pdist.n
+    return SegmentDistance(pdist.d, (1.0 - t)[:, None] * n, t[:, None] * n, t, pdist.exact)
+
+
+def _clamp(v):
+    return np.clip(v, 0.0, 1.0)
+
+
+def segment_pair_distances(A1, B1, A2, B2) -> SegmentPairDistance:
+    """Distance between segments A1_i-B1_i and A2_i-B2_i (shapes (k, 3) [m]), the closest
+    points' parameters and the distance's gradients (module doc).  Degenerate segments (a
+    point) are allowed; a pair that intersects gets the gradient along d1 × d2 (or any
+    direction normal to both)."""
+    A1, B1, A2, B2 = (np.asarray(v, dtype=float).reshape(-1, 3) for v in (A1, B1, A2, B2))
+    d1, d2, r = B1 - A1, B2 - A2, A1 - A2
+    a = np.einsum("ki,ki->k", d1, d1)
+    e = np.einsum("ki,ki->k", d2, d2)
+    f = np.einsum("ki,ki->k", d2, r)
+    c = np.einsum("ki,ki->k", d1, r)
+    b = np.einsum("ki,ki->k", d1, d2)
+    scale = np.maximum(np.maximum(a, e), 1e-300)
+    eps = 1e-24 * scale
+    pa, pe = a <= eps, e <= eps
+    sa = np.where(pa, 1.0, a)
+    se = np.where(pe, 1.0, e)
+    denom = a * e - b * b
+    with np.errstate(all="ignore"):
+        s = np.where(denom > 1e-14 * a * e, _clamp((b * f - c * e) / np.where(denom > 0, denom,
+                                                                              1.0)), 0.0)
+        t = (b * s + f) / se
+        s = np.where(t < 0.0, _clamp(-c / sa), np.where(t > 1.0, _clamp((b - c) / sa), s))
+        t = _clamp(t)
+    # degenerate segments
+    s = np.where(pa, 0.0, np.where(pe, _clamp(-c / sa), s))
+    t = np.where(pa, np.where(pe, 0.0, _clamp(f / se)), np.where(pe, 0.0, t))
+    C1 = A1 + s[:, None] * d1
+    C2 = A2 + t[:, None] * d2
+    D = C1 - C2
+    dist = np.sqrt(np.einsum("ki,ki->k", D, D))
+    u = D / np.where(dist > 0, dist, 1.0)[:, None]
+    touching = dist <= 1e-15 * np.sqrt(scale)
+    if touching.any():
+        w = np.cross(d1[touching], d2[touching])
+        wn = np.linalg.norm(w, axis=1)
+        w = np.where(wn[:, None] > 0, w / np.where(wn > 0, wn, 1.0)[:, None], [1.0, 0.0, 0.0])
+        u[touching] = w
+    return SegmentPairDistance(dist, (1.0 - s)[:, None] * u, s[:, None] * u,
+                               -(1.0 - t)[:, None] * u, -t[:, None] * u, s, t)
