@@ -25,12 +25,24 @@
       <origin xyz="0 0.005 0" rpy="1.5707963267948966 0 0"/>
       <geometry><cylinder radius="0.001" length="0.01"/></geometry>
     </visual>
+    <!-- collision: the phalanx as a capsule of radius 1 mm (its visual cylinder) whose tip
+         hemisphere ends at the contact point (0, 0.01, 0) of the distal links -->
+    <collision>
+      <origin xyz="0 0.0045 0" rpy="1.5707963267948966 0 0"/>
+      <geometry><cylinder radius="0.001" length="0.009"/></geometry>
+    </collision>
   </link>
   <link name="right_distal">
     <visual>
       <origin xyz="0 0.005 0" rpy="1.5707963267948966 0 0"/>
       <geometry><cylinder radius="0.001" length="0.01"/></geometry>
     </visual>
+    <!-- collision: the phalanx as a capsule of radius 1 mm (its visual cylinder) whose tip
+         hemisphere ends at the contact point (0, 0.01, 0) of the distal links -->
+    <collision>
+      <origin xyz="0 0.0045 0" rpy="1.5707963267948966 0 0"/>
+      <geometry><cylinder radius="0.001" length="0.009"/></geometry>
+    </collision>
   </link>
   <joint name="right_proximal_joint" type="revolute">
     <parent link="palm"/>
@@ -53,12 +65,24 @@
       <origin xyz="0 0.005 0" rpy="1.5707963267948966 0 0"/>
       <geometry><cylinder radius="0.001" length="0.01"/></geometry>
     </visual>
+    <!-- collision: the phalanx as a capsule of radius 1 mm (its visual cylinder) whose tip
+         hemisphere ends at the contact point (0, 0.01, 0) of the distal links -->
+    <collision>
+      <origin xyz="0 0.0045 0" rpy="1.5707963267948966 0 0"/>
+      <geometry><cylinder radius="0.001" length="0.009"/></geometry>
+    </collision>
   </link>
   <link name="left_distal">
     <visual>
       <origin xyz="0 0.005 0" rpy="1.5707963267948966 0 0"/>
       <geometry><cylinder radius="0.001" length="0.01"/></geometry>
     </visual>
+    <!-- collision: the phalanx as a capsule of radius 1 mm (its visual cylinder) whose tip
+         hemisphere ends at the contact point (0, 0.01, 0) of the distal links -->
+    <collision>
+      <origin xyz="0 0.0045 0" rpy="1.5707963267948966 0 0"/>
+      <geometry><cylinder radius="0.001" length="0.009"/></geometry>
+    </collision>
   </link>
   <joint name="left_proximal_joint" type="revolute">
     <parent link="palm"/>

@@ -49,6 +49,23 @@
       <origin xyz="-0.0043 0.02 0.07" rpy="0 0 0"/>
       <geometry><box size="0.02 0.08 0.14"/></geometry>
     </visual>
+    <!-- collision: the palm box (20 x 80 x 140 mm) as four capsules of radius 10 mm -->
+    <collision>
+      <origin xyz="-0.0043 -0.01 0.07" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.01" length="0.12"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="-0.0043 0.01 0.07" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.01" length="0.12"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="-0.0043 0.03 0.07" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.01" length="0.12"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="-0.0043 0.05 0.07" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.01" length="0.12"/></geometry>
+    </collision>
   </link>
 
   <!-- ===== thumb base rotation ===== -->
@@ -68,18 +85,33 @@
       <origin xyz="0.0339 0 0" rpy="0 1.5707963267948966 0"/>
       <geometry><cylinder radius="0.008" length="0.0678"/></geometry>
     </visual>
+    <!-- collision: a capsule of radius 10 mm (the SAH's phalanges are about 20 mm thick) -->
+    <collision>
+      <origin xyz="0.0339 0 0" rpy="0 1.5707963267948966 0"/>
+      <geometry><cylinder radius="0.01" length="0.0678"/></geometry>
+    </collision>
   </link>
   <link name="thumb_middle">
     <visual>
       <origin xyz="0.015 0 0" rpy="0 1.5707963267948966 0"/>
       <geometry><cylinder radius="0.008" length="0.03"/></geometry>
     </visual>
+    <!-- collision: a capsule of radius 10 mm (the SAH's phalanges are about 20 mm thick) -->
+    <collision>
+      <origin xyz="0.015 0 0" rpy="0 1.5707963267948966 0"/>
+      <geometry><cylinder radius="0.01" length="0.03"/></geometry>
+    </collision>
   </link>
   <link name="thumb_distal">
     <visual>
       <origin xyz="0.015 0 0" rpy="0 1.5707963267948966 0"/>
       <geometry><cylinder radius="0.008" length="0.03"/></geometry>
     </visual>
+    <!-- collision: a capsule of radius 10 mm (the SAH's phalanges are about 20 mm thick) -->
+    <collision>
+      <origin xyz="0.00975 0 0" rpy="0 1.5707963267948966 0"/>
+      <geometry><cylinder radius="0.01" length="0.0195"/></geometry>
+    </collision>
   </link>
   <!-- thumb finger base relative to thumb_base: R_thumb, t = (-0.009, 0.114, 0.097) - (-0.003, 0.0271, 0) -->
   <joint name="thumb_abd_joint" type="revolute">
@@ -122,18 +154,33 @@
       <origin xyz="0.0339 0 0" rpy="0 1.5707963267948966 0"/>
       <geometry><cylinder radius="0.008" length="0.0678"/></geometry>
     </visual>
+    <!-- collision: a capsule of radius 10 mm (the SAH's phalanges are about 20 mm thick) -->
+    <collision>
+      <origin xyz="0.0339 0 0" rpy="0 1.5707963267948966 0"/>
+      <geometry><cylinder radius="0.01" length="0.0678"/></geometry>
+    </collision>
   </link>
   <link name="index_middle">
     <visual>
       <origin xyz="0.015 0 0" rpy="0 1.5707963267948966 0"/>
       <geometry><cylinder radius="0.008" length="0.03"/></geometry>
     </visual>
+    <!-- collision: a capsule of radius 10 mm (the SAH's phalanges are about 20 mm thick) -->
+    <collision>
+      <origin xyz="0.015 0 0" rpy="0 1.5707963267948966 0"/>
+      <geometry><cylinder radius="0.01" length="0.03"/></geometry>
+    </collision>
   </link>
   <link name="index_distal">
     <visual>
       <origin xyz="0.015 0 0" rpy="0 1.5707963267948966 0"/>
       <geometry><cylinder radius="0.008" length="0.03"/></geometry>
     </visual>
+    <!-- collision: a capsule of radius 10 mm (the SAH's phalanges are about 20 mm thick) -->
+    <collision>
+      <origin xyz="0.00975 0 0" rpy="0 1.5707963267948966 0"/>
+      <geometry><cylinder radius="0.01" length="0.0195"/></geometry>
+    </collision>
   </link>
   <!-- index finger base in the palm: SPEC / paper T21 -->
   <joint name="index_abd_joint" type="revolute">
@@ -176,18 +223,33 @@
       <origin xyz="0.0339 0 0" rpy="0 1.5707963267948966 0"/>
       <geometry><cylinder radius="0.008" length="0.0678"/></geometry>
     </visual>
+    <!-- collision: a capsule of radius 10 mm (the SAH's phalanges are about 20 mm thick) -->
+    <collision>
+      <origin xyz="0.0339 0 0" rpy="0 1.5707963267948966 0"/>
+      <geometry><cylinder radius="0.01" length="0.0678"/></geometry>
+    </collision>
   </link>
   <link name="middle_middle">
     <visual>
       <origin xyz="0.015 0 0" rpy="0 1.5707963267948966 0"/>
       <geometry><cylinder radius="0.008" length="0.03"/></geometry>
     </visual>
+    <!-- collision: a capsule of radius 10 mm (the SAH's phalanges are about 20 mm thick) -->
+    <collision>
+      <origin xyz="0.015 0 0" rpy="0 1.5707963267948966 0"/>
+      <geometry><cylinder radius="0.01" length="0.03"/></geometry>
+    </collision>
   </link>
   <link name="middle_distal">
     <visual>
       <origin xyz="0.015 0 0" rpy="0 1.5707963267948966 0"/>
       <geometry><cylinder radius="0.008" length="0.03"/></geometry>
     </visual>
+    <!-- collision: a capsule of radius 10 mm (the SAH's phalanges are about 20 mm thick) -->
+    <collision>
+      <origin xyz="0.00975 0 0" rpy="0 1.5707963267948966 0"/>
+      <geometry><cylinder radius="0.01" length="0.0195"/></geometry>
+    </collision>
   </link>
   <!-- middle finger base in the palm: SPEC / paper T31 (cisst robSAH: z = 0.15015) -->
   <joint name="middle_abd_joint" type="revolute">

@@ -21,6 +21,16 @@ hand.fingers[i].contact_point       yes       [x, y, z] in the link frame [m] (p
                                               or z = 0)
 hand.fingers[i].contact_normal      no*       [1, 0, 0]; *required with normal alignment;
                                               normalised; must not be zero
+hand.geometry                       no        none (the paper's line model) | urdf | a mapping
+                                              {urdf, chains, links, margin}: collision shapes
+                                              and clearance (docs/volumes.md)
+hand.geometry.urdf                  no        false: read the URDF's <collision> shapes
+hand.geometry.chains                no        null | radius > 0 [m]: a capsule along every
+                                              chain link, joint origin to joint origin
+hand.geometry.links                 no        {link: [{sphere: {centre, radius}} |
+                                              {capsule: {a, b, radius}}, ...]}: replaces the
+                                              link's other shapes ([] = none)
+hand.geometry.margin                no        0 [m], >= 0: least clearance
 object                              yes       a mapping, {include: path}, or a plain path to an
                                               object snippet (a YAML mapping of the keys below)
 object.type                         yes       ellipse | ellipsoid | sphere | superquadric |
@@ -126,7 +136,9 @@ from .specs import (
     SCHEMA_VERSION,
     ContactSpec,
     FingerSpec,
+    GeometrySpec,
     HandSpec,
+    ShapeSpec,
     JointValues,
     LoadSpec,
     ObjectSpec,
@@ -177,7 +189,8 @@ SWEEP_KEYS = (
 
 _TOP_KEYS = ("schema", "name", "planar", "hand", "object", "contacts", "objective", "solver",
              "output", "robust", "loads")
-_HAND_KEYS = ("urdf", "palm_link", "stiffness", "torque_limits", "fingers")
+_HAND_KEYS = ("urdf", "palm_link", "stiffness", "torque_limits", "fingers", "geometry")
+_GEOMETRY_KEYS = ("urdf", "chains", "links", "margin")
 _FINGER_KEYS = ("name", "link", "contact_point", "contact_normal")
 _CONTACT_KEYS = ("model", "friction", "torsional_friction", "stiffness", "normal_alignment",
                  "regions", "min_separation", "friction_margin", "stability_margin")
@@ -628,11 +641,73 @@ def _parse_hand(ck: _Checker, data: Any, base_dir: Path, planar: bool | _Bad,
     lower, upper = _parse_torque_limits(ck, _or_empty(data.get("torque_limits")))
     fingers, explicit = _parse_fingers(ck, data["fingers"], planar) \
         if "fingers" in data else (BAD, ())
-    parts = (urdf, palm, stiffness, lower, upper, fingers)
+    geometry = _parse_geometry(ck, data.get("geometry", "none"))
+    parts = (urdf, palm, stiffness, lower, upper, fingers, geometry)
     if any(x is BAD for x in parts):
         return BAD, explicit
     return HandSpec(urdf=urdf, palm_link=palm, fingers=fingers, stiffness=stiffness,
-                    torque_lower=lower, torque_upper=upper), explicit
+                    torque_lower=lower, torque_upper=upper, geometry=geometry), explicit
+
+
+def _parse_geometry(ck: _Checker, data: Any) -> GeometrySpec | None | _Bad:
+    """hand.geometry: none | urdf | {urdf, chains, links, margin} (docs/volumes.md)."""
+    path = "hand.geometry"
+    if data is None or data == "none":
+        return None
+    if data == "urdf":
+        return GeometrySpec(urdf=True)
+    if isinstance(data, str):
+        return ck.add(path, f"expected none, urdf or a mapping with keys "
+                            f"{', '.join(_GEOMETRY_KEYS)}, got {_got(data)}"
+                            f"{_did_you_mean(data, ('none', 'urdf'))}")
+    if ck.mapping(data, path, _GEOMETRY_KEYS) is BAD:
+        return BAD
+    urdf = ck.boolean(data.get("urdf", False), f"{path}.urdf")
+    chains = data.get("chains")
+    if chains is not None:
+        chains = ck.positive(chains, f"{path}.chains")
+    margin = ck.number(data.get("margin", 0.0), f"{path}.margin", lower=0.0)
+    links: list = []
+    raw = data.get("links", {})
+    if not isinstance(raw, dict):
+        links = ck.add(f"{path}.links", f"expected a mapping link: [shapes], got {_got(raw)}")
+    else:
+        for link in sorted(raw, key=str):
+            lp = f"{path}.links.{link}"
+            items = raw[link]
+            if not isinstance(items, list):
+                ck.add(lp, f"expected a list of shapes ({{sphere: ..}} or {{capsule: ..}}), got "
+                           f"{_got(items)}")
+                links = BAD
+                continue
+            shapes = [_parse_shape(ck, item, f"{lp}[{i}]") for i, item in enumerate(items)]
+            if links is not BAD and all(x is not BAD for x in shapes):
+                links.append((str(link), tuple(shapes)))
+            else:
+                links = BAD
+    if any(x is BAD for x in (urdf, chains, margin, links)):
+        return BAD
+    return GeometrySpec(urdf=urdf, chains=chains, links=tuple(links), margin=margin)
+
+
+def _parse_shape(ck: _Checker, item: Any, path: str) -> ShapeSpec | _Bad:
+    if not isinstance(item, dict) or len(item) != 1:
+        return ck.add(path, f"expected {{sphere: {{centre, radius}}}} or {{capsule: {{a, b, "
+                            f"radius}}}}, got {_got(item)}")
+    kind, body = next(iter(item.items()))
+    if kind not in ("sphere", "capsule"):
+        return ck.add(path, f"expected sphere or capsule, got {_got(kind)}"
+                            f"{_did_you_mean(str(kind), ('sphere', 'capsule'))}")
+    keys = ("centre", "radius") if kind == "sphere" else ("a", "b", "radius")
+    sp = f"{path}.{kind}"
+    if ck.mapping(body, sp, keys, required=keys) is BAD or any(k not in body for k in keys):
+        return BAD
+    radius = ck.positive(body["radius"], f"{sp}.radius")
+    ends = [ck.vector(body[k], f"{sp}.{k}", (3,)) for k in keys[:-1]]
+    if radius is BAD or any(e is BAD for e in ends):
+        return BAD
+    a, b = (ends[0], ends[0]) if kind == "sphere" else (ends[0], ends[1])
+    return ShapeSpec(kind=kind, a=tuple(a), b=tuple(b), radius=radius)
 
 
 def _parse_torque_limits(ck: _Checker, data: Any) -> tuple[JointValues | _Bad, ...]:
@@ -1179,6 +1254,21 @@ def _region_out(region: RegionSpec | None) -> Any:
     return None
 
 
+def _geometry_out(g: GeometrySpec | None) -> Any:
+    if g is None:
+        return "none"
+
+    def shape(sh: ShapeSpec) -> dict:
+        if sh.kind == "sphere":
+            return {"sphere": {"centre": [float(x) for x in sh.a], "radius": float(sh.radius)}}
+        return {"capsule": {"a": [float(x) for x in sh.a], "b": [float(x) for x in sh.b],
+                            "radius": float(sh.radius)}}
+
+    return {"urdf": bool(g.urdf), "chains": None if g.chains is None else float(g.chains),
+            "links": {link: [shape(sh) for sh in shapes] for link, shapes in g.links},
+            "margin": float(g.margin)}
+
+
 def problem_to_dict(spec: ProblemSpec) -> dict[str, Any]:
     """The problem as plain YAML-ready data, every default filled in (the inverse of parse)."""
     hand = spec.hand
@@ -1200,6 +1290,7 @@ def problem_to_dict(spec: ProblemSpec) -> dict[str, Any]:
                  "contact_normal": [float(x) for x in f.contact_normal]}
                 for f in hand.fingers
             ],
+            "geometry": _geometry_out(hand.geometry),
         },
         "object": _object_out(spec.object),
         "contacts": {

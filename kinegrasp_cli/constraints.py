@@ -31,7 +31,13 @@ SignedTorqueLower         ineq  τ0            (s_j τ_j − τ^l_j) / τ0 ≥ 0
 Squeeze (squeeze)         ineq  F0            Σ_c f_n / F0 − 0.1 n ≥ 0 (rigid stage)
 SqueezeEach (squeeze_c)   ineq  F0            f_n / F0 − squeeze ≥ 0 per contact (rigid stage)
 TouchLimits               ineq  rad or m      ± (q^t_j − limit) ≥ 0 (Stage.touch_offset)        [4]
+ObjectClearance           ineq  L             (D(shape, object) − margin) / L ≥ 0 (q^t, q^g)
+FingerClearance           ineq  L             (D(shape, shape') − margin) / L ≥ 0 (q^t, q^g)
 ========================  ====  ============  =====================================================
+
+The clearance groups (hand.geometry, docs/volumes.md) read ``Point.shapes``: per
+configuration the world positions of the shapes' segment ends and their Jacobians, and
+measure signed distances with :mod:`kinegrasp_cli.clearance`.
 
 Adding a group: write a subclass (its constructor checks its inputs and computes everything
 that does not depend on the point; ``compute`` only reads the point) and list it in
@@ -44,6 +50,7 @@ from typing import ClassVar, NamedTuple
 
 import numpy as np
 
+from .clearance import segment_distances, segment_pair_distances
 from .geometry import skew, skews
 from .hand import HandKinematics
 from .shapes import SurfacePoint
@@ -121,7 +128,7 @@ class Point:
 
     # (a slotted class: built once per evaluation, its statics set after the forces)
     __slots__ = ("y", "R", "Jr", "B", "t", "kt", "W", "dW", "sp", "U", "dU", "align_skews",
-                 "statics")
+                 "statics", "shapes")
 
     def __init__(self, y: np.ndarray, R: np.ndarray, Jr: np.ndarray, B: np.ndarray,
                  t: np.ndarray, kt: HandKinematics, W: np.ndarray, dW: np.ndarray | None,
@@ -131,6 +138,20 @@ class Point:
         self.W, self.dW, self.sp, self.U, self.dU = W, dW, sp, U, dU
         self.align_skews = align_skews
         self.statics: Statics | None = None
+        self.shapes: tuple[ShapePoints, ...] = ()  # hand.geometry: at q^t (and q^g)
+
+
+class ShapePoints(NamedTuple):
+    """The collision shapes' segment ends at one configuration, world frame (hand.geometry).
+
+    A, B: shape (s, 3) [m], the ends a and b of every shape; dA, dB: shape (s, 3, nz), their
+    Jacobians over y (None for the values alone).
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    dA: np.ndarray | None
+    dB: np.ndarray | None
 
 
 # ------------------------------------------------------------------ per-contact own columns
@@ -624,6 +645,77 @@ class TouchLimits(ConstraintGroup):
 
     def compute(self, pt, value, jacobian):
         value[:] = self.sign * (pt.y[self.qt][self.idx] - self.limit)
+
+
+class ObjectClearance(ConstraintGroup):
+    """Object clearance (hand.geometry): (D − margin_r) / L ≥ 0 per row, D the signed
+    distance of a shape (capsule or sphere) to the object (:func:`clearance.segment_distances`
+    minus its radius), rows given as (configuration, shape, margin_r): configuration 0 is q^t,
+    1 is q^g (``Point.shapes``).  Gradient by the envelope theorem, ``n* ((1 − t*) dA + t* dB)``.
+    """
+
+    name, kind, unit = "clearance_object", "ineq", "L"
+
+    def __init__(self, surface, config: np.ndarray, shape: np.ndarray, radius: np.ndarray,
+                 margin: np.ndarray, L: float, nz: int):
+        config, shape = np.asarray(config, dtype=int), np.asarray(shape, dtype=int)
+        radius, margin = np.asarray(radius, dtype=float), np.asarray(margin, dtype=float)
+        if not (config.shape == shape.shape == radius.shape == margin.shape and config.ndim == 1):
+            raise ValueError(f"ObjectClearance: expected config, shape, radius and margin of one "
+                             f"shape (k,), got {config.shape}, {shape.shape}, {radius.shape}, "
+                             f"{margin.shape}")
+        if config.size and not set(np.unique(config)) <= {0, 1}:
+            raise ValueError(f"ObjectClearance: expected configurations 0 (q^t) or 1 (q^g), got "
+                             f"{sorted(set(config.tolist()))}")
+        super().__init__(config.size, nz)
+        self.surface, self.L = surface, float(L)
+        self.config, self.shape, self.offset = config, shape, radius + margin
+        self.parts = [(c, np.flatnonzero(config == c)) for c in (0, 1) if (config == c).any()]
+
+    def compute(self, pt, value, jacobian):
+        for c, rows in self.parts:
+            sp = pt.shapes[c]
+            idx = self.shape[rows]
+            sd = segment_distances(self.surface, sp.A[idx], sp.B[idx])
+            value[rows] = (sd.d - self.offset[rows]) / self.L
+            if jacobian is not None:
+                jacobian[rows] = ((sd.dA[:, None, :] @ sp.dA[idx])[:, 0]
+                                  + (sd.dB[:, None, :] @ sp.dB[idx])[:, 0]) / self.L
+
+
+class FingerClearance(ConstraintGroup):
+    """Finger-finger clearance (hand.geometry): (|c_i − c_j| − r_i − r_j − margin) / L ≥ 0 per
+    pair of shapes (i, j) on different fingers, at the configurations ``config`` (0: q^t,
+    1: q^g), closed form (:func:`clearance.segment_pair_distances`)."""
+
+    name, kind, unit = "clearance_fingers", "ineq", "L"
+
+    def __init__(self, pairs: np.ndarray, configs: tuple[int, ...], radius: np.ndarray,
+                 margin: float, L: float, nz: int):
+        pairs = np.asarray(pairs, dtype=int).reshape(-1, 2)
+        if not set(configs) <= {0, 1}:
+            raise ValueError(f"FingerClearance: expected configurations 0 or 1, got {configs}")
+        self.configs = tuple(configs)
+        super().__init__(len(pairs) * len(self.configs), nz)
+        self.i, self.j = pairs[:, 0], pairs[:, 1]
+        radius = np.asarray(radius, dtype=float)
+        self.offset = radius[self.i] + radius[self.j] + float(margin)
+        self.L, self.k = float(L), len(pairs)
+
+    def compute(self, pt, value, jacobian):
+        i, j, k, L = self.i, self.j, self.k, self.L
+        if not k:
+            return
+        for n, c in enumerate(self.configs):
+            sp = pt.shapes[c]
+            d = segment_pair_distances(sp.A[i], sp.B[i], sp.A[j], sp.B[j])
+            rows = slice(n * k, (n + 1) * k)
+            value[rows] = (d.d - self.offset) / L
+            if jacobian is not None:
+                jacobian[rows] = ((d.dA1[:, None, :] @ sp.dA[i])[:, 0]
+                                  + (d.dB1[:, None, :] @ sp.dB[i])[:, 0]
+                                  + (d.dA2[:, None, :] @ sp.dA[j])[:, 0]
+                                  + (d.dB2[:, None, :] @ sp.dB[j])[:, 0]) / L
 
 
 def stack(groups: list[ConstraintGroup]) -> dict[str, int]:

@@ -56,7 +56,7 @@ from .errors import HandModelError
 from .geometry import skews
 from .specs import HandSpec
 
-__all__ = ["HandKinematics", "HandModel"]
+__all__ = ["CollisionShape", "HandKinematics", "HandModel"]
 
 _log = logging.getLogger(__name__)
 
@@ -105,6 +105,31 @@ class HandKinematics(NamedTuple):
     J_HR: np.ndarray
     Jj_HC: np.ndarray
     Jwj_HL: np.ndarray
+
+
+class CollisionShape(NamedTuple):
+    """One collision shape of the hand (docs/volumes.md), in its link's frame.
+
+    link: the link's name.  finger: the finger whose chain carries it (-1: the palm).
+    kind: "sphere" | "capsule".  a, b: shape (3,) [m], the segment's ends (a sphere: a = b, its
+    centre).  radius [m].  source: "urdf", "chains" or "problem".  fingertip: on its finger's
+    contact link (it touches the object by design: see docs/volumes.md).
+    """
+
+    link: str
+    finger: int
+    kind: str
+    a: np.ndarray
+    b: np.ndarray
+    radius: float
+    source: str
+    fingertip: bool
+
+
+# A fingertip shape may sink this fraction of its radius into the object at the touching
+# configuration (so that its clearance row is not degenerate with reach and alignment, which
+# put the contact point, on the shape's surface, on the object).
+FINGERTIP_ALLOWANCE = 0.05
 
 
 # ------------------------------------------------------------------------------ URDF loading
@@ -428,6 +453,111 @@ class HandModel:
                                   and not np.any(self._p_H0))
         if self.planar:
             self._check_planar(where)
+        self._build_shapes(where)
+
+    # ------------------------------------------------------------------- collision shapes
+    def _build_shapes(self, where: str) -> None:
+        """``shapes``: the collision shapes of spec.geometry (none without), their end points
+        as operational frames, and ``shapes_by_link``, per palm or chain link, its shapes."""
+        geo = self.spec.geometry
+        model = self._model
+        palm = self.spec.palm_link
+        links = [palm] + [x for chain in self.chain_links for x in chain]
+        owner = {palm: -1}
+        for c, chain in enumerate(self.chain_links):
+            for x in chain:
+                owner.setdefault(x, c)
+        shapes: list[CollisionShape] = []
+        if geo is not None:
+            shapes = _geometry_shapes(self, geo, links, owner, where)
+        self.shapes: tuple[CollisionShape, ...] = tuple(shapes)
+        self.shape_links = tuple(dict.fromkeys(links))
+        ids = []
+        for end in ("a", "b"):
+            for i, sh in enumerate(shapes):
+                fid = model.getFrameId(sh.link, pin.BODY)
+                fr = model.frames[fid]
+                placement = fr.placement * pin.SE3(np.eye(3), getattr(sh, end))
+                ids.append(model.addFrame(pin.Frame(f"kinegrasp_shape_{i}_{end}", fr.parentJoint,
+                                                    fid, placement, pin.OP_FRAME)))
+        self._data = model.createData()
+        self._shape_ids = ids
+        support = np.zeros((len(ids), model.nv))
+        for i, fid in enumerate(ids):
+            for jid in model.supports[model.frames[fid].parentJoint]:
+                if jid > 0:
+                    jm = model.joints[jid]
+                    support[i, jm.idx_v:jm.idx_v + jm.nv] = 1.0
+        self._shape_support = support[:, None, self._iv_act]
+
+    def shape_pairs(self, margin: float = 0.0) -> np.ndarray:
+        """Pairs (i, j), i < j, of shapes on different fingers (palm shapes excluded) that
+        some configuration may bring within ``margin`` [m] of each other: shape (p, 2) int.
+
+        A finger whose chain joints all turn (none slides) keeps every point of its link k
+        within ``Σ_{i<k} |o_{i+1} − o_i| + |p − o_k|`` of its first chain link's origin o_1
+        (fixed in the palm: it lies on its joint's axis), by the triangle inequality along the
+        joint origins o_i.  A pair whose fingers' balls (that bound plus the radius, about
+        o_1) are farther apart than the margin can never meet and is skipped.
+        """
+        shapes = self.shapes
+        n = self.n_fingers
+        if not shapes:
+            return np.zeros((0, 2), dtype=int)
+        kin = self.kinematics(self.neutral(), jacobians=False)
+        roots, reach = np.zeros((n, 3)), np.full(n, np.inf)
+        r0 = 0
+        for c, chain in enumerate(self.chain_links):
+            o = kin.p_HR[r0:r0 + len(chain)]
+            r0 += len(chain)
+            roots[c] = o[0]
+            if self.prismatic[self.finger_joints[c]].any():
+                continue
+            cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(o, axis=0), axis=1))])
+            at = {x: cum[i] for i, x in enumerate(chain)}
+            reach[c] = max(at[sh.link] + max(np.linalg.norm(sh.a), np.linalg.norm(sh.b))
+                           + sh.radius for sh in shapes if sh.finger == c) \
+                if any(sh.finger == c for sh in shapes) else 0.0
+        pairs = []
+        for i, si in enumerate(shapes):
+            for j in range(i + 1, len(shapes)):
+                sj = shapes[j]
+                if si.finger < 0 or sj.finger < 0 or si.finger == sj.finger:
+                    continue
+                c, d = si.finger, sj.finger
+                if np.linalg.norm(roots[c] - roots[d]) > reach[c] + reach[d] + margin:
+                    continue
+                pairs.append((i, j))
+        return np.array(pairs, dtype=int).reshape(-1, 2)
+
+    def shape_points(self, q: np.ndarray, jacobians: bool = True
+                     ) -> tuple[np.ndarray, np.ndarray | None]:
+        """The shapes' segment ends at q (shape (m,)), palm frame: P shape (2 s, 3) [m], the
+        ends a of every shape, then the ends b; J shape (2 s, 3, m), ``d P / d q`` (None
+        without jacobians).  Leaves Pinocchio's data at q."""
+        model, data = self._model, self._data
+        ids = self._shape_ids
+        if not ids:
+            return np.zeros((0, 3)), (np.zeros((0, 3, self.m)) if jacobians else None)
+        if jacobians:
+            pin.computeJointJacobians(model, data, self._full_configuration(q))
+        else:
+            pin.forwardKinematics(model, data, self._full_configuration(q))
+        P = np.array([_frame_placement(model, data, f).translation for f in ids])
+        J = None
+        if jacobians:
+            F = len(ids)
+            J0 = data.J[:, self._iv_act]
+            if not self._palm_is_root:
+                J0 = (self._R_H0 @ J0.reshape(2, 3, -1)).reshape(6, -1)
+            P0 = P if self._palm_is_root else P @ self._R_H0.T
+            a = J0.shape[1]
+            Jj = J0[:3] - (skews(P0).reshape(3 * F, 3) @ J0[3:]).reshape(F, 3, a)
+            Jj *= self._shape_support
+            J = Jj if self._A_is_identity else (Jj.reshape(-1, a) @ self._A).reshape(F, 3, -1)
+        if not self._palm_is_root:
+            P = P @ self._R_H0.T + self._p_H0
+        return P, J
 
     def _check_planar(self, where: str) -> None:
         """Planar hands: axes ±z; contact points, chain points and pad normals in z = 0.
@@ -765,6 +895,113 @@ def _chains(model: pin.Model, spec: HandSpec, palm: int, tips: list[int], where:
     if problems:
         raise HandModelError(problems)
     return chain_frames, chain_joints
+
+
+def _rpy(rpy) -> np.ndarray:
+    r, p, y = rpy
+    return pin.rpy.rpyToMatrix(float(r), float(p), float(y))
+
+
+def _urdf_collisions(text: str, links: list[str], where: str
+                     ) -> tuple[dict[str, list[tuple[str, np.ndarray, np.ndarray, float]]],
+                                dict[str, str]]:
+    """Per link, its <collision> shapes as (kind, a, b, radius) in the link frame (sphere ->
+    sphere; cylinder and capsule -> the capsule along the axis with the same radius, which
+    contains the cylinder), and per link the first unsupported geometry (box, mesh)."""
+    root = ET.fromstring(text)
+    want = set(links)
+    shapes: dict[str, list] = {x: [] for x in links}
+    unsupported: dict[str, str] = {}
+    for el in root.iter("link"):
+        name = el.get("name")
+        if name not in want:
+            continue
+        for col in el.findall("collision"):
+            org = col.find("origin")
+            xyz = np.zeros(3)
+            R = np.eye(3)
+            if org is not None:
+                xyz = np.array([float(v) for v in (org.get("xyz") or "0 0 0").split()])
+                R = _rpy([float(v) for v in (org.get("rpy") or "0 0 0").split()])
+            geom = col.find("geometry")
+            if geom is None or not len(geom):
+                continue
+            g = geom[0]
+            if g.tag == "sphere":
+                shapes[name].append(("sphere", xyz, xyz.copy(), float(g.get("radius"))))
+            elif g.tag in ("cylinder", "capsule"):
+                h = 0.5 * float(g.get("length")) * R[:, 2]
+                shapes[name].append(("capsule", xyz - h, xyz + h, float(g.get("radius"))))
+            else:
+                unsupported.setdefault(name, g.tag)
+    return shapes, unsupported
+
+
+def _geometry_shapes(hand: HandModel, geo, links: list[str], owner: dict[str, int],
+                     where: str) -> list[CollisionShape]:
+    """The shapes of GeometrySpec geo on the palm and chain links (docs/volumes.md)."""
+    model, data = hand._model, hand._data
+    problems = []
+    override = dict(geo.links)
+    for link in override:
+        if link not in owner:
+            problems.append(f"{where}: hand.geometry.links.{link}: link '{link}' is neither the "
+                            f"palm nor on a finger chain{_did_you_mean(link, list(owner))} "
+                            f"(links: {', '.join(owner)})")
+    per_link: dict[str, list[tuple]] = {x: [] for x in owner}
+    if geo.urdf:
+        found, unsupported = _urdf_collisions(hand.urdf_text, list(owner), where)
+        for link, tag in unsupported.items():
+            if link not in override:
+                problems.append(f"{where}: hand.geometry: link '{link}': its <collision> is a "
+                                f"{tag}, which kinegrasp cannot use (spheres, cylinders and "
+                                f"capsules only); give the link's shapes in "
+                                f"hand.geometry.links.{link}")
+        for link, items in found.items():
+            per_link[link] += [(*it, "urdf") for it in items]
+    if geo.chains is not None:
+        pin.framesForwardKinematics(model, data, hand._full_configuration(hand.neutral()))
+        r = float(geo.chains)
+        for c, chain in enumerate(hand.chain_links):
+            X = [data.oMf[model.getFrameId(x, pin.BODY)] for x in chain]
+            for i, link in enumerate(chain):
+                if i + 1 < len(chain):
+                    b = (X[i].inverse() * X[i + 1]).translation.copy()
+                else:  # behind the contact point: its tip sphere touches there along u_L
+                    b = hand.contact_points_local[c] - r * hand.contact_normals_local[c]
+                per_link[link].append(("capsule", np.zeros(3), b, r, "chains"))
+    for link, items in override.items():
+        if link in per_link:
+            per_link[link] = [(sh.kind, np.array(sh.a, dtype=float), np.array(sh.b, dtype=float),
+                               float(sh.radius), "problem") for sh in items]
+    if problems:
+        raise HandModelError(problems)
+    tips = {x: c for c, x in enumerate(hand.finger_links)}
+    shapes = []
+    for link in dict.fromkeys(links):
+        for kind, a, b, r, src in per_link.get(link, []):
+            kind = "sphere" if np.array_equal(a, b) else "capsule"
+            shapes.append(CollisionShape(link, owner[link], kind, np.asarray(a, dtype=float),
+                                         np.asarray(b, dtype=float), float(r), src,
+                                         tips.get(link) == owner[link]))
+    # a contact point inside its own link's shape: the link would have to enter the object
+    for c, link in enumerate(hand.finger_links):
+        p = hand.contact_points_local[c]
+        for sh in shapes:
+            if sh.link != link:
+                continue
+            e = sh.b - sh.a
+            t = 0.0 if not e.any() else float(np.clip((p - sh.a) @ e / (e @ e), 0.0, 1.0))
+            depth = sh.radius - float(np.linalg.norm(p - sh.a - t * e))
+            if depth > FINGERTIP_ALLOWANCE * sh.radius:
+                problems.append(f"{where}: hand.fingers[{c}].contact_point: {depth * 1e3:.3g} mm "
+                                f"inside the {sh.kind} (radius {sh.radius * 1e3:.3g} mm, "
+                                f"{sh.source}) of its link '{link}': the link would have to "
+                                f"enter the object; put the contact point on the shape's "
+                                f"surface")
+    if problems:
+        raise HandModelError(problems)
+    return shapes
 
 
 class _MimicResolver:

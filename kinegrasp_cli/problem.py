@@ -54,12 +54,15 @@ from .constraints import (
     ConstraintGroup,
     Controllability,
     Equilibrium,
+    FingerClearance,
     Friction,
     NonPenetration,
+    ObjectClearance,
     OwnColumns,
     Point,
     Reach,
     Separation,
+    ShapePoints,
     SignedTorqueLower,
     Squeeze,
     SqueezeEach,
@@ -328,7 +331,59 @@ class GraspNLP:
             groups.append(TorqueLower(self.lower_idx, self.tau_lower, tau0, nz, dtau))
         if self.offset:
             groups.append(TouchLimits(lay, self.hand.lower, self.hand.upper))
+        return groups + self._clearance_groups()
+
+    # ---------------------------------------------------------------- hand.geometry (volumes)
+    def _clearance_groups(self) -> list[ConstraintGroup]:
+        """The clearance groups of hand.geometry (docs/volumes.md); none without shapes.
+
+        Object clearance at q^t for every shape (a fingertip shape: D ≥ −FINGERTIP_ALLOWANCE
+        r instead of the margin), and but in the touch stage at q^g for every shape that is no
+        fingertip shape (those press into the object by the springs' deflection, by design);
+        finger-finger clearance at q^t (and q^g) for every pair :meth:`HandModel.shape_pairs`
+        keeps.
+        """
+        shapes = self.hand.shapes
+        if not shapes:
+            return []
+        from .hand import FINGERTIP_ALLOWANCE
+        margin = self.model.spec.hand.geometry.margin
+        radius = np.array([sh.radius for sh in shapes])
+        tip = np.array([sh.fingertip for sh in shapes])
+        k = len(shapes)
+        cfg, idx = [np.zeros(k, dtype=int)], [np.arange(k)]
+        marg = [np.where(tip, -FINGERTIP_ALLOWANCE * radius, margin)]
+        configs = (0,) if self.stage.touch else (0, 1)
+        if not self.stage.touch:
+            rest = np.flatnonzero(~tip)
+            cfg.append(np.ones(rest.size, dtype=int))
+            idx.append(rest)
+            marg.append(np.full(rest.size, margin))
+        idx = np.concatenate(idx)
+        groups: list[ConstraintGroup] = [ObjectClearance(
+            self.surface, np.concatenate(cfg), idx, radius[idx], np.concatenate(marg),
+            self.model.L, self.layout.size)]
+        pairs = self.hand.shape_pairs(margin)
+        if len(pairs):
+            groups.append(FingerClearance(pairs, configs, radius, margin, self.model.L,
+                                          self.layout.size))
         return groups
+
+    def _shape_points(self, pt: Point, q: np.ndarray, qcols: slice, jac: bool) -> ShapePoints:
+        """The shapes' segment ends at configuration q in the world, with their Jacobians over
+        y (palm translation and rotation, and the configuration's columns qcols)."""
+        P, J = self.hand.shape_points(q, jacobians=jac)
+        W = P @ pt.R.T + pt.t
+        dW = None
+        if jac:
+            lay = self.layout
+            dW = np.zeros((P.shape[0], 3, lay.size))
+            dW[:, :self.dpos, lay.trans] = np.eye(self.dpos)
+            dW[:, :, lay.rot] = _rot_jacobian(W - pt.t, pt.B)
+            dW[:, :, qcols] = pt.R @ J
+        s = P.shape[0] // 2
+        return ShapePoints(W[:s], W[s:], None if dW is None else dW[:s],
+                           None if dW is None else dW[s:])
 
     def _build_constants(self) -> None:
         """Index arrays and matrices that the forces and torques use (they depend on the
@@ -510,6 +565,10 @@ class GraspNLP:
                 X[:, :, self._nr:] = R @ kt.Jw_HL
                 dU = -(skews(U) @ X)
         pt = Point(y, R, Jr, B, t, kt, W, dW, self.surface_points(y), U, dU, self._align_skews)
+        if self.hand.shapes:  # hand.geometry: the shapes at q^t (and q^g)
+            pt.shapes = (self._shape_points(pt, y[lay.qt], lay.qt, jac),)
+            if not self.stage.touch:
+                pt.shapes += (self._shape_points(pt, y[lay.qg], lay.qg, jac),)
         if self.stage.touch:
             return pt
         pt.statics = (self._rigid_statics(pt, jac) if self.stage.rigid

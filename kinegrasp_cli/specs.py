@@ -41,6 +41,36 @@ class FingerSpec:
 
 
 @dataclass(frozen=True)
+class ShapeSpec:
+    """One collision shape in its link's frame: a capsule, the points within ``radius`` of the
+    segment a-b, or a sphere (a = b, its centre).  a, b: shape (3,) [m]; radius > 0 [m]."""
+
+    kind: str  # "sphere" | "capsule"
+    a: tuple[float, float, float]
+    b: tuple[float, float, float]
+    radius: float
+
+
+@dataclass(frozen=True)
+class GeometrySpec:
+    """The hand's volumes (SPEC §7, docs/volumes.md).
+
+    urdf: read the URDF's ``<collision>`` shapes of the palm and the chain links.
+    chains: a radius [m] for a capsule along every chain link, joint origin to joint origin
+        (the contact link's ends behind its contact point, see docs/volumes.md); None: none.
+    links: per link name, shapes that replace whatever else the link would get; a sorted
+        tuple of (link, shapes) pairs.
+    margin: least signed distance [m] every shape keeps from the object and from the shapes
+        of other fingers.
+    """
+
+    urdf: bool = False
+    chains: float | None = None
+    links: tuple[tuple[str, tuple[ShapeSpec, ...]], ...] = ()
+    margin: float = 0.0
+
+
+@dataclass(frozen=True)
 class HandSpec:
     """The hand: a URDF, its palm link and the fingers in contact.
 
@@ -49,6 +79,7 @@ class HandSpec:
         (then ``urdf`` is informative only); ``None`` to read ``urdf``.
     stiffness: joint stiffness K_q [N·m/rad] per independent joint.
     torque_lower, torque_upper: bounds on |τ_j| [N·m] for joints on contact fingers (eqs. 15-16).
+    geometry: the hand's collision shapes; None: the paper's line model (no volumes).
     """
 
     urdf: str
@@ -58,6 +89,7 @@ class HandSpec:
     torque_lower: JointValues = 0.0
     torque_upper: JointValues = float("inf")
     urdf_text: str | None = field(default=None, compare=False, repr=False)
+    geometry: GeometrySpec | None = None
 
 
 @dataclass(frozen=True)

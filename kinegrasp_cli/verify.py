@@ -187,6 +187,10 @@ def verify_grasp(model: Kinestatic, grasp: Grasp) -> Verification:
     viol["torque_upper"] = float(max(0.0, np.max(at - model.tau_upper[loaded], initial=0.0))) / t_unit
     viol["torque_lower"] = float(max(0.0, np.max(model.tau_lower[loaded] - at, initial=0.0))) / t_unit
 
+    if hand.shapes:  # hand.geometry (docs/volumes.md)
+        deflection = np.maximum(0.0, np.einsum("ci,ci->c", mW, xg - xt))
+        viol.update(clearance_violations(model, R, t, qt, qg, deflection))
+
     usage = _friction_usage(model, fn, ftn, ftau)
     stability = None
     if supported(model) and Fmax > 0 and np.all(np.isfinite(forces)):
@@ -218,6 +222,110 @@ def verify_grasp(model: Kinestatic, grasp: Grasp) -> Verification:
         friction_usage=usage,
         stability=stability,
     )
+
+
+# The clearance check samples the object's surface (parametrically, roughly uniform by area) and
+# the shapes' segments, then refines around the closest sample twice on a finer local grid.
+CLEARANCE_SAMPLES = 20000  # surface samples (planar: a fifth)
+SEGMENT_SAMPLES = 129  # samples along a segment (finger-finger, and inside the object)
+
+
+def _segment_point_distances(A, B, S):
+    """Distances of points S (N, 3) to segments A_i-B_i (k, 3): shape (k, N) [m]."""
+    E = B - A
+    e2 = np.maximum(np.einsum("ki,ki->k", E, E), 1e-300)
+    t = np.clip(np.einsum("kni,ki->kn", S[None] - A[:, None], E) / e2[:, None], 0.0, 1.0)
+    return np.linalg.norm(S[None] - A[:, None] - t[..., None] * E[:, None], axis=2)
+
+
+def _object_distances(surface, A, B, radius):
+    """Sampled clearance of capsules (ends A, B (k, 3), radius (k,)) to the object [m]: the
+    least distance from a surface sample to the segment minus the radius, refined around
+    the best sample; a segment point inside the object counts as at least its radius plus its
+    radial depth inside."""
+    rng = np.random.default_rng(0)
+    N = CLEARANCE_SAMPLES // (5 if surface.planar else 1)
+    G = surface.sample_gammas(rng, N)
+    d = _segment_point_distances(A, B, surface.points(G))
+    best = G[np.argmin(d, axis=1)]
+    out = d.min(axis=1)
+    h = (2.0 * np.pi / N) * 4 if surface.planar else np.sqrt(4.0 * np.pi / N) * 3
+    for _ in range(3):
+        if surface.planar:
+            offs = np.linspace(-h, h, 41)[:, None]
+        else:
+            u = np.linspace(-h, h, 21)
+            offs = np.stack(np.meshgrid(u, u), axis=-1).reshape(-1, 2)
+        for i in range(A.shape[0]):
+            Gi = best[i] + offs
+            di = _segment_point_distances(A[i:i + 1], B[i:i + 1], surface.points(Gi))[0]
+            j = int(np.argmin(di))
+            if di[j] < out[i]:
+                out[i], best[i] = di[j], Gi[j]
+        h /= 10.0
+    out = out - radius
+    T = np.linspace(0.0, 1.0, SEGMENT_SAMPLES)
+    P = A[:, None] + T[None, :, None] * (B - A)[:, None]
+    F = surface.implicit(P)
+    depth = np.linalg.norm(P - surface.radial_projection(P), axis=2)
+    inside = np.where(F < 0.0, -(radius[:, None] + depth), np.inf).min(axis=1)
+    return np.minimum(out, inside)
+
+
+def _pair_distances(A1, B1, A2, B2):
+    """Sampled distances between segment pairs (k, 3) each, refined twice locally [m]."""
+    k = A1.shape[0]
+    out = np.full(k, np.inf)
+    T = np.linspace(0.0, 1.0, SEGMENT_SAMPLES)
+    for i in range(k):
+        lo1 = lo2 = 0.0
+        w = 1.0
+        for _ in range(3):
+            t1 = np.clip(lo1 + w * T, 0.0, 1.0)
+            t2 = np.clip(lo2 + w * T, 0.0, 1.0)
+            P1 = A1[i] + t1[:, None] * (B1[i] - A1[i])
+            P2 = A2[i] + t2[:, None] * (B2[i] - A2[i])
+            D = np.linalg.norm(P1[:, None] - P2[None], axis=2)
+            a, b = np.unravel_index(int(np.argmin(D)), D.shape)
+            out[i] = min(out[i], float(D[a, b]))
+            w_new = 8.0 * w / (SEGMENT_SAMPLES - 1)
+            lo1, lo2 = t1[a] - 0.5 * w_new, t2[b] - 0.5 * w_new
+            w = w_new
+    return out
+
+
+def clearance_violations(model: Kinestatic, R: np.ndarray, t: np.ndarray, qt: np.ndarray,
+                         qg: np.ndarray, deflection: np.ndarray) -> dict[str, float]:
+    """The clearance of hand.geometry's shapes, sampled (not the NLP's projection), in units
+    of L: ``clearance_object`` (every shape at q^t, a fingertip shape down to
+    −FINGERTIP_ALLOWANCE r; at q^g every shape, a fingertip shape down to that plus its
+    contact's normal spring deflection, shape (n,) [m]) and ``clearance_fingers`` (pairs of
+    shapes on different fingers, at q^t and q^g)."""
+    from .hand import FINGERTIP_ALLOWANCE
+    hand, surface, L = model.hand, model.surface, model.L
+    shapes = hand.shapes
+    margin = model.spec.hand.geometry.margin
+    radius = np.array([sh.radius for sh in shapes])
+    tip = np.array([sh.fingertip for sh in shapes])
+    finger = np.array([sh.finger for sh in shapes])
+    worst_obj = worst_ff = 0.0
+    k = len(shapes)
+    for c, q in enumerate((qt, qg)):
+        P, _ = hand.shape_points(q, jacobians=False)
+        W = P @ R.T + t
+        A, B = W[:k], W[k:]
+        D = _object_distances(surface, A, B, radius)
+        allowed = np.where(tip, -FINGERTIP_ALLOWANCE * radius, margin)
+        if c == 1:
+            allowed = np.where(tip, allowed - deflection[np.maximum(finger, 0)], allowed)
+        worst_obj = max(worst_obj, float(np.max(allowed - D, initial=0.0)))
+        pairs = [(i, j) for i in range(k) for j in range(i + 1, k)
+                 if finger[i] >= 0 and finger[j] >= 0 and finger[i] != finger[j]]
+        if pairs:
+            i, j = np.array(pairs).T
+            Dp = _pair_distances(A[i], B[i], A[j], B[j]) - radius[i] - radius[j]
+            worst_ff = max(worst_ff, float(np.max(margin - Dp, initial=0.0)))
+    return {"clearance_object": worst_obj / L, "clearance_fingers": worst_ff / L}
 
 
 def _loads_violation(model: Kinestatic, grasp: Grasp, R: np.ndarray, mean_fn: float) -> float:

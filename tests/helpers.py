@@ -102,3 +102,14 @@ def fake_pinches(restart: int) -> tuple[tuple[int, bool], ...]:
     """A fake restart's squeezes (axis, balanced): a deterministic mix of axes and outcomes,
     for the tests of the pinch-axis prior's scheduling."""
     return tuple((k % 3, (restart + k) % 3 == 1) for k in range(restart % 3 + 1))
+
+
+def with_geometry(spec: ProblemSpec, chains: float | None = None, urdf: bool = False,
+                  margin: float = 0.0, links=()) -> ProblemSpec:
+    """spec with hand.geometry (docs/volumes.md): chain capsules of radius ``chains``, the
+    URDF's collision shapes, per-link shapes ``links`` ((link, (ShapeSpec, ..)), ..)."""
+    from dataclasses import replace
+
+    from kinegrasp_cli.specs import GeometrySpec
+    geo = GeometrySpec(urdf=urdf, chains=chains, links=tuple(links), margin=margin)
+    return replace(spec, hand=replace(spec.hand, geometry=geo))

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
-from helpers import ALLEGRO, allegro_sphere, example1, example2
+from helpers import ALLEGRO, allegro_sphere, example1, example2, with_geometry
 
 from kinegrasp_cli.model import build_kinestatic
+from kinegrasp_cli.specs import ObjectSpec
 from kinegrasp_cli.problem import GraspNLP, Stage
 from kinegrasp_cli.solve import initial_placement, seed_forces
 
@@ -56,6 +59,10 @@ CASES = [
     ("ex2-noalign", lambda: example2(alignment=False)),
     ("ex2-stiffness", lambda: example2(objective="stiffness_match")),
     ("ex2-separation", lambda: example2(min_separation=0.05)),
+    ("ex1-volumes", lambda: with_geometry(example1(), chains=0.002, margin=0.001)),
+    ("ex2-volumes", lambda: with_geometry(example2(), chains=0.006)),
+    ("ex2-superquadric-volumes", lambda: with_geometry(replace(example2(), object=ObjectSpec(
+        "superquadric", (0.06, 0.04, 0.03), (0.6, 0.8))), chains=0.006)),
 ]
 
 
