@@ -195,6 +195,20 @@ def summary(p: Prepared) -> str:
         joints = ", ".join(hand.joint_names[j] for j in hand.finger_joints[i])
         lines.append(f"  {f.name:<10} link {f.link:<16} contact point {_fmt_vec(f.contact_point)}"
                      f" m, pad normal {_fmt_vec(f.contact_normal)}; joints: {joints}")
+    geo = spec.hand.geometry
+    if geo is None:
+        lines.append("geometry     none (the paper's line model: no finger volumes)")
+    else:
+        lines.append(f"geometry     margin {geo.margin * 1e3:g} mm; shapes per link (link frame, mm):")
+        for link in hand.shape_links:
+            mine = [sh for sh in hand.shapes if sh.link == link]
+            if not mine:
+                lines.append(f"  {link:<20} none")
+            for sh in mine:
+                where = (f"centre {_fmt_vec(np.round(1e3 * sh.a, 3) + 0.0)}" if sh.kind == "sphere"
+                         else f"a {_fmt_vec(np.round(1e3 * sh.a, 3) + 0.0)} b {_fmt_vec(np.round(1e3 * sh.b, 3) + 0.0)}")
+                lines.append(f"  {link:<20} {sh.kind} {where} radius {sh.radius * 1e3:g}"
+                             f" ({sh.source}{', fingertip' if sh.fingertip else ''})")
     o = spec.object
     shape = f"semi-axes {_fmt_vec(o.semi_axes)} m"
     if o.type in ("superquadric", "cylinder"):
