@@ -104,11 +104,12 @@ def point_distances(surface: Surface, P: np.ndarray, hessian: bool = False,
     A point inside has several stationary distances to the boundary (an ellipsoid's centre:
     one per semi-axis); its signed distance is the largest (the least depth).  Inside points
     are therefore projected from seven starts (x0 or the radial projection, and the radial
-    projections of p ± L e_i), keeping the largest converged d.
+    projections of p ± L e_i), keeping the largest converged d; so is a point outside whose
+    first projection did not converge (the rounded cylinder's edges).
     """
     P = np.asarray(P, dtype=float).reshape(-1, 3)
     best = _project(surface, P, hessian, x0)
-    inside = np.flatnonzero(best.d < 0.0)
+    inside = np.flatnonzero((best.d < 0.0) | ~best.exact)
     if inside.size:
         L = _size(surface)
         Pi = P[inside]
@@ -150,6 +151,18 @@ def _project(surface: Surface, P: np.ndarray, hessian: bool,
             ok &= False
             break
         step[done] = 0.0
+        # backtracking on the residual's norm (Newton overshoots near sharp edges: a rounded
+        # cylinder's rim has radii of curvature far below L)
+        norm0 = np.linalg.norm(res, axis=1)
+        for _ in range(12):
+            xt, lt = x + step[:, :3], lam + step[:, 3]
+            rt = np.concatenate([xt - P + lt[:, None] * surface.implicit_grad(xt),
+                                 (surface.radial(xt) - 1.0)[:, None]], 1)
+            worse = (np.linalg.norm(rt, axis=1) > norm0) & ~done
+            worse &= np.abs(step[:, :3]).max(axis=1) > PROJECTION_TOL * L
+            if not worse.any():
+                break
+            step[worse] *= 0.5
         x = x + step[:, :3]
         lam = lam + step[:, 3]
         small = np.abs(step[:, :3]).max(axis=1) <= PROJECTION_TOL * L
@@ -173,7 +186,9 @@ def _project(surface: Surface, P: np.ndarray, hessian: bool,
         pd = np.zeros(k, dtype=bool)
     side = surface.radial(P) - 1.0  # the side of the surface p is on must be d's sign
     agree = (np.sign(side) == np.sign(d)) | (np.abs(d) <= 1e-9 * L)
-    exact = ok & done & (resid <= 1e-9 * L) & pd & agree & np.all(np.isfinite(x), axis=1)
+    on = np.abs(surface.radial(x) - 1.0) <= 1e-9
+    exact = (ok & done & on & (resid <= 1e-9 * L) & pd & agree
+             & np.all(np.isfinite(x), axis=1))
     H = None
     if hessian:
         K[:, :3, :3] = eye + lam[:, None, None] * Hr
