@@ -76,6 +76,18 @@ def solve_problem(spec: ProblemSpec, command: str = "kinegrasp solve",
     return SolveOutcome(batch, model, path, diagnosis)
 
 
+def _shape_arrays(hand) -> dict[str, np.ndarray]:
+    """hand.geometry's shapes as the results file's /hand/shape_* arrays."""
+    sh = hand.shapes
+    return {"link": np.array([x.link for x in sh], dtype=object),
+            "finger": np.array([x.finger for x in sh], dtype=np.int64),
+            "kind": np.array([x.kind for x in sh], dtype=object),
+            "a": np.array([x.a for x in sh], dtype=float).reshape(-1, 3),
+            "b": np.array([x.b for x in sh], dtype=float).reshape(-1, 3),
+            "radius": np.array([x.radius for x in sh], dtype=float),
+            "fingertip": np.array([x.fingertip for x in sh], dtype=bool)}
+
+
 def write_batch(spec: ProblemSpec, model: Kinestatic, batch: BatchResult,
                 command: str = "kinegrasp solve") -> str:
     """Assemble the results arrays of ``batch`` and write them to ``spec.output.path`` (atomic).
@@ -97,6 +109,7 @@ def write_batch(spec: ProblemSpec, model: Kinestatic, batch: BatchResult,
         finger_links=[f.link for f in spec.hand.fingers],
         contact_points_local=np.asarray(hand.contact_points_local, dtype=float),
         contact_normals_local=np.asarray(hand.contact_normals_local, dtype=float),
+        shapes=_shape_arrays(hand) if hand.shapes else None,
         solutions=sols,
         restarts=restart_arrays(batch),
         status_names=list(STATUS_NAMES),

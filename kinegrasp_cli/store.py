@@ -342,8 +342,13 @@ def write_results(
     seed_entropy: int,
     command: str,
     attrs: Mapping[str, object] = {},
+    shapes: Mapping[str, np.ndarray] | None = None,
 ) -> None:
     """Write a results file atomically (SPEC §4, format 1).
+
+    shapes: hand.geometry's collision shapes (docs/volumes.md), written as
+        ``/hand/shape_<name>``: link (s,) str, finger (s,) int (-1 palm), kind (s,) str,
+        a, b (s, 3) [m] in the link frame, radius (s,) [m], fingertip (s,) bool; None: none.
 
     contact_points_local, contact_normals_local: shape (n, 3).
     solutions: name -> array with first dimension N (N may be 0; give the trailing shape,
@@ -370,6 +375,8 @@ def write_results(
                      np.asarray(contact_points_local, dtype=np.float64).reshape(-1, 3))
         _write_array(hand, "contact_normals_local",
                      np.asarray(contact_normals_local, dtype=np.float64).reshape(-1, 3))
+        for name, value in (shapes or {}).items():
+            _write_array(hand, f"shape_{name}", value)
 
         sols = f.create_group("solutions", track_order=True)
         for name, value in solutions.items():

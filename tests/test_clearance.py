@@ -211,3 +211,18 @@ def test_a_link_through_the_object_fails_verification_naming_the_group():
     assert 0.5e-6 < near.violations["clearance_object"] * one.L < 1.5e-6
     clear = verify_grasp(one, _grasp_through(one, 0, [0.0, 0.0, 0.02 + 0.01 + 1e-6]))
     assert clear.violations["clearance_object"] == 0.0
+
+
+@pytest.mark.slow
+def test_fingers_that_must_overlap_are_infeasible_naming_the_clearance_group():
+    """Example 1 whose two proximal links carry spheres of radius 15 mm about their joints,
+    20 mm apart: every configuration overlaps them by 10 mm."""
+    from kinegrasp_cli.jobs import solve_problem
+    ball = ShapeSpec("sphere", (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.015)
+    spec = with_geometry(example1(restarts=2), links=(("right_proximal", (ball,)),
+                                                      ("left_proximal", (ball,))))
+    out = solve_problem(spec)
+    assert not out.batch.ranked
+    d = out.diagnosis
+    assert d.group_best["clearance_fingers"] * out.model.L >= 0.01 - 1e-9
+    assert "clearance_fingers" in d.worst_groups
