@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from helpers import example1, example2
+from helpers import example1, example2, with_geometry
 
 from kinegrasp_cli import constraints as C
 from kinegrasp_cli.model import build_kinestatic
@@ -31,7 +31,7 @@ def _signs(m):
 UNITS = {"reach": "L", "align": "1", "align_cos": "1", "nonpenetration": "L",
          "separation": "L²", "equilibrium": "F0, F0·L", "controllability": "τ0",
          "friction": "F0", "torque_upper": "τ0", "squeeze": "F0", "squeeze_c": "F0",
-         "touch_limits": "rad or m"}
+         "touch_limits": "rad or m", "clearance_object": "L", "clearance_fingers": "L"}
 KINDS = {"reach": "eq", "align": "eq", "equilibrium": "eq", "controllability": "eq"}
 
 
@@ -112,6 +112,7 @@ GROUP_CASES = [
     ("ex1-PC", lambda: example1(model="PC")),
     ("ex2-PCWF", lambda: example2(min_separation=0.05)),
     ("ex2-SF", lambda: example2(model="SF")),
+    ("ex2-volumes", lambda: with_geometry(example2(), urdf=True, margin=0.001)),
 ]
 
 
