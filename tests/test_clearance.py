@@ -166,7 +166,7 @@ def _problem(geometry):
 
 @pytest.mark.parametrize("geometry,message", [
     ("urfd", "hand.geometry: expected none, urdf or a mapping"),
-    ({"chains": -1.0}, "hand.geometry.chains: expected a number > 0"),
+    ({"chains": -1.0}, "hand.geometry.chains: expected a positive number, got -1.0"),
     ({"margin": -0.001}, "hand.geometry.margin: expected a number >= 0"),
     ({"links": {"palm": [{"cube": {}}]}}, r"hand.geometry.links.palm\[0\]: expected sphere or capsule"),
     ({"links": {"palm": [{"sphere": {"radius": 0.01}}]}}, r"hand.geometry.links.palm\[0\].sphere.centre"),
