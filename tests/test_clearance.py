@@ -44,8 +44,9 @@ def test_point_distance_is_the_least_distance_to_dense_surface_samples(name, mak
 
 @pytest.mark.parametrize("name,make", SURFACES, ids=[s[0] for s in SURFACES])
 def test_distance_gradients_match_finite_differences(name, make):
+    # (few points: each projection is a Python Newton loop, a superquadric's the dearest)
     surface, rng, h = make(), np.random.default_rng(1), 1e-7
-    P = _random(surface, rng, 30)
+    P = _random(surface, rng, 10)
     d = point_distances(surface, P, hessian=True)
     E = np.eye(3)[:2] if surface.planar else np.eye(3)
     for i, e in enumerate(E):
@@ -53,10 +54,12 @@ def test_distance_gradients_match_finite_differences(name, make):
         ok = d.exact & up.exact & dn.exact & (d.d > -0.005)  # (inside: kinks at the medial axis)
         assert np.all(np.abs((up.d - dn.d) / (2 * h) - d.n[:, i])[ok] < 1e-6)
         assert np.all(np.abs((up.n - dn.n) / (2 * h) - d.H[:, :, i])[ok] < 1e-4 * 100)
-    A, B = _random(surface, rng, 30), _random(surface, rng, 30)
+    A, B = _random(surface, rng, 12), _random(surface, rng, 12)
     sd = segment_distances(surface, A, B)
     near = sd.exact & (sd.d > -0.002)
-    assert near.sum() >= 5
+    assert near.sum() >= 2
+    A, B, sd = A[near][:4], B[near][:4], segment_distances(surface, A[near][:4], B[near][:4])
+    near = np.ones(len(A), dtype=bool)
     for i, e in enumerate(E):
         fa = (segment_distances(surface, A + h * e, B).d - segment_distances(surface, A - h * e, B).d) / (2 * h)
         fb = (segment_distances(surface, A, B + h * e).d - segment_distances(surface, A, B - h * e).d) / (2 * h)
@@ -69,17 +72,17 @@ def test_segment_distance_is_the_least_over_the_segment(name, make):
     """Pins the rounded cylinder's rim: undamped Newton overshot there and a segment missed
     its minimum by 1.5 mm."""
     surface, rng = make(), np.random.default_rng(2)
-    A, B = _random(surface, rng, 40, 0.06), _random(surface, rng, 40, 0.06)
+    A, B = _random(surface, rng, 16, 0.06), _random(surface, rng, 16, 0.06)
     sd = segment_distances(surface, A, B)
-    T = np.linspace(0.0, 1.0, 2001)
+    T = np.linspace(0.0, 1.0, 801)
     pts = (A[:, None] + T[None, :, None] * (B - A)[:, None]).reshape(-1, 3)
-    brute = point_distances(surface, pts).d.reshape(40, -1).min(axis=1)
+    brute = point_distances(surface, pts).d.reshape(16, -1).min(axis=1)
     # (deep inside, past the smallest radius of curvature, the signed distance has kinks at
     # the medial axis; clearance lives near the surface)
     near = brute > -0.005
-    assert near.sum() >= 8
+    assert near.sum() >= 3
     assert np.all((sd.d <= brute + 1e-12)[near])
-    assert np.all((brute - sd.d < 5e-5)[near])  # the grid's spacing
+    assert np.all((brute - sd.d < 1e-4)[near])  # the grid's spacing, 0.2 mm
 
 
 def test_segment_pair_distance_against_dense_samples_and_finite_differences():
