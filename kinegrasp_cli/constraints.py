@@ -677,14 +677,15 @@ class ObjectClearance(ConstraintGroup):
         self.parts = [(c, np.flatnonzero(config == c)) for c in (0, 1) if (config == c).any()]
 
     def compute(self, pt, value, jacobian):
-        for c, rows in self.parts:
+        for c, rows in self.parts:  # rows: the group's own; + rows.start: the stacked ones
             sp = pt.shapes[c]
             idx = self.shape[rows]
             sd = segment_distances(self.surface, sp.A[idx], sp.B[idx])
-            value[rows] = (sd.d - self.offset[rows]) / self.L
+            out = self.rows.start + rows
+            value[out] = (sd.d - self.offset[rows]) / self.L
             if jacobian is not None:
-                jacobian[rows] = ((sd.dA[:, None, :] @ sp.dA[idx])[:, 0]
-                                  + (sd.dB[:, None, :] @ sp.dB[idx])[:, 0]) / self.L
+                jacobian[out] = ((sd.dA[:, None, :] @ sp.dA[idx])[:, 0]
+                                 + (sd.dB[:, None, :] @ sp.dB[idx])[:, 0]) / self.L
 
 
 class FingerClearance(ConstraintGroup):
@@ -713,7 +714,7 @@ class FingerClearance(ConstraintGroup):
         for n, c in enumerate(self.configs):
             sp = pt.shapes[c]
             d = segment_pair_distances(sp.A[i], sp.B[i], sp.A[j], sp.B[j])
-            rows = slice(n * k, (n + 1) * k)
+            rows = slice(self.rows.start + n * k, self.rows.start + (n + 1) * k)
             value[rows] = (d.d - self.offset) / L
             if jacobian is not None:
                 jacobian[rows] = ((d.dA1[:, None, :] @ sp.dA[i])[:, 0]
