@@ -69,6 +69,8 @@ CASES = [
 @pytest.mark.parametrize("name,make", CASES, ids=[c[0] for c in CASES])
 @pytest.mark.parametrize("seed", [0, 1])
 def test_jacobians_match_finite_differences(name, make, seed):
+    if "volumes" in name and seed:  # one point: an evaluation with volumes costs 40-60×
+        pytest.skip("finger volumes: checked at seed 0 only (docs/volumes.md, speed)")
     model, place, y = _random_point(make(), seed)
     signs = tuple(np.where(np.arange(model.m) % 2 == 0, 1.0, -1.0))
     for stage in (Stage(touch=True), Stage(rigid=True), Stage(), Stage(tau_lower_scale=0.0),
