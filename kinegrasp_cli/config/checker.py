@@ -14,7 +14,7 @@ from ..specs import JointValues
 # Collecting problems
 
 
-class _Problem(NamedTuple):
+class Problem(NamedTuple):
     source: str
     path: str
     text: str
@@ -24,21 +24,21 @@ class _Problem(NamedTuple):
             f"{self.source}: {self.text}"
 
 
-class _Bad:
+class Bad:
     """Sentinel for a value that failed validation (its problem is already recorded)."""
 
     def __repr__(self) -> str:
         return "<bad>"
 
 
-BAD = _Bad()
+BAD = Bad()
 
 
-def _join(path: str, key: object) -> str:
+def join(path: str, key: object) -> str:
     return f"{path}.{key}" if path else str(key)
 
 
-def _got(value: Any) -> str:
+def got(value: Any) -> str:
     """A short description of a YAML value for ``got ...``."""
     if value is None:
         return "null"
@@ -56,62 +56,62 @@ def _got(value: Any) -> str:
     return f"{value!r} (a {type(value).__name__})"
 
 
-class _Checker:
+class Checker:
     """Validation helpers that record problems and return the converted value or ``BAD``."""
 
     def __init__(self, source: str):
         self.source = source
-        self.problems: list[_Problem] = []
+        self.problems: list[Problem] = []
 
-    def add(self, path: str, text: str, source: str | None = None) -> _Bad:
-        self.problems.append(_Problem(source or self.source, path, text))
+    def add(self, path: str, text: str, source: str | None = None) -> Bad:
+        self.problems.append(Problem(source or self.source, path, text))
         return BAD
 
-    def extend(self, problems: Iterable[_Problem]) -> None:
+    def extend(self, problems: Iterable[Problem]) -> None:
         self.problems.extend(problems)
 
     # -- structure ----------------------------------------------------------------------------
 
     def mapping(self, value: Any, path: str, allowed: Sequence[str],
-                required: Sequence[str] = ()) -> dict | _Bad:
+                required: Sequence[str] = ()) -> dict | Bad:
         if not isinstance(value, dict):
             return self.add(path, f"expected a mapping with keys {', '.join(allowed)}, "
-                                  f"got {_got(value)}")
+                                  f"got {got(value)}")
         for key in value:
             if not isinstance(key, str):
-                self.add(path, f"expected string keys, got key {_got(key)}")
+                self.add(path, f"expected string keys, got key {got(key)}")
             elif key not in allowed:
-                self.add(_join(path, key), f"unknown key{_did_you_mean(key, allowed)}; "
+                self.add(join(path, key), f"unknown key{_did_you_mean(key, allowed)}; "
                                            f"valid keys: {', '.join(allowed)}")
         for key in required:
             if key not in value:
-                self.add(_join(path, key), "expected a value (required key), got nothing")
+                self.add(join(path, key), "expected a value (required key), got nothing")
         return value
 
-    def choice(self, value: Any, path: str, choices: Sequence[str]) -> str | _Bad:
+    def choice(self, value: Any, path: str, choices: Sequence[str]) -> str | Bad:
         if isinstance(value, str) and value in choices:
             return value
         hint = _did_you_mean(value, choices) if isinstance(value, str) else ""
-        return self.add(path, f"expected one of {', '.join(choices)}, got {_got(value)}{hint}")
+        return self.add(path, f"expected one of {', '.join(choices)}, got {got(value)}{hint}")
 
-    def string(self, value: Any, path: str, what: str = "a non-empty string") -> str | _Bad:
+    def string(self, value: Any, path: str, what: str = "a non-empty string") -> str | Bad:
         if isinstance(value, str) and value.strip():
             return value
-        return self.add(path, f"expected {what}, got {_got(value)}")
+        return self.add(path, f"expected {what}, got {got(value)}")
 
-    def boolean(self, value: Any, path: str) -> bool | _Bad:
+    def boolean(self, value: Any, path: str) -> bool | Bad:
         if isinstance(value, bool):
             return value
-        return self.add(path, f"expected true or false, got {_got(value)}")
+        return self.add(path, f"expected true or false, got {got(value)}")
 
     # -- numbers ------------------------------------------------------------------------------
 
     def number(self, value: Any, path: str, *, lower: float | None = None, strict: bool = False,
-               upper: float | None = None, allow_inf: bool = False) -> float | _Bad:
+               upper: float | None = None, allow_inf: bool = False) -> float | Bad:
         """A real number (bool is not one); ``lower`` with ``strict`` means ``> lower``."""
         want = _number_phrase(lower, strict, upper)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            return self.add(path, f"expected {want}, got {_got(value)}")
+            return self.add(path, f"expected {want}, got {got(value)}")
         x = float(value)
         if math.isnan(x) or (math.isinf(x) and not allow_inf):
             return self.add(path, f"expected {want} (finite), got {_fmt_num(x)}")
@@ -121,13 +121,13 @@ class _Checker:
             return self.add(path, f"expected {want}, got {_fmt_num(value)}")
         return x
 
-    def positive(self, value: Any, path: str, allow_inf: bool = False) -> float | _Bad:
+    def positive(self, value: Any, path: str, allow_inf: bool = False) -> float | Bad:
         return self.number(value, path, lower=0.0, strict=True, allow_inf=allow_inf)
 
-    def integer(self, value: Any, path: str, minimum: int | None = None) -> int | _Bad:
+    def integer(self, value: Any, path: str, minimum: int | None = None) -> int | Bad:
         want = "an integer" if minimum is None else f"an integer >= {minimum}"
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            return self.add(path, f"expected {want}, got {_got(value)}")
+            return self.add(path, f"expected {want}, got {got(value)}")
         if isinstance(value, float) and not (math.isfinite(value) and value.is_integer()):
             return self.add(path, f"expected {want}, got {_fmt_num(value)}")
         n = int(value)
@@ -136,19 +136,19 @@ class _Checker:
         return n
 
     def vector(self, value: Any, path: str, lengths: Sequence[int], **number_kw: Any
-               ) -> tuple[float, ...] | _Bad:
+               ) -> tuple[float, ...] | Bad:
         """A list of numbers whose length is one of ``lengths``."""
         want = " or ".join(str(n) for n in lengths)
         if not isinstance(value, list):
-            return self.add(path, f"expected a list of {want} numbers, got {_got(value)}")
+            return self.add(path, f"expected a list of {want} numbers, got {got(value)}")
         if len(value) not in lengths:
-            return self.add(path, f"expected a list of {want} numbers, got {_got(value)}")
+            return self.add(path, f"expected a list of {want} numbers, got {got(value)}")
         items = [self.number(v, f"{path}[{i}]", **number_kw) for i, v in enumerate(value)]
         if any(x is BAD for x in items):
             return BAD
         return tuple(items)
 
-    def joint_values(self, value: Any, path: str, **number_kw: Any) -> JointValues | _Bad:
+    def joint_values(self, value: Any, path: str, **number_kw: Any) -> JointValues | Bad:
         """A per-joint value: a scalar, a list in joint order or a {joint_name: value} map."""
         if isinstance(value, list):
             if not value:
@@ -163,9 +163,9 @@ class _Checker:
             pairs = []
             for name, v in value.items():
                 if not isinstance(name, str) or not name:
-                    self.add(path, f"expected joint names as keys, got key {_got(name)}")
+                    self.add(path, f"expected joint names as keys, got key {got(name)}")
                     continue
-                x = self.number(v, _join(path, name), **number_kw)
+                x = self.number(v, join(path, name), **number_kw)
                 if x is not BAD:
                     pairs.append((name, x))
             if len(pairs) != len(value):
@@ -173,7 +173,7 @@ class _Checker:
             return tuple(sorted(pairs))
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             return self.add(path, "expected a number, a list of numbers (one per joint) or a "
-                                  f"{{joint: value}} mapping, got {_got(value)}")
+                                  f"{{joint: value}} mapping, got {got(value)}")
         return self.number(value, path, **number_kw)
 
 

@@ -11,7 +11,7 @@ from ..specs import (
     ContactSpec,
     RegionSpec,
 )
-from .checker import BAD, _Bad, _Checker, _got, _join
+from .checker import BAD, Bad, Checker, got, join
 
 _CONTACT_KEYS = ("model", "friction", "torsional_friction", "stiffness", "normal_alignment",
                  "regions", "min_separation", "friction_margin", "stability_margin")
@@ -26,8 +26,8 @@ FRICTION_MARGIN_MAX = 0.9
 # -- contacts --------------------------------------------------------------------------------
 
 
-def _parse_contacts(ck: _Checker, data: Any, planar: bool | _Bad, n_params: int | None,
-                    fingers: list[str] | None, robust: bool = False) -> ContactSpec | _Bad:
+def parse_contacts(ck: Checker, data: Any, planar: bool | Bad, n_params: int | None,
+                    fingers: list[str] | None, robust: bool = False) -> ContactSpec | Bad:
     path = "contacts"
     if ck.mapping(data, path, _CONTACT_KEYS, required=("model", "stiffness")) is BAD:
         return BAD
@@ -63,7 +63,7 @@ def _parse_contacts(ck: _Checker, data: Any, planar: bool | _Bad, n_params: int 
         # (the robust preset leaves it off for soft fingers; asked for, it is an error)
         stability = None if "stability_margin" not in data else ck.add(
             f"{path}.stability_margin", f"expected null with SF contacts (a soft finger's "
-                                        f"grasp stiffness is not modelled), got {_got(stability)}")
+                                        f"grasp stiffness is not modelled), got {got(stability)}")
     elif stability is not None:
         stability = ck.number(stability, f"{path}.stability_margin", lower=0.0)
     parts = (model, friction, torsional, stiffness, alignment, regions, separation, margin,
@@ -76,8 +76,8 @@ def _parse_contacts(ck: _Checker, data: Any, planar: bool | _Bad, n_params: int 
                        stability_margin=stability)
 
 
-def _contact_stiffness(ck: _Checker, value: Any, path: str, model: str, planar: bool
-                       ) -> tuple[float, ...] | _Bad:
+def _contact_stiffness(ck: Checker, value: Any, path: str, model: str, planar: bool
+                       ) -> tuple[float, ...] | Bad:
     """Expand the user's springs to full length h in P_c's order (SPEC §1.3)."""
     forms = {
         ("PC", True): "k_n or [k_n]",
@@ -92,7 +92,7 @@ def _contact_stiffness(ck: _Checker, value: Any, path: str, model: str, planar: 
     if not isinstance(value, list):
         if model == "SF":
             return ck.add(path, f"expected {forms} for {where} (the torsional spring is in "
-                                f"N·m/rad, so no scalar form), got {_got(value)}")
+                                f"N·m/rad, so no scalar form), got {got(value)}")
         k = ck.positive(value, path)
         if k is BAD:
             return BAD
@@ -100,7 +100,7 @@ def _contact_stiffness(ck: _Checker, value: Any, path: str, model: str, planar: 
     lengths = {("PC", True): (1,), ("PC", False): (1,), ("PCWF", True): (2,),
                ("PCWF", False): (2, 3), ("SF", True): (3,), ("SF", False): (3, 4)}[(model, planar)]
     if len(value) not in lengths:
-        return ck.add(path, f"expected {forms} for {where}, got {_got(value)}")
+        return ck.add(path, f"expected {forms} for {where}, got {got(value)}")
     ks = ck.vector(value, path, lengths, lower=0.0, strict=True)
     if ks is BAD:
         return BAD
@@ -118,14 +118,14 @@ def _contact_stiffness(ck: _Checker, value: Any, path: str, model: str, planar: 
     return (ks[0], ks[1], ks[1], ks[-1])
 
 
-def _parse_regions(ck: _Checker, value: Any, path: str, n_params: int | None,
-                   fingers: list[str] | None) -> tuple[RegionSpec | None, ...] | None | _Bad:
+def _parse_regions(ck: Checker, value: Any, path: str, n_params: int | None,
+                   fingers: list[str] | None) -> tuple[RegionSpec | None, ...] | None | Bad:
     if value is None:
         return None
     if isinstance(value, list):
         if fingers is not None and len(value) != len(fingers):
             return ck.add(path, f"expected one region per finger ({len(fingers)}: "
-                                f"{', '.join(fingers)}), got {_got(value)}")
+                                f"{', '.join(fingers)}), got {got(value)}")
         items = [_parse_region(ck, v, f"{path}[{i}]", n_params) for i, v in enumerate(value)]
     elif isinstance(value, dict):
         if fingers is None:
@@ -133,21 +133,21 @@ def _parse_regions(ck: _Checker, value: Any, path: str, n_params: int | None,
         by_name: dict[str, Any] = {}
         for key, v in value.items():
             if key not in fingers:
-                ck.add(_join(path, key), f"expected a finger name ({', '.join(fingers)}), got "
+                ck.add(join(path, key), f"expected a finger name ({', '.join(fingers)}), got "
                                          f"'{key}'{_did_you_mean(str(key), fingers)}")
             else:
                 by_name[key] = v
-        items = [_parse_region(ck, by_name.get(f), _join(path, f), n_params) for f in fingers]
+        items = [_parse_region(ck, by_name.get(f), join(path, f), n_params) for f in fingers]
     else:
         return ck.add(path, "expected null, a list with one region per finger or a "
-                            f"{{finger: region}} mapping, got {_got(value)}")
+                            f"{{finger: region}} mapping, got {got(value)}")
     if any(r is BAD for r in items):
         return BAD
     return None if all(r is None for r in items) else tuple(items)
 
 
-def _parse_region(ck: _Checker, value: Any, path: str, n_params: int | None
-                  ) -> RegionSpec | None | _Bad:
+def _parse_region(ck: Checker, value: Any, path: str, n_params: int | None
+                  ) -> RegionSpec | None | Bad:
     if value is None:
         return None
     n_before = len(ck.problems)
@@ -164,13 +164,13 @@ def _parse_region(ck: _Checker, value: Any, path: str, n_params: int | None
         if n_params == 1 and not isinstance(raw, list):
             raw = [raw]
         if isinstance(raw, list) and len(raw) != n_params:
-            return ck.add(f"{path}.point", f"expected {what}, got {_got(raw)}")
+            return ck.add(f"{path}.point", f"expected {what}, got {got(raw)}")
         point = ck.vector(raw, f"{path}.point", (n_params,))
         return BAD if point is BAD else RegionSpec(point=point)
     bounds = value["gamma_bounds"]
     bp = f"{path}.gamma_bounds"
     if not isinstance(bounds, list) or len(bounds) != n_params:
-        return ck.add(bp, f"expected a list of [lo, hi] for {what}, got {_got(bounds)}")
+        return ck.add(bp, f"expected a list of [lo, hi] for {what}, got {got(bounds)}")
     pairs = []
     for i, pair in enumerate(bounds):
         lohi = ck.vector(pair, f"{bp}[{i}]", (2,))

@@ -5,8 +5,6 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from ..specs import (
     GeometrySpec,
     JointValues,
@@ -15,7 +13,7 @@ from ..specs import (
     RegionSpec,
     ShapeSpec,
 )
-from .yaml_io import _Dumper
+from .yaml_io import dump_yaml
 
 # --------------------------------------------------------------------------------------------
 # Writing problems
@@ -127,7 +125,6 @@ def dump_problem(spec: ProblemSpec) -> str:
     """
     header = (f"# kinegrasp problem, schema {spec.schema}; every default filled in"
               + (f" (from {spec.source})" if spec.source else "") + "\n")
-    return header + yaml.dump(problem_to_dict(spec), Dumper=_Dumper, sort_keys=False,
-                              default_flow_style=False, allow_unicode=True, width=100)
+    return header + dump_yaml(problem_to_dict(spec))
 
 

@@ -8,7 +8,7 @@ from ..specs import (
     GRAVITY,
     LoadSpec,
 )
-from .checker import BAD, _Bad, _Checker, _got
+from .checker import BAD, Bad, Checker, got
 
 # -- loads -----------------------------------------------------------------------------------
 _LOAD_KEYS = ("force", "moment", "frame", "relative", "gravity", "box", "push")
@@ -16,7 +16,7 @@ ROBUST_PUSH = 0.5  # the robust preset's load: simulate's default push
 LOAD_FRAMES = ("object", "palm")
 
 
-def _vector(ck: _Checker, value: Any, path: str, planar: bool, moment: bool):
+def _vector(ck: Checker, value: Any, path: str, planar: bool, moment: bool):
     """A force (planar [fx, fy]) or moment (planar: a number, about z) -> 3 floats."""
     if planar and moment:
         if isinstance(value, list) and len(value) == 3 and value[0] == value[1] == 0:
@@ -27,7 +27,7 @@ def _vector(ck: _Checker, value: Any, path: str, planar: bool, moment: bool):
     if isinstance(value, list) and planar and len(value) == 3 and value[2] == 0:
         value = value[:2]
     if not isinstance(value, list) or len(value) != want:
-        return ck.add(path, f"expected a list of {want} numbers, got {_got(value)}")
+        return ck.add(path, f"expected a list of {want} numbers, got {got(value)}")
     xs = [ck.number(v, f"{path}[{i}]") for i, v in enumerate(value)]
     if any(x is BAD for x in xs):
         return BAD
@@ -39,11 +39,11 @@ def _axes(planar: bool) -> list[tuple[float, float, float]]:
     return [tuple(s * a for a in axis) for axis in axes for s in (1.0, -1.0)]
 
 
-def _parse_loads(ck: _Checker, data: Any, planar: bool | _Bad):
+def parse_loads(ck: Checker, data: Any, planar: bool | Bad):
     if data is None:
         return ()
     if not isinstance(data, list):
-        return ck.add("loads", f"expected a list of loads, got {_got(data)}")
+        return ck.add("loads", f"expected a list of loads, got {got(data)}")
     if planar is BAD:
         return BAD
     out: list[LoadSpec] = []
@@ -80,7 +80,7 @@ def _parse_loads(ck: _Checker, data: Any, planar: bool | _Bad):
     return BAD if any(x is BAD for x in out) else tuple(out)
 
 
-def _gravity_loads(ck: _Checker, data: Any, path: str, planar: bool) -> list:
+def _gravity_loads(ck: Checker, data: Any, path: str, planar: bool) -> list:
     if ck.mapping(data, path, ("mass", "directions", "g"), required=("mass",)) is BAD:
         return [BAD]
     mass = ck.positive(data["mass"], f"{path}.mass")
@@ -90,7 +90,7 @@ def _gravity_loads(ck: _Checker, data: Any, path: str, planar: bool) -> list:
     if directions != n_dirs or isinstance(directions, bool):
         ck.add(f"{path}.directions", f"expected {n_dirs} (the weight along "
                                      f"{'±x, ±y' if planar else '±x, ±y, ±z'}), got "
-                                     f"{_got(directions)}")
+                                     f"{got(directions)}")
         return [BAD]
     if BAD in (mass, g):
         return [BAD]
@@ -105,7 +105,7 @@ def push_loads(beta: float, planar: bool) -> list[LoadSpec]:
     return out
 
 
-def _box_loads(ck: _Checker, data: Any, path: str, planar: bool) -> list:
+def _box_loads(ck: Checker, data: Any, path: str, planar: bool) -> list:
     if ck.mapping(data, path, ("force", "moment")) is BAD:
         return [BAD]
     force = ck.number(data.get("force", 0.0), f"{path}.force", lower=0.0)

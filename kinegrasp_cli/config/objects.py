@@ -10,8 +10,8 @@ from ..specs import (
     OBJECT_TYPES,
     ObjectSpec,
 )
-from .checker import BAD, _Bad, _Checker, _got
-from .yaml_io import _read_mapping
+from .checker import BAD, Bad, Checker, got
+from .yaml_io import read_mapping
 
 _OBJECT_KEYS = {
     "ellipse": ("type", "semi_axes"),
@@ -26,7 +26,7 @@ _DEFAULT_ROUNDING = 0.1
 # -- object ----------------------------------------------------------------------------------
 
 
-def _parse_object(ck: _Checker, data: Any, base_dir: Path) -> ObjectSpec | _Bad:
+def parse_object(ck: Checker, data: Any, base_dir: Path) -> ObjectSpec | Bad:
     source = None
     if isinstance(data, str) or (isinstance(data, dict) and "include" in data):
         if isinstance(data, dict):
@@ -35,7 +35,7 @@ def _parse_object(ck: _Checker, data: Any, base_dir: Path) -> ObjectSpec | _Bad:
                                         f"object, got keys {', '.join(map(str, data))}")
             if not isinstance(data["include"], str) or not data["include"].strip():
                 return ck.add("object.include", f"expected a path to an object file, got "
-                                                f"{_got(data['include'])}")
+                                                f"{got(data['include'])}")
             target = data["include"]
         else:
             target = data
@@ -46,7 +46,7 @@ def _parse_object(ck: _Checker, data: Any, base_dir: Path) -> ObjectSpec | _Bad:
             return ck.add(key, f"expected an existing object file, got '{target}' "
                                f"({what}: {snippet})")
         try:
-            data = _read_mapping(snippet, "object file")
+            data = read_mapping(snippet, "object file")
         except ConfigError as exc:
             prefix = f"{snippet}: "
             for line in exc.problems:
@@ -56,19 +56,19 @@ def _parse_object(ck: _Checker, data: Any, base_dir: Path) -> ObjectSpec | _Bad:
     return _parse_object_mapping(ck, data, source)
 
 
-def _parse_object_mapping(ck: _Checker, data: Any, source: str | None) -> ObjectSpec | _Bad:
+def _parse_object_mapping(ck: Checker, data: Any, source: str | None) -> ObjectSpec | Bad:
     # Problems in an included snippet are reported against the snippet's file.
-    sub = _Checker(source or ck.source)
+    sub = Checker(source or ck.source)
     obj = _object_from(sub, data)
     ck.extend(sub.problems)
     return obj
 
 
-def _object_from(ck: _Checker, data: Any) -> ObjectSpec | _Bad:
+def _object_from(ck: Checker, data: Any) -> ObjectSpec | Bad:
     path = "object"
     if not isinstance(data, dict):
         return ck.add(path, f"expected a mapping {{type, semi_axes, ...}}, {{include: path}} or "
-                            f"a path to an object file, got {_got(data)}")
+                            f"a path to an object file, got {got(data)}")
     if "type" not in data:
         return ck.add(f"{path}.type", "expected one of " + ", ".join(OBJECT_TYPES) +
                       " (required key), got nothing")

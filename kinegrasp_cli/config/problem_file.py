@@ -1,4 +1,4 @@
-"""Problem and sweep files (YAML) -> validated specs.  The only module that imports yaml.
+"""Problem files (YAML) -> validated ProblemSpecs: the key table.
 
 Problem file, schema 1 (SPEC §3).  All values SI: [m], [rad], [N], [N·m], [N/m], [N·m/rad].
 Relative paths are relative to the problem file.  Unknown keys are errors.
@@ -119,11 +119,11 @@ from ..specs import (
     ShapeSpec,
     SolverSpec,
 )
-from .checker import BAD, _Bad, _Checker, _got, _Problem
-from .yaml_io import _read_mapping, _yaml_document
-from .contacts import _parse_contacts
-from .loads import ROBUST_PUSH, _parse_loads
-from .objects import _parse_object
+from .checker import BAD, Bad, Checker, got, Problem
+from .yaml_io import read_mapping, yaml_document
+from .contacts import parse_contacts
+from .loads import ROBUST_PUSH, parse_loads
+from .objects import parse_object
 
 _TOP_KEYS = ("schema", "name", "planar", "hand", "object", "contacts", "objective", "solver",
              "output", "robust", "loads")
@@ -147,7 +147,7 @@ _UNIT_TOL = 1e-12  # a normal this close to unit length is kept bit-for-bit (dum
 def load_problem(path: str | Path) -> ProblemSpec:
     """Read and validate a problem file (SPEC §3).  Raises :class:`ConfigError`."""
     path = Path(path)
-    data = _read_mapping(path, "problem file")
+    data = read_mapping(path, "problem file")
     return parse_problem(data, str(path), path.resolve().parent)
 
 
@@ -160,26 +160,26 @@ def parse_problem(data: Mapping[str, Any], source: str, base_dir: str | Path, *,
     check_files: require ``hand.urdf`` to exist (off when the URDF text comes from elsewhere,
     e.g. a results file).  Raises :class:`ConfigError` listing every problem.
     """
-    spec, problems = _parse_collect(data, source, Path(base_dir), check_files)
+    spec, problems = parse_collect(data, source, Path(base_dir), check_files)
     if problems:
         raise ConfigError([p.line() for p in problems])
     assert spec is not None
     return spec
 
 
-def _parse_collect(data: Any, source: str, base_dir: Path, check_files: bool = True
-                   ) -> tuple[ProblemSpec | None, list[_Problem]]:
-    ck = _Checker(source)
+def parse_collect(data: Any, source: str, base_dir: Path, check_files: bool = True
+                   ) -> tuple[ProblemSpec | None, list[Problem]]:
+    ck = Checker(source)
     spec = _parse_into(ck, data, source, base_dir, check_files)
     return (None if ck.problems else spec), ck.problems
 
 
-def _parse_into(ck: _Checker, data: Any, source: str, base_dir: Path, check_files: bool
+def _parse_into(ck: Checker, data: Any, source: str, base_dir: Path, check_files: bool
                 ) -> ProblemSpec | None:
     if isinstance(data, Mapping) and not isinstance(data, dict):
         data = dict(data)
     if not isinstance(data, dict):
-        ck.add("", f"expected a problem (a YAML mapping), got {_got(data)}")
+        ck.add("", f"expected a problem (a YAML mapping), got {got(data)}")
         return None
     if ck.mapping(data, "", _TOP_KEYS, required=("schema", "hand", "object", "contacts")) is BAD:
         return None
@@ -189,15 +189,15 @@ def _parse_into(ck: _Checker, data: Any, source: str, base_dir: Path, check_file
             # Another schema's keys mean other things: validating further would only add noise.
             ck.problems.clear()
             ck.add("schema", f"expected {SCHEMA_VERSION} (the only problem schema this version "
-                             f"of kinegrasp reads), got {_got(schema)}")
+                             f"of kinegrasp reads), got {got(schema)}")
             return None
 
     name = data.get("name", Path(source).stem)
     name = ck.string(name, "name", "a non-empty name")
     if isinstance(name, str) and ("/" in name or "\\" in name):
-        name = ck.add("name", f"expected a name without path separators, got {_got(name)}")
+        name = ck.add("name", f"expected a name without path separators, got {got(name)}")
 
-    obj = _parse_object(ck, data.get("object"), base_dir) if "object" in data else BAD
+    obj = parse_object(ck, data.get("object"), base_dir) if "object" in data else BAD
     planar = _parse_planar(ck, data, obj)
     hand_data = data.get("hand")
     contacts_data = data.get("contacts")
@@ -206,7 +206,7 @@ def _parse_into(ck: _Checker, data: Any, source: str, base_dir: Path, check_file
     n_params = None if obj is BAD else (1 if obj.type == "ellipse" else 2)
     fingers = None if hand is BAD else [f.name for f in hand.fingers]
     robust = ck.boolean(data.get("robust", False), "robust")
-    contacts = (_parse_contacts(ck, contacts_data, planar, n_params, fingers, robust is True)
+    contacts = (parse_contacts(ck, contacts_data, planar, n_params, fingers, robust is True)
                 if "contacts" in data else BAD)
     if contacts is not BAD and contacts.normal_alignment and hand is not BAD:
         for i, explicit in enumerate(explicit_normals):
@@ -215,7 +215,7 @@ def _parse_into(ck: _Checker, data: Any, source: str, base_dir: Path, check_file
                        "expected the outward pad normal [x, y, z] (required when "
                        "contacts.normal_alignment is true), got nothing")
 
-    loads = _parse_loads(ck, data.get("loads", [{"push": ROBUST_PUSH}] if robust is True
+    loads = parse_loads(ck, data.get("loads", [{"push": ROBUST_PUSH}] if robust is True
                                       else None), planar)
     objective = data.get("objective", "joint_energy")
     objective = ck.choice(objective, "objective", OBJECTIVES)
@@ -235,7 +235,7 @@ def _or_empty(value: Any) -> Any:
     return {} if value is None else value
 
 
-def _parse_planar(ck: _Checker, data: dict, obj: ObjectSpec | _Bad) -> bool | _Bad:
+def _parse_planar(ck: Checker, data: dict, obj: ObjectSpec | Bad) -> bool | Bad:
     if "planar" not in data:
         return False if obj is BAD else obj.planar
     planar = ck.boolean(data["planar"], "planar")
@@ -252,8 +252,8 @@ def _parse_planar(ck: _Checker, data: dict, obj: ObjectSpec | _Bad) -> bool | _B
 # -- hand ------------------------------------------------------------------------------------
 
 
-def _parse_hand(ck: _Checker, data: Any, base_dir: Path, planar: bool | _Bad,
-                check_files: bool) -> tuple[HandSpec | _Bad, tuple[bool, ...]]:
+def _parse_hand(ck: Checker, data: Any, base_dir: Path, planar: bool | Bad,
+                check_files: bool) -> tuple[HandSpec | Bad, tuple[bool, ...]]:
     if ck.mapping(data, "hand", _HAND_KEYS, required=("urdf", "palm_link", "stiffness",
                                                       "fingers")) is BAD:
         return BAD, ()
@@ -283,7 +283,7 @@ def _parse_hand(ck: _Checker, data: Any, base_dir: Path, planar: bool | _Bad,
                     torque_lower=lower, torque_upper=upper, geometry=geometry), explicit
 
 
-def _parse_geometry(ck: _Checker, data: Any) -> GeometrySpec | None | _Bad:
+def _parse_geometry(ck: Checker, data: Any) -> GeometrySpec | None | Bad:
     """hand.geometry: none | urdf | {urdf, chains, links, margin} (docs/volumes.md)."""
     path = "hand.geometry"
     if data is None or data == "none":
@@ -292,7 +292,7 @@ def _parse_geometry(ck: _Checker, data: Any) -> GeometrySpec | None | _Bad:
         return GeometrySpec(urdf=True)
     if isinstance(data, str):
         return ck.add(path, f"expected none, urdf or a mapping with keys "
-                            f"{', '.join(_GEOMETRY_KEYS)}, got {_got(data)}"
+                            f"{', '.join(_GEOMETRY_KEYS)}, got {got(data)}"
                             f"{_did_you_mean(data, ('none', 'urdf'))}")
     if ck.mapping(data, path, _GEOMETRY_KEYS) is BAD:
         return BAD
@@ -304,14 +304,14 @@ def _parse_geometry(ck: _Checker, data: Any) -> GeometrySpec | None | _Bad:
     links: list = []
     raw = data.get("links", {})
     if not isinstance(raw, dict):
-        links = ck.add(f"{path}.links", f"expected a mapping link: [shapes], got {_got(raw)}")
+        links = ck.add(f"{path}.links", f"expected a mapping link: [shapes], got {got(raw)}")
     else:
         for link in sorted(raw, key=str):
             lp = f"{path}.links.{link}"
             items = raw[link]
             if not isinstance(items, list):
                 ck.add(lp, f"expected a list of shapes ({{sphere: ..}} or {{capsule: ..}}), got "
-                           f"{_got(items)}")
+                           f"{got(items)}")
                 links = BAD
                 continue
             shapes = [_parse_shape(ck, item, f"{lp}[{i}]") for i, item in enumerate(items)]
@@ -324,13 +324,13 @@ def _parse_geometry(ck: _Checker, data: Any) -> GeometrySpec | None | _Bad:
     return GeometrySpec(urdf=urdf, chains=chains, links=tuple(links), margin=margin)
 
 
-def _parse_shape(ck: _Checker, item: Any, path: str) -> ShapeSpec | _Bad:
+def _parse_shape(ck: Checker, item: Any, path: str) -> ShapeSpec | Bad:
     if not isinstance(item, dict) or len(item) != 1:
         return ck.add(path, f"expected {{sphere: {{centre, radius}}}} or {{capsule: {{a, b, "
-                            f"radius}}}}, got {_got(item)}")
+                            f"radius}}}}, got {got(item)}")
     kind, body = next(iter(item.items()))
     if kind not in ("sphere", "capsule"):
-        return ck.add(path, f"expected sphere or capsule, got {_got(kind)}"
+        return ck.add(path, f"expected sphere or capsule, got {got(kind)}"
                             f"{_did_you_mean(str(kind), ('sphere', 'capsule'))}")
     keys = ("centre", "radius") if kind == "sphere" else ("a", "b", "radius")
     sp = f"{path}.{kind}"
@@ -344,7 +344,7 @@ def _parse_shape(ck: _Checker, item: Any, path: str) -> ShapeSpec | _Bad:
     return ShapeSpec(kind=kind, a=tuple(a), b=tuple(b), radius=radius)
 
 
-def _parse_torque_limits(ck: _Checker, data: Any) -> tuple[JointValues | _Bad, ...]:
+def _parse_torque_limits(ck: Checker, data: Any) -> tuple[JointValues | Bad, ...]:
     path = "hand.torque_limits"
     if ck.mapping(data, path, ("lower", "upper")) is BAD:
         return BAD, BAD
@@ -373,14 +373,14 @@ def _parse_torque_limits(ck: _Checker, data: Any) -> tuple[JointValues | _Bad, .
     return lower, upper
 
 
-def _parse_fingers(ck: _Checker, data: Any, planar: bool | _Bad
-                   ) -> tuple[tuple[FingerSpec, ...] | _Bad, tuple[bool, ...]]:
+def _parse_fingers(ck: Checker, data: Any, planar: bool | Bad
+                   ) -> tuple[tuple[FingerSpec, ...] | Bad, tuple[bool, ...]]:
     path = "hand.fingers"
     if not isinstance(data, list) or not data:
         ck.add(path, "expected a non-empty list of fingers {name, link, contact_point, "
-                     f"contact_normal}}, got {_got(data)}")
+                     f"contact_normal}}, got {got(data)}")
         return BAD, ()
-    fingers: list[FingerSpec | _Bad] = []
+    fingers: list[FingerSpec | Bad] = []
     explicit: list[bool] = []
     seen: dict[str, int] = {}
     lengths = (2, 3) if planar is True else (3,)
@@ -420,8 +420,8 @@ def _parse_fingers(ck: _Checker, data: Any, planar: bool | _Bad
     return tuple(fingers), tuple(explicit)
 
 
-def _point3(ck: _Checker, value: Any, path: str, lengths: Sequence[int], planar: bool | _Bad
-            ) -> tuple[float, float, float] | _Bad:
+def _point3(ck: Checker, value: Any, path: str, lengths: Sequence[int], planar: bool | Bad
+            ) -> tuple[float, float, float] | Bad:
     vec = ck.vector(value, path, lengths)
     if vec is BAD:
         return BAD
@@ -435,7 +435,7 @@ def _point3(ck: _Checker, value: Any, path: str, lengths: Sequence[int], planar:
 # -- solver, output --------------------------------------------------------------------------
 
 
-def _parse_solver(ck: _Checker, data: Any) -> SolverSpec | _Bad:
+def _parse_solver(ck: Checker, data: Any) -> SolverSpec | Bad:
     path = "solver"
     if ck.mapping(data, path, _SOLVER_KEYS) is BAD:
         return BAD
@@ -456,8 +456,8 @@ def _parse_solver(ck: _Checker, data: Any) -> SolverSpec | _Bad:
     return SolverSpec(**values)
 
 
-def _parse_output(ck: _Checker, data: dict, base_dir: Path, name: str | _Bad
-                  ) -> OutputSpec | None | _Bad:
+def _parse_output(ck: Checker, data: dict, base_dir: Path, name: str | Bad
+                  ) -> OutputSpec | None | Bad:
     path = "output"
     if "output" in data and data["output"] is None:
         return None
@@ -480,6 +480,6 @@ def _parse_output(ck: _Checker, data: dict, base_dir: Path, name: str | _Bad
 def parse_problem_text(text: str, source: str, base_dir: str | Path, *,
                        check_files: bool = True) -> ProblemSpec:
     """Parse a problem from YAML text (e.g. a results file's ``/problem/yaml``)."""
-    return parse_problem(_yaml_document(text, source), source, base_dir, check_files=check_files)
+    return parse_problem(yaml_document(text, source), source, base_dir, check_files=check_files)
 
 

@@ -32,9 +32,9 @@ from ..specs import (
     SCHEMA_VERSION,
     ProblemSpec,
 )
-from .checker import BAD, _Bad, _Checker, _got, _join
-from .yaml_io import _read_mapping, _yaml_inline
-from .problem_file import _parse_collect, load_problem, parse_problem
+from .checker import BAD, Bad, Checker, got, join
+from .yaml_io import read_mapping, yaml_inline
+from .problem_file import parse_collect, load_problem, parse_problem
 
 # Dotted keys a sweep may vary.
 SWEEP_KEYS = (
@@ -123,13 +123,13 @@ class SweepSpec:
 def load_sweep(path: str | Path) -> SweepSpec:
     """Read and validate a sweep file, including its base problem and every grid point."""
     path = Path(path)
-    data = _read_mapping(path, "sweep file")
+    data = read_mapping(path, "sweep file")
     src = str(path)
     base_dir = path.resolve().parent
-    ck = _Checker(src)
+    ck = Checker(src)
     ck.mapping(data, "", _SWEEP_TOP_KEYS, required=("base",))
     if "schema" in data and (isinstance(data["schema"], bool) or data["schema"] != SCHEMA_VERSION):
-        ck.add("schema", f"expected {SCHEMA_VERSION}, got {_got(data['schema'])}")
+        ck.add("schema", f"expected {SCHEMA_VERSION}, got {got(data['schema'])}")
     name = ck.string(data.get("name", path.stem), "name", "a non-empty name")
     base = BAD
     if "base" in data:
@@ -166,19 +166,19 @@ def load_sweep(path: str | Path) -> SweepSpec:
     return sweep
 
 
-def _sweep_table(ck: _Checker, value: Any, path: str
-                 ) -> tuple[tuple[str, tuple[Any, ...]], ...] | _Bad:
+def _sweep_table(ck: Checker, value: Any, path: str
+                 ) -> tuple[tuple[str, tuple[Any, ...]], ...] | Bad:
     if not isinstance(value, dict):
         return ck.add(path, f"expected a mapping of dotted keys to lists of values, got "
-                            f"{_got(value)}")
+                            f"{got(value)}")
     out = []
     for key, values in value.items():
         if key not in SWEEP_KEYS:
-            ck.add(_join(path, key), f"unknown sweep key{_did_you_mean(str(key), SWEEP_KEYS)}; "
+            ck.add(join(path, key), f"unknown sweep key{_did_you_mean(str(key), SWEEP_KEYS)}; "
                                      f"valid keys: {', '.join(SWEEP_KEYS)}")
             continue
         if not isinstance(values, list) or not values:
-            ck.add(_join(path, key), f"expected a non-empty list of values, got {_got(values)}")
+            ck.add(join(path, key), f"expected a non-empty list of values, got {got(values)}")
             continue
         out.append((key, tuple(_freeze(v) for v in values)))
     return tuple(out)
@@ -190,7 +190,7 @@ def _inline_object(raw: dict, base_dir: Path) -> None:
     target = obj if isinstance(obj, str) else (obj.get("include") if isinstance(obj, dict)
                                                else None)
     if isinstance(target, str):
-        raw["object"] = _read_mapping((base_dir / Path(target).expanduser()).resolve(),
+        raw["object"] = read_mapping((base_dir / Path(target).expanduser()).resolve(),
                                       "object file", key="object")
 
 
@@ -211,7 +211,7 @@ def expand_sweep(sweep: SweepSpec) -> list[tuple[dict[str, Any], ProblemSpec]]:
     ``sweep.yaml: grid.contacts.friction = -0.1: contacts.friction: expected ... (points 2, 5)``.
     """
     base = Path(sweep.base)
-    base_raw = _read_mapping(base, "problem file")
+    base_raw = read_mapping(base, "problem file")
     _inline_object(base_raw, base.parent)
     base_spec = parse_problem(base_raw, str(base), base.parent)
     width = max(4, len(str(sweep.size - 1)))
@@ -225,7 +225,7 @@ def expand_sweep(sweep: SweepSpec) -> list[tuple[dict[str, Any], ProblemSpec]]:
         out_section = raw.get("output")
         raw["output"] = dict(out_section) if isinstance(out_section, dict) else {}
         raw["output"]["path"] = str(Path(sweep.output) / f"{i:0{width}d}.h5")
-        spec, problems = _parse_collect(raw, str(base), base.parent)
+        spec, problems = parse_collect(raw, str(base), base.parent)
         for p in problems:
             failures.setdefault((point_where(sweep, point, p.path),
                                  f"{p.path}: {p.text}" if p.path else p.text), []).append(i)
@@ -242,7 +242,7 @@ def point_where(sweep: SweepSpec, point: dict[str, Any], path: str) -> str:
     sections = {k: "grid" for k, _ in sweep.grid} | {k: "zip" for k, _ in sweep.zip}
     related = [k for k in point if k == path or k.startswith(path + ".")
                or path.startswith(k + ".") or path.startswith(k + "[")]
-    return ", ".join(f"{sections[k]}.{k} = {_yaml_inline(point[k])}"
+    return ", ".join(f"{sections[k]}.{k} = {yaml_inline(point[k])}"
                      for k in (related or list(point)))
 
 

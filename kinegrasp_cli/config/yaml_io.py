@@ -10,7 +10,7 @@ from typing import Any
 import yaml
 
 from ..errors import ConfigError
-from .checker import _got, _join
+from .checker import got, join
 
 # --------------------------------------------------------------------------------------------
 # YAML reading
@@ -53,12 +53,12 @@ def _duplicate_keys(node: yaml.Node, path: str, source: str, out: list[str]) -> 
                 line = key_node.start_mark.line + 1
                 if key in seen:
                     out.append(
-                        f"{source}: {_join(path, key)}: expected each key once, got a duplicate "
+                        f"{source}: {join(path, key)}: expected each key once, got a duplicate "
                         f"on line {line} (first on line {seen[key]})"
                     )
                 else:
                     seen[key] = line
-                child = _join(path, key)
+                child = join(path, key)
             else:
                 child = path
             _duplicate_keys(value_node, child, source, out)
@@ -67,7 +67,7 @@ def _duplicate_keys(node: yaml.Node, path: str, source: str, out: list[str]) -> 
             _duplicate_keys(item, f"{path}[{i}]", source, out)
 
 
-def _read_yaml(path: Path, what: str, key: str = "") -> Any:
+def read_yaml(path: Path, what: str, key: str = "") -> Any:
     """Read one YAML document; missing file, bad YAML and duplicate keys raise ConfigError.
 
     ``key`` names the key that points at this file (for an include), to locate the problem.
@@ -84,10 +84,10 @@ def _read_yaml(path: Path, what: str, key: str = "") -> Any:
                           f"{exc.start}") from None
     except OSError as exc:
         raise ConfigError(f"{path}: {where}expected a readable {what}, got {exc.strerror}") from None
-    return _yaml_document(text, str(path))
+    return yaml_document(text, str(path))
 
 
-def _yaml_document(text: str, source: str) -> Any:
+def yaml_document(text: str, source: str) -> Any:
     """The one YAML document in ``text``; bad YAML and duplicate keys raise ConfigError, one
     line each (located by line and column where the parser knows them)."""
     loader = _Loader(text)
@@ -112,12 +112,12 @@ def _yaml_document(text: str, source: str) -> Any:
         loader.dispose()
 
 
-def _read_mapping(path: Path, what: str, key: str = "") -> dict:
-    data = _read_yaml(path, what, key)
+def read_mapping(path: Path, what: str, key: str = "") -> dict:
+    data = read_yaml(path, what, key)
     if data is None:
         raise ConfigError(f"{path}: expected a {what} (a YAML mapping), got an empty file")
     if not isinstance(data, dict):
-        raise ConfigError(f"{path}: expected a {what} (a YAML mapping), got {_got(data)}")
+        raise ConfigError(f"{path}: expected a {what} (a YAML mapping), got {got(data)}")
     return data
 
 
@@ -135,7 +135,14 @@ def _represent_list(dumper: yaml.SafeDumper, data: list) -> yaml.Node:
 _Dumper.add_representer(list, _represent_list)
 
 
-def _yaml_inline(value: Any) -> str:
+def dump_yaml(data: Any) -> str:
+    """Block mappings, flow lists of scalars, keys in their order, lines up to 100 wide."""
+    return yaml.dump(data, Dumper=_Dumper, sort_keys=False, default_flow_style=False,
+                     allow_unicode=True, width=100)
+
+
+def yaml_inline(value: Any) -> str:
+    """A value on one line, as YAML writes it (for messages naming a grid value)."""
     return yaml.safe_dump(value, default_flow_style=True, width=10**6).strip().removesuffix(
         "\n...").strip()
 
