@@ -1,4 +1,5 @@
-"""The hand: forward kinematics and contact Jacobians over Pinocchio (the only Pinocchio user).
+"""The hand: forward kinematics and contact Jacobians over Pinocchio (with hand_urdf.py, which
+reads the URDF, the only Pinocchio users).
 
 Frames
 ------
@@ -39,14 +40,8 @@ added there), with outward pad normal ``u_L``: ``u_HC = R_HL u_L`` and
 
 from __future__ import annotations
 
-import contextlib
-import difflib
 import logging
 import os
-import sys
-import tempfile
-import xml.etree.ElementTree as ET
-from collections.abc import Iterator
 from typing import NamedTuple
 
 import numpy as np
@@ -54,19 +49,26 @@ import pinocchio as pin
 
 from .errors import HandModelError
 from .geometry import skews
+from .hand_urdf import (
+    CONTINUOUS,
+    FINGERTIP_ALLOWANCE,
+    PRISMATIC,
+    SUPPORTED,
+    CollisionShape,
+    MimicResolver,
+    finger_chains,
+    finger_frames,
+    fmt_vector,
+    geometry_shapes,
+    joint_kind,
+    load_urdf,
+)
 from .specs import HandSpec
 
-__all__ = ["CollisionShape", "HandKinematics", "HandModel"]
+__all__ = ["FINGERTIP_ALLOWANCE", "CollisionShape", "HandKinematics", "HandModel"]
 
 _log = logging.getLogger(__name__)
 
-_REVOLUTE = frozenset({"JointModelRX", "JointModelRY", "JointModelRZ",
-                       "JointModelRevoluteUnaligned"})
-_CONTINUOUS = frozenset({"JointModelRUBX", "JointModelRUBY", "JointModelRUBZ",
-                         "JointModelRevoluteUnboundedUnaligned"})
-_PRISMATIC = frozenset({"JointModelPX", "JointModelPY", "JointModelPZ",
-                        "JointModelPrismaticUnaligned"})
-_SUPPORTED = _REVOLUTE | _CONTINUOUS | _PRISMATIC
 _LWA = pin.LOCAL_WORLD_ALIGNED
 _CONTACT_FRAME = "kinegrasp_contact_{}"
 _frame_jacobian = pin.getFrameJacobian
@@ -107,170 +109,46 @@ class HandKinematics(NamedTuple):
     Jwj_HL: np.ndarray
 
 
-class CollisionShape(NamedTuple):
-    """One collision shape of the hand (docs/volumes.md), in its link's frame.
-
-    link: the link's name.  finger: the finger whose chain carries it (-1: the palm).
-    kind: "sphere" | "capsule".  a, b: shape (3,) [m], the segment's ends (a sphere: a = b, its
-    centre).  radius [m].  source: "urdf", "chains" or "problem".  fingertip: on its finger's
-    contact link (it touches the object by design: see docs/volumes.md).
-    """
-
-    link: str
-    finger: int
-    kind: str
-    a: np.ndarray
-    b: np.ndarray
-    radius: float
-    source: str
-    fingertip: bool
-
-
-# A fingertip shape may sink this fraction of its radius into the object at the touching
-# configuration (so that its clearance row is not degenerate with reach and alignment, which
-# put the contact point, on the shape's surface, on the object).
-FINGERTIP_ALLOWANCE = 0.05
-
-
-# ------------------------------------------------------------------------------ URDF loading
-class _UrdfJoint(NamedTuple):
-    name: str
-    mimic: tuple[str, float, float] | None  # (leader, multiplier, offset)
-
-
-@contextlib.contextmanager
-def _stderr_to(sink: list[str]) -> Iterator[None]:
-    """Collect what C++ code writes on file descriptor 2 (urdfdom's diagnostics) into ``sink``."""
-    try:
-        fd = sys.stderr.fileno()
-    except (AttributeError, OSError, ValueError):
-        fd = 2
-    try:
-        saved = os.dup(fd)
-    except OSError:  # no usable stderr: nothing to capture
-        yield
-        return
-    with tempfile.TemporaryFile() as tmp:
-        sys.stderr.flush()
-        os.dup2(tmp.fileno(), fd)
-        try:
-            yield
-        finally:
-            os.dup2(saved, fd)
-            os.close(saved)
-            tmp.seek(0)
-            sink.append(tmp.read().decode("utf-8", errors="replace"))
-
-
-def _parse_joints(text: str, where: str) -> list[_UrdfJoint]:
-    """The URDF's joints in file order with their <mimic> tags (Pinocchio keeps neither)."""
-    try:
-        root = ET.fromstring(text)
-    except ET.ParseError as exc:
-        raise HandModelError(f"{where}: hand.urdf: not valid XML ({exc})") from None
-    if root.tag != "robot":
-        raise HandModelError(f"{where}: hand.urdf: expected a <robot> root element, "
-                             f"got <{root.tag}>")
-    joints = []
-    problems = _joint_problems(root, where)
-    if problems:
-        raise HandModelError(problems)
-    for el in root.findall("joint"):
-        mimic = None
-        mel = el.find("mimic")
-        if mel is not None:
-            try:
-                mimic = (mel.get("joint", ""), float(mel.get("multiplier", 1.0)),
-                         float(mel.get("offset", 0.0)))
-            except ValueError:
-                raise HandModelError(f"{where}: joint '{el.get('name')}': <mimic> multiplier "
-                                     f"and offset must be numbers") from None
-        joints.append(_UrdfJoint(el.get("name", ""), mimic))
-    return joints
-
-
-def _joint_problems(root: ET.Element, where: str) -> list[str]:
-    """What urdfdom accepts but no kinematics can use: a movable joint's zero <axis> (its
-    normalisation divides by zero) and a <limit> whose lower end is above its upper end (which
-    the limits' folding below would silently swap)."""
-    problems = []
-    for el in root.findall("joint"):
-        kind, name = el.get("type", ""), el.get("name", "")
-        if kind not in ("revolute", "continuous", "prismatic"):
-            continue
-        axis = el.find("axis")
-        text = axis.get("xyz", "1 0 0") if axis is not None else "1 0 0"
-        try:
-            norm = float(np.linalg.norm([float(v) for v in text.split()]))
-        except ValueError:
-            continue  # (urdfdom reports what is not a number)
-        if not norm > 1e-9:
-            problems.append(f"{where}: joint '{name}': expected a nonzero <axis>, got "
-                            f"xyz=\"{text}\"")
-        limit = el.find("limit")
-        if kind != "continuous" and limit is not None:
-            try:
-                lo, hi = float(limit.get("lower", 0.0)), float(limit.get("upper", 0.0))
-            except ValueError:
-                continue
-            if lo > hi:
-                problems.append(f"{where}: joint '{name}': expected <limit> lower <= upper, "
-                                f"got lower {lo:g} > upper {hi:g}")
-    return problems
-
-
-def _load(spec: HandSpec) -> tuple[str, str, list[_UrdfJoint], pin.Model]:
-    """(where, URDF text, its joints in file order, Pinocchio model without mimic coupling)."""
-    where = spec.urdf if spec.urdf_text is None else f"{spec.urdf} (stored URDF text)"
-    if spec.urdf_text is not None:
-        text = spec.urdf_text
-    elif not os.path.isfile(spec.urdf):
-        raise HandModelError(f"{where}: hand.urdf: file not found")
-    else:
-        try:
-            with open(spec.urdf, encoding="utf-8") as fh:
-                text = fh.read()
-        except (OSError, UnicodeDecodeError) as exc:
-            raise HandModelError(f"{where}: hand.urdf: cannot read the file ({exc})") from None
-    joints = _parse_joints(text, where)
-    said: list[str] = []
-    try:
-        with _stderr_to(said):
-            model = pin.buildModelFromXML(text, mimic=False)
-    except (RuntimeError, ValueError) as exc:  # Boost.Python's mapping of C++ exceptions
-        detail = _first_diagnostic("".join(said)) or str(exc).strip() or type(exc).__name__
-        raise HandModelError(f"{where}: hand.urdf: cannot build a kinematic model: "
-                             f"{detail}") from None
-    if "".join(said).strip():
-        _log.debug("%s: URDF parser said: %s", where, "".join(said).strip())
-    return where, text, joints, model
-
-
-def _first_diagnostic(said: str) -> str:
-    for line in said.splitlines():
-        line = line.strip()
-        if line.lower().startswith("error:"):
-            line = line[len("error:"):].strip()
-        if line and not line.startswith("at line"):
-            return line
-    return ""
-
-
-def _did_you_mean(name: str, choices: list[str]) -> str:
-    close = difflib.get_close_matches(name, choices, n=1)
-    return f"; did you mean '{close[0]}'?" if close else ""
-
-
-def _fmt(v: np.ndarray) -> str:
-    v = np.where(np.abs(v) < 1e-12, 0.0, np.asarray(v, dtype=float))
-    return "(" + ", ".join(f"{x:.6g}" for x in v) + ")"
-
-
-def _short(model: pin.Model, jid: int) -> str:
-    return model.joints[jid].shortname()
 
 
 # ------------------------------------------------------------------------------ hessian helper
+def _support(model: pin.Model, frame_ids: list[int]) -> np.ndarray:
+    """Shape (F, nv): 1 where a velocity column moves frame i (its parent joint's support)."""
+    support = np.zeros((len(frame_ids), model.nv))
+    for i, fid in enumerate(frame_ids):
+        for jid in model.supports[model.frames[fid].parentJoint]:
+            if jid > 0:
+                jm = model.joints[jid]
+                support[i, jm.idx_v:jm.idx_v + jm.nv] = 1.0
+    return support
+
+
+def _independent_joints(model: pin.Model, spec: HandSpec, palm: int,
+                        chain_joints: list[list[int]], mimic: MimicResolver, where: str
+                        ) -> list[str]:
+    """The chain joints' leaders, in URDF file order: the hand's independent joints q."""
+    palm_support = set(model.supports[model.frames[palm].parentJoint])
+    leaders: list[str] = []
+    for jid in (j for jids in chain_joints for j in jids):
+        lead = mimic(model.names[jid])[0]
+        if lead not in leaders:
+            leaders.append(lead)
+    leaders.sort(key=mimic.file_order.__getitem__)
+    problems = []
+    for lead in leaders:
+        ljid = model.getJointId(lead)
+        if joint_kind(model, ljid) not in SUPPORTED:
+            problems.append(f"{where}: joint '{lead}': drives a finger chain through "
+                            f"<mimic> but is a {joint_kind(model, ljid)[10:]} joint; only "
+                            f"revolute, continuous and prismatic joints are supported")
+        elif ljid in palm_support:
+            problems.append(f"{where}: joint '{lead}': drives a finger chain through "
+                            f"<mimic> but also moves the palm link '{spec.palm_link}'")
+    if problems:
+        raise HandModelError(problems)
+    return leaders
+
+
 def _levi_civita() -> np.ndarray:
     eps = np.zeros((3, 3, 3))
     for x, y, z in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
@@ -324,40 +202,48 @@ class HandModel:
     def __init__(self, spec: HandSpec, planar: bool = False):
         self.spec = spec
         self.planar = bool(planar)
-        where, text, urdf_joints, model = _load(spec)
+        where, text, urdf_joints, model = load_urdf(spec)
         self.urdf_text = text
-        palm, tips, p_local, u_local = _fingers(model, spec, where)
-        chain_frames, chain_joints = _chains(model, spec, palm, tips, where)
-        mimic = _MimicResolver(urdf_joints, model, where)
-
-        # ---- independent joints: the chain joints' leaders, in URDF file order
-        palm_support = set(model.supports[model.frames[palm].parentJoint])
-        leaders: list[str] = []
-        for jid in (j for jids in chain_joints for j in jids):
-            lead = mimic(model.names[jid])[0]
-            if lead not in leaders:
-                leaders.append(lead)
-        leaders.sort(key=mimic.file_order.__getitem__)
-        problems = []
-        for lead in leaders:
-            ljid = model.getJointId(lead)
-            if _short(model, ljid) not in _SUPPORTED:
-                problems.append(f"{where}: joint '{lead}': drives a finger chain through "
-                                f"<mimic> but is a {_short(model, ljid)[10:]} joint; only "
-                                f"revolute, continuous and prismatic joints are supported")
-            elif ljid in palm_support:
-                problems.append(f"{where}: joint '{lead}': drives a finger chain through "
-                                f"<mimic> but also moves the palm link '{spec.palm_link}'")
-        if problems:
-            raise HandModelError(problems)
+        palm, tips, p_local, u_local = finger_frames(model, spec, where)
+        chain_frames, chain_joints = finger_chains(model, spec, palm, tips, where)
+        mimic = MimicResolver(urdf_joints, model, where)
+        leaders = _independent_joints(model, spec, palm, chain_joints, mimic, where)
         self.joint_names: tuple[str, ...] = tuple(leaders)
-        self.m = m = len(leaders)
+        self.m = len(leaders)
         lead_index = {name: i for i, name in enumerate(leaders)}
+        act, cont, iq = self._set_joint_map(model, mimic, lead_index)
+        self._set_limits(model, mimic, act, cont, iq, where)
 
-        # ---- the affine map θ_pin = A q + b over the Pinocchio joints it moves ("active")
-        act = []  # (joint id, leader index, multiplier, offset), in Pinocchio order
+        # ---- fingers and chains
+        self.finger_names = tuple(f.name for f in spec.fingers)
+        self.finger_links = tuple(f.link for f in spec.fingers)
+        self.n_fingers = len(spec.fingers)
+        self.finger_joints = tuple(
+            np.array(sorted({lead_index[mimic(model.names[j])[0]] for j in jids}), dtype=int)
+            for jids in chain_joints)
+        self.chain_links = tuple(tuple(model.frames[x].name for x in fr) for fr in chain_frames)
+        self.chain_finger = np.concatenate(
+            [np.full(len(fr), c, dtype=int) for c, fr in enumerate(chain_frames)])
+        self.k = int(self.chain_finger.size)
+        self.contact_points_local = p_local
+        self.contact_normals_local = u_local
+
+        self._add_frames(model, tips, chain_frames, chain_joints)
+        self._set_palm_transform(palm)
+        if self.planar:
+            self._check_planar(where)
+        self._build_shapes(where)
+
+    def _set_joint_map(self, model: pin.Model, mimic: MimicResolver, lead_index: dict[str, int]
+                       ) -> tuple[list[tuple[int, int, float, float]], np.ndarray, np.ndarray]:
+        """The affine map θ_pin = A q + b over the Pinocchio joints it moves ("active"), and the
+        index arrays that apply it and symmetrise Hessians.  Returns (the active joints as
+        (joint id, leader index, multiplier, offset) in Pinocchio order, which of them are
+        continuous, their configuration indices)."""
+        m = self.m
+        act = []
         for jid in range(1, model.njoints):
-            if _short(model, jid) in _SUPPORTED:
+            if joint_kind(model, jid) in SUPPORTED:
                 lead, k, o = mimic(model.names[jid])
                 if lead in lead_index:
                     act.append((jid, lead_index[lead], k, o))
@@ -366,7 +252,7 @@ class HandModel:
         self._act_mult = np.array([a[2] for a in act], dtype=float)
         self._act_off = np.array([a[3] for a in act], dtype=float)
         iq = np.array([model.joints[j].idx_q for j in self._act_j], dtype=int)
-        cont = np.array([_short(model, j) in _CONTINUOUS for j in self._act_j], dtype=bool)
+        cont = np.array([joint_kind(model, j) in CONTINUOUS for j in self._act_j], dtype=bool)
         self._sel_lin, self._iq_lin = np.flatnonzero(~cont), iq[~cont]
         self._sel_cont, self._iq_cont = np.flatnonzero(cont), iq[cont]
         self._iv_act = np.array([model.joints[j].idx_v for j in self._act_j], dtype=int)
@@ -381,8 +267,14 @@ class HandModel:
         # H[i, j] = G[min(i, j), max(i, j)] as one flat take: an upper triangle made symmetric
         self._sym_take = np.minimum.outer(ia, ia) * a + np.maximum.outer(ia, ia)
         self._lower_float = self._lower_mask.astype(float)
+        return act, cont, iq
 
-        # ---- limits, followers folded into their leader
+    def _set_limits(self, model: pin.Model, mimic: MimicResolver,
+                    act: list[tuple[int, int, float, float]], cont: np.ndarray, iq: np.ndarray,
+                    where: str) -> None:
+        """``lower``, ``upper`` (mimic followers' limits folded into their leader's),
+        ``prismatic`` and ``mimic``."""
+        m, leaders = self.m, self.joint_names
         lower, upper = np.full(m, -np.inf), np.full(m, np.inf)
         followers = []
         for (jid, li, k, o), is_cont, iqa in zip(act, cont, iq):
@@ -400,26 +292,16 @@ class HandModel:
         if problems:
             raise HandModelError(problems)
         self.lower, self.upper = lower, upper
-        self.prismatic = np.array([_short(model, model.getJointId(name)) in _PRISMATIC
+        self.prismatic = np.array([joint_kind(model, model.getJointId(name)) in PRISMATIC
                                    for name in self.joint_names], dtype=bool)
         followers.sort(key=lambda f: mimic.file_order[f[0]])
         self.mimic: tuple[tuple[str, int, float, float], ...] = tuple(followers)
 
-        # ---- fingers and chains
-        self.finger_names = tuple(f.name for f in spec.fingers)
-        self.finger_links = tuple(f.link for f in spec.fingers)
-        self.n_fingers = len(spec.fingers)
-        self.finger_joints = tuple(
-            np.array(sorted({lead_index[mimic(model.names[j])[0]] for j in jids}), dtype=int)
-            for jids in chain_joints)
-        self.chain_links = tuple(tuple(model.frames[x].name for x in fr) for fr in chain_frames)
-        self.chain_finger = np.concatenate(
-            [np.full(len(fr), c, dtype=int) for c, fr in enumerate(chain_frames)])
-        self.k = int(self.chain_finger.size)
-        self.contact_points_local = p_local
-        self.contact_normals_local = u_local
-
-        # ---- Pinocchio frames: one operational frame per contact point, then the chain links
+    def _add_frames(self, model: pin.Model, tips: list[int], chain_frames: list[list[int]],
+                    chain_joints: list[list[int]]) -> None:
+        """Pinocchio frames: one operational frame per contact point, then the chain links;
+        which velocity columns move each; the model's data and configuration buffer."""
+        p_local = self.contact_points_local
         contact_ids = []
         for c, fid in enumerate(tips):
             fr = model.frames[fid]
@@ -432,33 +314,25 @@ class HandModel:
         self._frame_ids = contact_ids + self._chain_ids
         # Which of Pinocchio's velocity columns move each frame (its parent joint's support): a
         # frame's Jacobian is the joint Jacobian's columns there, moved to the frame's origin.
-        support = np.zeros((len(self._frame_ids), model.nv))
-        for i, fid in enumerate(self._frame_ids):
-            for jid in model.supports[model.frames[fid].parentJoint]:
-                if jid > 0:
-                    jm = model.joints[jid]
-                    support[i, jm.idx_v:jm.idx_v + jm.nv] = 1.0
-        self._support_act = support[:, None, self._iv_act]  # (F, 1, a)
+        self._support_act = _support(model, self._frame_ids)[:, None, self._iv_act]  # (F, 1, a)
         self._model = model
         self._data = model.createData()
         self._q_full = pin.neutral(model)  # joints on no chain stay here
         self._recent: list[tuple[bytes, bool, HandKinematics]] = []  # see kinematics_at
 
-        # ---- constant root -> palm transform
-        pin.framesForwardKinematics(model, self._data, self._q_full)
+    def _set_palm_transform(self, palm: int) -> None:
+        """The constant root -> palm transform (no independent joint moves the palm)."""
+        pin.framesForwardKinematics(self._model, self._data, self._q_full)
         X_0H = self._data.oMf[palm]
         self._R_H0 = X_0H.rotation.T.copy()
         self._p_H0 = -self._R_H0 @ X_0H.translation
         self._palm_is_root = bool(np.array_equal(self._R_H0, np.eye(3))
                                   and not np.any(self._p_H0))
-        if self.planar:
-            self._check_planar(where)
-        self._build_shapes(where)
 
     # ------------------------------------------------------------------- collision shapes
     def _build_shapes(self, where: str) -> None:
         """``shapes``: the collision shapes of spec.geometry (none without), their end points
-        as operational frames, and ``shapes_by_link``, per palm or chain link, its shapes."""
+        as operational frames, and ``shape_links``, the palm and chain links in order."""
         geo = self.spec.geometry
         model = self._model
         palm = self.spec.palm_link
@@ -469,7 +343,8 @@ class HandModel:
                 owner.setdefault(x, c)
         shapes: list[CollisionShape] = []
         if geo is not None:
-            shapes = _geometry_shapes(self, geo, links, owner, where)
+            offsets = self._chain_offsets() if geo.chains is not None else None
+            shapes = geometry_shapes(self, geo, links, owner, offsets, where)
         self.shapes: tuple[CollisionShape, ...] = tuple(shapes)
         self.shape_links = tuple(dict.fromkeys(links))
         ids = []
@@ -482,13 +357,19 @@ class HandModel:
                                                     fid, placement, pin.OP_FRAME)))
         self._data = model.createData()
         self._shape_ids = ids
-        support = np.zeros((len(ids), model.nv))
-        for i, fid in enumerate(ids):
-            for jid in model.supports[model.frames[fid].parentJoint]:
-                if jid > 0:
-                    jm = model.joints[jid]
-                    support[i, jm.idx_v:jm.idx_v + jm.nv] = 1.0
-        self._shape_support = support[:, None, self._iv_act]
+        self._shape_support = _support(model, ids)[:, None, self._iv_act]
+
+    def _chain_offsets(self) -> list[list[np.ndarray]]:
+        """Per finger, per chain link but the last, the next link's origin in its frame [m]
+        (constant: the joint between them moves the next link about its own origin)."""
+        model, data = self._model, self._data
+        pin.framesForwardKinematics(model, data, self._full_configuration(self.neutral()))
+        out = []
+        for chain in self.chain_links:
+            X = [data.oMf[model.getFrameId(x, pin.BODY)] for x in chain]
+            out.append([(X[i].inverse() * X[i + 1]).translation.copy()
+                        for i in range(len(chain) - 1)])
+        return out
 
     def shape_pairs(self, margin: float = 0.0) -> np.ndarray:
         """Pairs (i, j), i < j, of shapes on different fingers (palm shapes excluded) that
@@ -573,34 +454,34 @@ class HandModel:
         for jid in self._chain_jids:
             col = pin.getJointJacobian(model, data, jid, _LWA)[:, model.joints[jid].idx_v]
             name = model.names[jid]
-            if _short(model, jid) in _PRISMATIC:
+            if joint_kind(model, jid) in PRISMATIC:
                 d = self._R_H0 @ col[:3]
                 if abs(d[2]) > 1e-9 * np.linalg.norm(d):
                     problems.append(f"{where}: joint '{name}': planar hand, but this prismatic "
-                                    f"joint slides along {_fmt(d)} in the palm frame, not in "
+                                    f"joint slides along {fmt_vector(d)} in the palm frame, not in "
                                     f"its xy-plane")
             else:
                 w = self._R_H0 @ col[3:]
                 if np.linalg.norm(w[:2]) > 1e-9 * np.linalg.norm(w):
                     problems.append(f"{where}: joint '{name}': planar hand, but its axis in "
-                                    f"the palm frame is {_fmt(w)}, not ±z")
+                                    f"the palm frame is {fmt_vector(w)}, not ±z")
         if problems:
             raise HandModelError(problems)
         tol = 1e-9 * max(1.0, float(np.abs(kin.p_HR).max()), float(np.abs(kin.p_HC).max()))
         for c, name in enumerate(self.finger_names):
             if abs(kin.p_HC[c, 2]) > tol:
                 problems.append(f"{where}: hand.fingers[{c}].contact_point: planar hand, but "
-                                f"finger '{name}' touches at {_fmt(kin.p_HC[c])} in the palm "
+                                f"finger '{name}' touches at {fmt_vector(kin.p_HC[c])} in the palm "
                                 f"frame, not in its z = 0 plane")
             if abs(kin.u_HC[c, 2]) > 1e-9:
                 problems.append(f"{where}: hand.fingers[{c}].contact_normal: planar hand, but "
-                                f"the pad normal of finger '{name}' is {_fmt(kin.u_HC[c])} in "
+                                f"the pad normal of finger '{name}' is {fmt_vector(kin.u_HC[c])} in "
                                 f"the palm frame, not in its xy-plane")
         links = [x for chain in self.chain_links for x in chain]
         for r, name in enumerate(links):
             if abs(kin.p_HR[r, 2]) > tol:
                 problems.append(f"{where}: link '{name}': planar hand, but its origin is at "
-                                f"{_fmt(kin.p_HR[r])} in the palm frame, not in its z = 0 "
+                                f"{fmt_vector(kin.p_HR[r])} in the palm frame, not in its z = 0 "
                                 f"plane")
         if problems:
             raise HandModelError(problems)
@@ -809,222 +690,3 @@ class HandModel:
                 f"fingers={self.finger_names}, m={self.m})")
 
 
-# ------------------------------------------------------------------------------ construction
-def _fingers(model: pin.Model, spec: HandSpec, where: str
-             ) -> tuple[int, list[int], np.ndarray, np.ndarray]:
-    """Palm frame id, finger link frame ids, p_LC (n, 3) and unit u_L (n, 3), all checked."""
-    problems: list[str] = []
-    if not spec.fingers:
-        raise HandModelError(f"{where}: hand.fingers: expected at least one finger")
-    names = [f.name for f in spec.fingers]
-    for i, name in enumerate(names):
-        if names.index(name) != i:
-            problems.append(f"{where}: hand.fingers[{i}].name: duplicate finger '{name}'")
-    links = [f.name for f in model.frames if f.type == pin.BODY]
-
-    def body(name: str, key: str) -> int:
-        if model.existFrame(name, pin.BODY):
-            return model.getFrameId(name, pin.BODY)
-        problems.append(f"{where}: {key}: link '{name}' not found{_did_you_mean(name, links)}"
-                        f" (available links: {', '.join(links)})")
-        return -1
-
-    palm = body(spec.palm_link, "hand.palm_link")
-    tips = [body(f.link, f"hand.fingers[{i}].link") for i, f in enumerate(spec.fingers)]
-    n = len(spec.fingers)
-    p_local, u_local = np.zeros((n, 3)), np.zeros((n, 3))
-    for i, f in enumerate(spec.fingers):
-        key = f"{where}: hand.fingers[{i}]"
-        p = np.asarray(f.contact_point, dtype=float)
-        u = np.asarray(f.contact_normal, dtype=float)
-        if p.shape != (3,) or not np.all(np.isfinite(p)):
-            problems.append(f"{key}.contact_point: expected 3 finite numbers [m], "
-                            f"got {f.contact_point!r}")
-        elif u.shape != (3,) or not np.all(np.isfinite(u)):
-            problems.append(f"{key}.contact_normal: expected 3 finite numbers, "
-                            f"got {f.contact_normal!r}")
-        elif np.linalg.norm(u) < 1e-12:
-            problems.append(f"{key}.contact_normal: the pad normal of finger '{f.name}' has "
-                            f"zero length, got {f.contact_normal!r}")
-        else:
-            p_local[i], u_local[i] = p, u / np.linalg.norm(u)
-            # (two contacts at one point of one link push against each other inside one
-            # friction cone: no equilibrium but zero forces, every restart "infeasible")
-            same = [j for j in range(i) if spec.fingers[j].link == f.link
-                    and np.array_equal(p_local[j], p)]
-            if same:
-                problems.append(f"{key}.contact_point: expected a contact of its own, got "
-                                f"link {f.link} and point {_fmt(p)}, the contact of "
-                                f"hand.fingers[{same[0]}] ('{spec.fingers[same[0]].name}')")
-    if problems:
-        raise HandModelError(problems)
-    return palm, tips, p_local, u_local
-
-
-def _chains(model: pin.Model, spec: HandSpec, palm: int, tips: list[int], where: str
-            ) -> tuple[list[list[int]], list[list[int]]]:
-    """Per finger: the link frames below its first movable joint after the palm, and the
-    movable Pinocchio joints from the palm to its link (both ordered palm -> tip)."""
-    palm_joint = model.frames[palm].parentJoint
-    problems: list[str] = []
-    chain_frames, chain_joints = [], []
-    for i, (f, fid) in enumerate(zip(spec.fingers, tips)):
-        key = f"{where}: hand.fingers[{i}].link"
-        path, cur = [], fid
-        while cur not in (palm, 0):  # frame 0 (universe) is the root of the frame tree
-            path.append(cur)
-            cur = model.frames[cur].parentFrame
-        if cur != palm:
-            problems.append(f"{key}: link '{f.link}' is not below the palm link "
-                            f"'{spec.palm_link}' in the URDF tree")
-            continue
-        path.reverse()
-        jids = [model.frames[x].parentJoint for x in path if model.frames[x].type == pin.JOINT]
-        if not jids:
-            problems.append(f"{key}: link '{f.link}' is rigidly attached to the palm link "
-                            f"'{spec.palm_link}' (no movable joint between them)")
-            continue
-        for jid in jids:
-            if _short(model, jid) not in _SUPPORTED:
-                problems.append(f"{key}: joint '{model.names[jid]}' on the chain to '{f.link}' "
-                                f"is a {_short(model, jid)[10:]} joint; only revolute, "
-                                f"continuous and prismatic joints are supported")
-        chain_joints.append(jids)
-        chain_frames.append([x for x in path if model.frames[x].type == pin.BODY
-                             and model.frames[x].parentJoint != palm_joint])
-    if problems:
-        raise HandModelError(problems)
-    return chain_frames, chain_joints
-
-
-def _rpy(rpy) -> np.ndarray:
-    r, p, y = rpy
-    return pin.rpy.rpyToMatrix(float(r), float(p), float(y))
-
-
-def _urdf_collisions(text: str, links: list[str], where: str
-                     ) -> tuple[dict[str, list[tuple[str, np.ndarray, np.ndarray, float]]],
-                                dict[str, str]]:
-    """Per link, its <collision> shapes as (kind, a, b, radius) in the link frame (sphere ->
-    sphere; cylinder and capsule -> the capsule along the axis with the same radius, which
-    contains the cylinder), and per link the first unsupported geometry (box, mesh)."""
-    root = ET.fromstring(text)
-    want = set(links)
-    shapes: dict[str, list] = {x: [] for x in links}
-    unsupported: dict[str, str] = {}
-    for el in root.iter("link"):
-        name = el.get("name")
-        if name not in want:
-            continue
-        for col in el.findall("collision"):
-            org = col.find("origin")
-            xyz = np.zeros(3)
-            R = np.eye(3)
-            if org is not None:
-                xyz = np.array([float(v) for v in (org.get("xyz") or "0 0 0").split()])
-                R = _rpy([float(v) for v in (org.get("rpy") or "0 0 0").split()])
-            geom = col.find("geometry")
-            if geom is None or not len(geom):
-                continue
-            g = geom[0]
-            if g.tag == "sphere":
-                shapes[name].append(("sphere", xyz, xyz.copy(), float(g.get("radius"))))
-            elif g.tag in ("cylinder", "capsule"):
-                h = 0.5 * float(g.get("length")) * R[:, 2]
-                shapes[name].append(("capsule", xyz - h, xyz + h, float(g.get("radius"))))
-            else:
-                unsupported.setdefault(name, g.tag)
-    return shapes, unsupported
-
-
-def _geometry_shapes(hand: HandModel, geo, links: list[str], owner: dict[str, int],
-                     where: str) -> list[CollisionShape]:
-    """The shapes of GeometrySpec geo on the palm and chain links (docs/volumes.md)."""
-    model, data = hand._model, hand._data
-    problems = []
-    override = dict(geo.links)
-    for link in override:
-        if link not in owner:
-            problems.append(f"{where}: hand.geometry.links.{link}: link '{link}' is neither the "
-                            f"palm nor on a finger chain{_did_you_mean(link, list(owner))} "
-                            f"(links: {', '.join(owner)})")
-    per_link: dict[str, list[tuple]] = {x: [] for x in owner}
-    if geo.urdf:
-        found, unsupported = _urdf_collisions(hand.urdf_text, list(owner), where)
-        for link, tag in unsupported.items():
-            if link not in override:
-                problems.append(f"{where}: hand.geometry: link '{link}': its <collision> is a "
-                                f"{tag}, which kinegrasp cannot use (spheres, cylinders and "
-                                f"capsules only); give the link's shapes in "
-                                f"hand.geometry.links.{link}")
-        for link, items in found.items():
-            per_link[link] += [(*it, "urdf") for it in items]
-    if geo.chains is not None:
-        pin.framesForwardKinematics(model, data, hand._full_configuration(hand.neutral()))
-        r = float(geo.chains)
-        for c, chain in enumerate(hand.chain_links):
-            X = [data.oMf[model.getFrameId(x, pin.BODY)] for x in chain]
-            for i, link in enumerate(chain):
-                if i + 1 < len(chain):
-                    b = (X[i].inverse() * X[i + 1]).translation.copy()
-                else:  # behind the contact point: its tip sphere touches there along u_L
-                    b = hand.contact_points_local[c] - r * hand.contact_normals_local[c]
-                per_link[link].append(("capsule", np.zeros(3), b, r, "chains"))
-    for link, items in override.items():
-        if link in per_link:
-            per_link[link] = [(sh.kind, np.array(sh.a, dtype=float), np.array(sh.b, dtype=float),
-                               float(sh.radius), "problem") for sh in items]
-    if problems:
-        raise HandModelError(problems)
-    tips = {x: c for c, x in enumerate(hand.finger_links)}
-    shapes = []
-    for link in dict.fromkeys(links):
-        for kind, a, b, r, src in per_link.get(link, []):
-            kind = "sphere" if np.array_equal(a, b) else "capsule"
-            shapes.append(CollisionShape(link, owner[link], kind, np.asarray(a, dtype=float),
-                                         np.asarray(b, dtype=float), float(r), src,
-                                         tips.get(link) == owner[link]))
-    # a contact point inside its own link's shape: the link would have to enter the object
-    for c, link in enumerate(hand.finger_links):
-        p = hand.contact_points_local[c]
-        for sh in shapes:
-            if sh.link != link:
-                continue
-            e = sh.b - sh.a
-            t = 0.0 if not e.any() else float(np.clip((p - sh.a) @ e / (e @ e), 0.0, 1.0))
-            depth = sh.radius - float(np.linalg.norm(p - sh.a - t * e))
-            if depth > FINGERTIP_ALLOWANCE * sh.radius:
-                problems.append(f"{where}: hand.fingers[{c}].contact_point: {depth * 1e3:.3g} mm "
-                                f"inside the {sh.kind} (radius {sh.radius * 1e3:.3g} mm, "
-                                f"{sh.source}) of its link '{link}': the link would have to "
-                                f"enter the object; put the contact point on the shape's "
-                                f"surface")
-    if problems:
-        raise HandModelError(problems)
-    return shapes
-
-
-class _MimicResolver:
-    """``resolve(name) -> (leader, multiplier, offset)`` with ``q_name = mult · q_leader + off``,
-    following chains of <mimic> tags; a joint that mimics nothing is its own leader."""
-
-    def __init__(self, joints: list[_UrdfJoint], model: pin.Model, where: str):
-        self.file_order = {j.name: i for i, j in enumerate(joints)}
-        self._of = {j.name: j.mimic for j in joints if j.mimic is not None}
-        self._joint_names = [n for n in model.names[1:]]
-        self._where = where
-
-    def __call__(self, name: str) -> tuple[str, float, float]:
-        mult, off, cur, seen = 1.0, 0.0, name, {name}
-        while cur in self._of:
-            lead, k, o = self._of[cur]
-            if lead in seen:
-                raise HandModelError(f"{self._where}: joint '{name}': <mimic> tags form a "
-                                     f"cycle through '{lead}'")
-            if lead not in self._joint_names:
-                raise HandModelError(f"{self._where}: joint '{cur}': <mimic> follows unknown "
-                                     f"joint '{lead}'{_did_you_mean(lead, self._joint_names)}")
-            # q_name = mult (k q_lead + o) + off
-            mult, off, cur = mult * k, mult * o + off, lead
-            seen.add(cur)
-        return cur, mult, off
