@@ -63,6 +63,7 @@ from .hand_urdf import (
     joint_kind,
     load_urdf,
 )
+from .settings import DEFAULT_MODEL_SETTINGS
 from .specs import HandSpec
 
 __all__ = ["FINGERTIP_ALLOWANCE", "CollisionShape", "HandKinematics", "HandModel"]
@@ -73,9 +74,7 @@ _LWA = pin.LOCAL_WORLD_ALIGNED
 _CONTACT_FRAME = "kinegrasp_contact_{}"
 _frame_jacobian = pin.getFrameJacobian
 _frame_placement = pin.updateFramePlacement
-# Up to this many frames, one getFrameJacobian per frame is cheaper than the batched route
-# through data.J (~0.75 µs per frame against ~6 µs for any number).
-_FRAME_JACOBIAN_CALLS = 8
+_FRAME_JACOBIAN_CALLS = DEFAULT_MODEL_SETTINGS.frame_jacobian_calls
 
 
 class HandKinematics(NamedTuple):

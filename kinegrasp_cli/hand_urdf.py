@@ -21,6 +21,7 @@ import numpy as np
 import pinocchio as pin
 
 from .errors import HandModelError
+from .settings import DEFAULT_MODEL_SETTINGS
 from .specs import GeometrySpec, HandSpec
 
 if TYPE_CHECKING:
@@ -59,7 +60,7 @@ class CollisionShape(NamedTuple):
 # A fingertip shape may sink this fraction of its radius into the object at the touching
 # configuration (so that its clearance row is not degenerate with reach and alignment, which
 # put the contact point, on the shape's surface, on the object).
-FINGERTIP_ALLOWANCE = 0.05
+FINGERTIP_ALLOWANCE = DEFAULT_MODEL_SETTINGS.fingertip_allowance
 
 
 

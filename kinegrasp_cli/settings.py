@@ -1,4 +1,6 @@
-"""The restart pipeline's tuning constants, in one frozen dataclass.
+"""The package's tuning constants, in frozen dataclasses: the restart pipeline's
+(:class:`SolverSettings`), the model builder's checks (:class:`ModelSettings`), the runs of many
+restarts (:class:`BatchSettings`) and the problem file's presets and limits (:class:`InputRules`).
 
 Every stage of a restart (:mod:`kinegrasp_cli.solve`) reads its constants from a
 :class:`SolverSettings` passed down from :func:`kinegrasp_cli.solve.solve_restart` (default:
@@ -140,4 +142,98 @@ _AT_LEAST = {name: 1 for name in (
 DEFAULT_SETTINGS = SolverSettings()
 """The tuned defaults (what every entry point uses unless given other settings)."""
 
-__all__ = ["DEFAULT_SETTINGS", "SolverSettings"]
+
+@dataclasses.dataclass(frozen=True)
+class ModelSettings:
+    """How the model (:mod:`kinegrasp_cli.model`, ``hand``, ``shapes``) resolves units, checks a
+    problem and evaluates the hand and the surfaces."""
+
+    torque_unit_floor: float = 1e-3
+    """A lower torque bound is the torque unit τ0 only when it is at least this fraction of the
+    problem's smallest other torque scale (a tenth of its smallest finite upper bound, or
+    min K_q · 0.1 rad).  A bound far below the other torques made the contact-spring rows
+    ill-conditioned (k_n L² / τ0 grows as it shrinks) and the absolute tolerances meaningless:
+    Example 1 verified 3 of 4 restarts at τ^l = 1e-11 N·m, 1 of 4 at 3e-12, and at 1e-300 every
+    restart crashed; with the floor 4 of 4 at each.  The shipped bounds are 0.17-6 times that
+    smallest scale."""
+    unit_range: float = 1e100
+    """L [m] and τ0 [N·m] must lie within this factor of 1 in SI (an object of 1e-150 m
+    divided by zero in every restart); outside, the problem is refused naming the key."""
+    scale_range: float = 1e12
+    """The hand's size, every stiffness and every finite upper torque bound must lie within
+    this factor of 1 in natural units, for residuals, their squares and the Jacobians to stay
+    finite in double precision (the shipped problems are within 1e4)."""
+    arm_samples: int = 3
+    """Probe configurations at which a loaded joint's moment arms are measured: a contact on
+    the joint's axis has none at any of them, any other point some at almost all."""
+    arm_zero: float = 1e-9
+    """A moment arm below this times L [m/rad] is none (the joint cannot be turned)."""
+    fingertip_allowance: float = 0.05
+    """A fingertip's collision shape may sink this fraction of its radius into the object at
+    the touching configuration, so that its clearance row is not degenerate with reach and
+    alignment, which put the contact point, on the shape's surface, on the object."""
+    frame_jacobian_calls: int = 8
+    """Up to this many frames, one getFrameJacobian per frame is cheaper than the batched
+    route through Pinocchio's data.J (~0.75 µs per frame against ~6 µs for any number)."""
+    derivative_eps: float = 1e-12
+    """Clip of a superquadric's bases |x/a|, |y/b|, |z/c| in second derivatives with a
+    negative exponent (ε > 1): the values stay finite at the surface's creases."""
+    q_tiny: float = 1e-150
+    """Below this, a superquadric's (|x/a|^{2/ε2} + |y/b|^{2/ε2}) counts as 0 in derivatives."""
+    weight_grid: int = 20000
+    """Directions on which a surface's area weight is bounded for sampling it uniformly."""
+    sample_rounds: int = 50
+    """Rejection rounds of ``Surface.sample_gammas`` before it resamples by weight instead: the
+    shipped and test surfaces accept within a few, but a very elongated one (semi-axes 1e30
+    and 0.04 m) accepts almost nothing, and the loop would not end."""
+
+
+DEFAULT_MODEL_SETTINGS = ModelSettings()
+
+
+@dataclasses.dataclass(frozen=True)
+class BatchSettings:
+    """How many restarts are ranked and run (:mod:`kinegrasp_cli.batch`, :mod:`kinegrasp_cli.sweep`)."""
+
+    duplicate_tol: float = 1e-6
+    """Two verified grasps are one when every joint angle [rad] of the three configurations and
+    the palm pose (translation / object size, rotation matrix entries) agree to this."""
+    model_cache: int = 8
+    """Models a sweep worker keeps (one per point it meets; a grid's points come in order)."""
+    worker_attempts: int = 2
+    """A sweep task whose worker dies this many times is recorded as CRASHED (the first death
+    may be another task's: the task then runs again alone)."""
+
+
+BATCH_SETTINGS = BatchSettings()
+
+
+@dataclasses.dataclass(frozen=True)
+class InputRules:
+    """The problem file's presets and limits (docs/problem-format.md; :mod:`kinegrasp_cli.config`)."""
+
+    robust_friction_margin: float = 0.2
+    """``robust: true``'s friction margin: what a grasp needs beyond the paper's model to hold
+    when replayed in physics and pushed (docs/robustness.md)."""
+    robust_stability_margin: float = 0.0
+    """``robust: true``'s stability margin: a grasp stiffness that is positive definite."""
+    robust_push: float = 0.5
+    """``robust: true``'s load ``{push: β}``: simulate's default push."""
+    friction_margin_max: float = 0.9
+    """A friction margin leaves (1 − margin) μ: above 0.9 almost no friction would be left."""
+    tolerance_min: float = 1e-14
+    """Verified grasps reach violations of 1e-16 to 1e-12 (Example 1 at 1e-12: 13 of 16
+    restarts verified, at 1e-13 8 of 16): a smaller tolerance verifies by chance."""
+    tolerance_max: float = 1e-2
+    """A larger tolerance calls a grasp whose springs or equilibrium are off by more than a
+    percent feasible."""
+    cylinder_rounding: float = 0.1
+    """A cylinder's default rounding ε1 (its superquadric exponents (rounding, 1))."""
+    unit_tol: float = 1e-12
+    """A pad normal this close to unit length is kept bit for bit (a dump reads back equal)."""
+
+
+INPUT_RULES = InputRules()
+
+__all__ = ["BATCH_SETTINGS", "DEFAULT_MODEL_SETTINGS", "DEFAULT_SETTINGS", "INPUT_RULES",
+           "BatchSettings", "InputRules", "ModelSettings", "SolverSettings"]

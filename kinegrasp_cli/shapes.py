@@ -75,6 +75,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .errors import ShapeError
+from .settings import DEFAULT_MODEL_SETTINGS, INPUT_RULES
 from .specs import OBJECT_TYPES, ObjectSpec
 
 TWO_PI = 2.0 * math.pi
@@ -83,19 +84,15 @@ HALF_PI = 0.5 * math.pi
 NATURAL_POLE_AXIS = 2
 """The polar axis of the canonical parametrisation (z)."""
 
-DERIVATIVE_EPS = 1e-12
+DERIVATIVE_EPS = DEFAULT_MODEL_SETTINGS.derivative_eps
 """Clip of the bases |x/a|, |y/b|, |z/c| in second derivatives with a negative exponent (ε > 1)."""
 
-_Q_TINY = 1e-150  # below this, (|x/a|^{2/ε2} + |y/b|^{2/ε2}) counts as 0 in derivatives
+_Q_TINY = DEFAULT_MODEL_SETTINGS.q_tiny
 
-CYLINDER_EXPONENTS = (0.1, 1.0)
+CYLINDER_EXPONENTS = (INPUT_RULES.cylinder_rounding, 1.0)
 """(ε1, ε2) of a rounded cylinder whose exponents are not given (or given as (1, 1))."""
 
-_WEIGHT_GRID = 20000  # directions used to bound the area weight in sample_gammas
-# Rejection rounds of sample_gammas before it resamples by weight instead: the shipped and
-# test surfaces accept within a few rounds, but a very elongated one (semi-axes 1e30 and
-# 0.04 m) accepts almost nothing, and the loop would not end.
-_SAMPLE_ROUNDS = 50
+_WEIGHT_GRID = DEFAULT_MODEL_SETTINGS.weight_grid
 
 
 class SurfacePoint(NamedTuple):
@@ -234,13 +231,14 @@ class Surface(ABC):
         g[..., 1] = omega
         return g
 
-    def sample_gammas(self, rng: np.random.Generator, n: int) -> np.ndarray:
+    def sample_gammas(self, rng: np.random.Generator, n: int,
+                      rounds: int = DEFAULT_MODEL_SETTINGS.sample_rounds) -> np.ndarray:
         """n parameter values whose points are roughly uniform over the surface area (arc length).
 
         Rejection sampling of radially projected uniform directions û, weighted by the area
         element of the radial map, ρ² / (n̂·û) (planar: ρ / (n̂·û)), ρ = 1/r(û).  The weight bound
         is taken on a fixed grid of directions (with a margin), so the result is uniform up to that
-        bound's accuracy.  A surface so elongated that _SAMPLE_ROUNDS rounds leave samples
+        bound's accuracy.  A surface so elongated that ``rounds`` rejection rounds leave samples
         missing gets the rest by weighted resampling of random directions (approximately
         uniform, and always done).  Returns shape (n, a), canonical (as :meth:`wrap`).
         """
@@ -251,7 +249,7 @@ class Surface(ABC):
         w_max = self._weight_max
         chosen: list[np.ndarray] = []
         have = 0
-        for _ in range(_SAMPLE_ROUNDS):
+        for _ in range(rounds):
             if have >= n:
                 break
             u = self._random_directions(rng, max(2 * (n - have), 64))

@@ -8,7 +8,13 @@ import pickle
 import pytest
 
 from kinegrasp_cli import settings as settings_module
-from kinegrasp_cli.settings import DEFAULT_SETTINGS, SolverSettings
+from kinegrasp_cli.settings import (
+    DEFAULT_SETTINGS,
+    BatchSettings,
+    InputRules,
+    ModelSettings,
+    SolverSettings,
+)
 
 
 def test_settings_are_frozen_picklable_and_compare_by_value():
@@ -19,20 +25,33 @@ def test_settings_are_frozen_picklable_and_compare_by_value():
     assert dataclasses.replace(s, squeeze_step=0.5) != s
 
 
-def test_every_setting_says_why():
+SETTINGS_CLASSES = [SolverSettings, ModelSettings, BatchSettings, InputRules]
+
+
+@pytest.mark.parametrize("cls", SETTINGS_CLASSES, ids=lambda c: c.__name__)
+def test_every_setting_says_why(cls):
     """Each field carries a docstring (the attribute docstring below it in the source)."""
     import ast
     import inspect
 
     tree = ast.parse(inspect.getsource(settings_module))
-    cls = next(n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "SolverSettings")
-    body = cls.body
+    node = next(n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == cls.__name__)
+    body = node.body
     documented = {
         a.target.id for a, b in zip(body, body[1:])
         if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr)
         and isinstance(b.value, ast.Constant) and isinstance(b.value.value, str)}
-    fields = {f.name for f in dataclasses.fields(SolverSettings)}
+    fields = {f.name for f in dataclasses.fields(cls)}
     assert fields == documented
+
+
+@pytest.mark.parametrize("cls", SETTINGS_CLASSES[1:], ids=lambda c: c.__name__)
+def test_the_other_settings_are_frozen_and_picklable(cls):
+    s = cls()
+    name = dataclasses.fields(cls)[0].name
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        setattr(s, name, 1)
+    assert pickle.loads(pickle.dumps(s)) == s
 
 
 def test_the_defaults_are_the_tuned_values():

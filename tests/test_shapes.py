@@ -540,18 +540,15 @@ def test_sample_gammas_end_on_a_surface_rejection_hardly_ever_accepts():
     np.testing.assert_allclose(s.wrap(g), g, atol=1e-12)
 
 
-def test_sample_gammas_by_weighted_resampling_are_uniform_in_area(monkeypatch):
+def test_sample_gammas_by_weighted_resampling_are_uniform_in_area():
     # the fallback alone (no rejection round), on the sphere: Archimedes' zone z > r/2
     # holds a quarter of the area
-    from kinegrasp_cli import shapes
-
-    monkeypatch.setattr(shapes, "_SAMPLE_ROUNDS", 0)
     sphere = make_surface(SPECS["sphere"], pole_axis=0)
-    z = sphere.points(sphere.sample_gammas(np.random.default_rng(17), 20000))[:, 2]
+    z = sphere.points(sphere.sample_gammas(np.random.default_rng(17), 20000, rounds=0))[:, 2]
     assert np.mean(z > 0.02) == pytest.approx(0.25, abs=0.015)
     # and an ellipse's arcs, by their share of the perimeter
     e = make_surface(SPECS["ellipse"])
-    g = e.sample_gammas(np.random.default_rng(18), 20000)[:, 0]
+    g = e.sample_gammas(np.random.default_rng(18), 20000, rounds=0)[:, 0]
     t = np.linspace(0, 2 * np.pi, 200001)
     arc = np.cumsum(np.hypot(0.008 * np.sin(t), 0.007 * np.cos(t)))
     assert np.mean(g < 1.0) == pytest.approx(np.interp(1.0, t, arc / arc[-1]), abs=0.015)

@@ -8,9 +8,13 @@ from __future__ import annotations
 
 from ..joint_values import ProblemArrays, resolve_joint_values, resolve_problem_arrays
 from .dump import dump_problem, problem_to_dict
-from .loads import ROBUST_PUSH, push_loads
+from ..settings import INPUT_RULES
+from .loads import push_loads
 from .problem_file import load_problem, parse_problem, parse_problem_text
 from .sweep_file import SWEEP_KEYS, SweepSpec, expand_sweep, load_sweep, point_failures, point_where
+
+ROBUST_PUSH = INPUT_RULES.robust_push
+"""The robust preset's push β (``robust: true`` adds the loads ``{push: β}``)."""
 
 __all__ = [
     "ROBUST_PUSH",

@@ -11,16 +11,11 @@ from ..specs import (
     ContactSpec,
     RegionSpec,
 )
+from ..settings import INPUT_RULES as RULES
 from .checker import BAD, Bad, Checker, got, join
 
 _CONTACT_KEYS = ("model", "friction", "torsional_friction", "stiffness", "normal_alignment",
                  "regions", "min_separation", "friction_margin", "stability_margin")
-# The robust preset (``robust: true``): what a grasp must have beyond the paper's model to hold
-# when replayed in physics and pushed (docs/robustness.md); explicit keys win.
-ROBUST_FRICTION_MARGIN = 0.2
-ROBUST_STABILITY_MARGIN = 0.0
-# A friction margin leaves (1 − margin) μ: above 0.9 almost no friction would be left.
-FRICTION_MARGIN_MAX = 0.9
 
 
 # -- contacts --------------------------------------------------------------------------------
@@ -56,9 +51,9 @@ def parse_contacts(ck: Checker, data: Any, planar: bool | Bad, n_params: int | N
     alignment = ck.boolean(data.get("normal_alignment", False), f"{path}.normal_alignment")
     regions = _parse_regions(ck, data.get("regions"), f"{path}.regions", n_params, fingers)
     separation = ck.number(data.get("min_separation", 0.0), f"{path}.min_separation", lower=0.0)
-    margin = ck.number(data.get("friction_margin", ROBUST_FRICTION_MARGIN if robust else 0.0),
-                       f"{path}.friction_margin", lower=0.0, upper=FRICTION_MARGIN_MAX)
-    stability = data.get("stability_margin", ROBUST_STABILITY_MARGIN if robust else None)
+    margin = ck.number(data.get("friction_margin", RULES.robust_friction_margin if robust else 0.0),
+                       f"{path}.friction_margin", lower=0.0, upper=RULES.friction_margin_max)
+    stability = data.get("stability_margin", RULES.robust_stability_margin if robust else None)
     if model == "SF" and stability is not None:
         # (the robust preset leaves it off for soft fingers; asked for, it is an error)
         stability = None if "stability_margin" not in data else ck.add(

@@ -12,7 +12,6 @@ from .checker import BAD, Bad, Checker, got
 
 # -- loads -----------------------------------------------------------------------------------
 _LOAD_KEYS = ("force", "moment", "frame", "relative", "gravity", "box", "push")
-ROBUST_PUSH = 0.5  # the robust preset's load: simulate's default push
 LOAD_FRAMES = ("object", "palm")
 
 

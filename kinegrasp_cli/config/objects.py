@@ -10,6 +10,7 @@ from ..specs import (
     OBJECT_TYPES,
     ObjectSpec,
 )
+from ..settings import INPUT_RULES as RULES
 from .checker import BAD, Bad, Checker, got
 from .yaml_io import read_mapping
 
@@ -20,7 +21,6 @@ _OBJECT_KEYS = {
     "superquadric": ("type", "semi_axes", "exponents"),
     "cylinder": ("type", "radius", "half_length", "semi_axes", "rounding"),
 }
-_DEFAULT_ROUNDING = 0.1
 
 
 # -- object ----------------------------------------------------------------------------------
@@ -116,7 +116,7 @@ def _object_from(ck: Checker, data: Any) -> ObjectSpec | Bad:
                 ck.add(f"{path}.half_length", "expected a positive number (required key), got "
                                               "nothing")
             axes = BAD if r is BAD or hl is BAD else (r, r, hl)
-        rounding = ck.number(data.get("rounding", _DEFAULT_ROUNDING), f"{path}.rounding",
+        rounding = ck.number(data.get("rounding", RULES.cylinder_rounding), f"{path}.rounding",
                              lower=0.0, strict=True, upper=1.0)
         exponents = BAD if rounding is BAD else (rounding, 1.0)
     if axes is BAD or exponents is BAD:

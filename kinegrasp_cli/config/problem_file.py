@@ -119,10 +119,11 @@ from ..specs import (
     ShapeSpec,
     SolverSpec,
 )
+from ..settings import INPUT_RULES as RULES
 from .checker import BAD, Bad, Checker, got, Problem
 from .yaml_io import read_mapping, yaml_document
 from .contacts import parse_contacts
-from .loads import ROBUST_PUSH, parse_loads
+from .loads import parse_loads
 from .objects import parse_object
 
 _TOP_KEYS = ("schema", "name", "planar", "hand", "object", "contacts", "objective", "solver",
@@ -130,14 +131,8 @@ _TOP_KEYS = ("schema", "name", "planar", "hand", "object", "contacts", "objectiv
 _HAND_KEYS = ("urdf", "palm_link", "stiffness", "torque_limits", "fingers", "geometry")
 _GEOMETRY_KEYS = ("urdf", "chains", "links", "margin")
 _FINGER_KEYS = ("name", "link", "contact_point", "contact_normal")
-# The verification tolerance a problem may ask for: verified grasps reach violations of 1e-16
-# to 1e-12 (Example 1 at 1e-12: 13 of 16 restarts verified, at 1e-13 8 of 16), so a smaller
-# one verifies by chance; a larger one than 1e-2 calls a grasp whose springs or equilibrium
-# are off by more than a percent feasible.
-TOLERANCE_RANGE = (1e-14, 1e-2)
 _SOLVER_KEYS = ("method", "restarts", "workers", "seed", "max_iter", "tolerance", "time_limit")
 _OUTPUT_KEYS = ("path", "keep")
-_UNIT_TOL = 1e-12  # a normal this close to unit length is kept bit-for-bit (dump round trip)
 
 
 # --------------------------------------------------------------------------------------------
@@ -215,7 +210,7 @@ def _parse_into(ck: Checker, data: Any, source: str, base_dir: Path, check_files
                        "expected the outward pad normal [x, y, z] (required when "
                        "contacts.normal_alignment is true), got nothing")
 
-    loads = parse_loads(ck, data.get("loads", [{"push": ROBUST_PUSH}] if robust is True
+    loads = parse_loads(ck, data.get("loads", [{"push": RULES.robust_push}] if robust is True
                                       else None), planar)
     objective = data.get("objective", "joint_energy")
     objective = ck.choice(objective, "objective", OBJECTIVES)
@@ -408,7 +403,7 @@ def _parse_fingers(ck: Checker, data: Any, planar: bool | Bad
                 if norm == 0.0:
                     normal = ck.add(f"{fp}.contact_normal",
                                     "expected a non-zero vector (it is normalised), got [0, 0, 0]")
-                elif abs(norm - 1.0) > _UNIT_TOL:
+                elif abs(norm - 1.0) > RULES.unit_tol:
                     normal = tuple(x / norm for x in normal)
         if any(x is BAD for x in (name, link, point, normal)):
             fingers.append(BAD)
@@ -447,7 +442,7 @@ def _parse_solver(ck: Checker, data: Any) -> SolverSpec | Bad:
         "seed": ck.integer(data.get("seed", d.seed), f"{path}.seed", 0),
         "max_iter": ck.integer(data.get("max_iter", d.max_iter), f"{path}.max_iter", 1),
         "tolerance": ck.number(data.get("tolerance", d.tolerance), f"{path}.tolerance",
-                               lower=TOLERANCE_RANGE[0], upper=TOLERANCE_RANGE[1]),
+                               lower=RULES.tolerance_min, upper=RULES.tolerance_max),
         "time_limit": ck.positive(data.get("time_limit", d.time_limit), f"{path}.time_limit",
                                   allow_inf=True),
     }
