@@ -12,26 +12,18 @@ import sys
 import traceback
 from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any, NamedTuple
+from typing import TYPE_CHECKING, Annotated, Any
 
 import numpy as np
 import typer
 
 from . import __version__
-from .config import (
-    ProblemArrays,
-    expand_sweep,
-    load_problem,
-    load_sweep,
-    parse_problem_text,
-    resolve_problem_arrays,
-)
+from .config import expand_sweep, load_problem, load_sweep, parse_problem_text
 from .errors import KinegraspError
 from .specs import ProblemSpec
 
 if TYPE_CHECKING:
-    from .hand import HandModel
-    from .shapes import Surface
+    from .model import Checked
     from .store import Results
 
 app = typer.Typer(
@@ -99,77 +91,22 @@ def _root(
 # Shared input handling
 
 
-class Prepared(NamedTuple):
-    """A problem with its runtime objects: everything ``validate`` checks."""
+def prepare(spec: ProblemSpec) -> Checked:
+    """Build the hand and the surface, resolve the per-joint values and check the scales: what
+    ``validate`` checks (:func:`kinegrasp_cli.model.check_problem`; raises on bad input)."""
+    from .model import check_problem  # Pinocchio is slow to import: only when needed
 
-    spec: ProblemSpec
-    hand: HandModel
-    surface: Surface
-    arrays: ProblemArrays
-
-
-def prepare(spec: ProblemSpec) -> Prepared:
-    """Build the hand and the surface and resolve the per-joint values (raises on bad input)."""
-    from .hand import HandModel  # Pinocchio is slow to import: only when needed
-    from .model import natural_units
-    from .shapes import make_surface
-
-    failures: list[KinegraspError] = []
-    hand = surface = None
-    try:
-        hand = HandModel(spec.hand, planar=spec.planar)
-    except KinegraspError as exc:
-        failures.append(exc)
-    try:
-        surface = make_surface(spec.object)
-    except KinegraspError as exc:
-        failures.append(exc)
-    if len(failures) == 1:
-        raise failures[0]
-    if failures:  # report both at once
-        raise KinegraspError([line for exc in failures for line in exc.problems]) from failures[0]
-    arrays = resolve_problem_arrays(spec, hand.joint_names)
-    natural_units(spec, hand, arrays)  # (raises for scales the solver cannot work in)
-    return Prepared(spec, hand, surface, arrays)
-
-
-class Dimensions(NamedTuple):
-    """Problem size (SPEC §1.2-1.3).
-
-    n_v = D_pose + 3m + Σ a_c variables; n_e = Σ (D − b_c) + D + m equations, with b_c the
-    orientation freedom a contact leaves (spatial: 3, 1 with normal alignment; planar: 1, 0
-    with alignment); n_s = n_v − n_e = 2m + Σ (a_c + b_c − D).
-    """
-
-    D: int
-    m: int
-    a: tuple[int, ...]
-    b: tuple[int, ...]
-    n_v: int
-    n_e: int
-    n_s: int
-
-
-def dimensions(spec: ProblemSpec, m: int, surface_dim: int) -> Dimensions:
-    D = 3 if spec.planar else 6
-    regions = spec.contacts.regions or (None,) * spec.n_fingers
-    a = tuple(0 if r is not None and r.point is not None else surface_dim for r in regions)
-    if spec.planar:
-        b_c = 0 if spec.contacts.normal_alignment else 1
-    else:
-        b_c = 1 if spec.contacts.normal_alignment else 3
-    b = (b_c,) * spec.n_fingers
-    n_v = D + 3 * m + sum(a)
-    n_e = sum(D - bc for bc in b) + D + m
-    return Dimensions(D, m, a, b, n_v, n_e, n_v - n_e)
+    return check_problem(spec)
 
 
 def _fmt_vec(v: Sequence[float]) -> str:
     return "[" + ", ".join(f"{x:.6g}" for x in v) + "]"
 
 
-def summary(p: Prepared) -> str:
+def summary(p: Checked) -> str:
     """The text ``kinegrasp validate`` prints."""
+    from .model import problem_dimensions
+
     spec, hand = p.spec, p.hand
     c = spec.contacts
     lines = [
@@ -249,7 +186,7 @@ def summary(p: Prepared) -> str:
                  f"tolerance {s.tolerance:g}, time limit {s.time_limit:g} s")
     if spec.output is not None:
         lines.append(f"output       {spec.output.path} (keep {spec.output.keep})")
-    d = dimensions(spec, hand.m, p.surface.dim)
+    d = problem_dimensions(spec, hand.m, p.surface.dim)
     lines.append(
         f"dimensions   n_v = {d.n_v} (D_pose {d.D} + 3m {3 * d.m} + Σa_c {sum(d.a)}), "
         f"n_e = {d.n_e} (Σ(D − b_c) {sum(d.D - b for b in d.b)} + D {d.D} + m {d.m}), "
@@ -284,7 +221,7 @@ def _load(problem: Path, restarts: int | None = None, workers: int | None = None
 # Command bodies (replace these to implement the commands)
 
 
-def run_solve(prepared: Prepared, *, command: str, quiet: bool) -> str | None:
+def run_solve(prepared: Checked, *, command: str, quiet: bool) -> str | None:
     """Solve, print the ranked table; returns the results file written (None without one)."""
     from .jobs import solve_problem
 

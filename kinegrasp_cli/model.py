@@ -19,12 +19,14 @@ as the same problem in m.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
-from .errors import ConfigError
+from .errors import ConfigError, KinegraspError, ShapeError
 from .hand import HandModel
 from .joint_values import ProblemArrays, resolve_problem_arrays
+from .settings import DEFAULT_MODEL_SETTINGS, ModelSettings
 from .shapes import Surface, make_surface
 from .specs import ProblemSpec
 
@@ -95,41 +97,17 @@ class Kinestatic:
         return self.contact_model == "SF"
 
 
-# A lower torque bound serves as the torque unit only when it is at least TORQUE_UNIT_FLOOR of
-# the problem's smallest other torque scale (a tenth of its smallest finite upper bound, or
-# min K_q · 0.1 rad); a smaller one is negligible as a scale, and the unit is the one the
-# problem has without a lower bound.  As the unit, a bound far below the problem's other
-# torques made the contact-spring rows ill-conditioned (k_n L² / τ0 grows as the bound
-# shrinks) and the solver's absolute tolerances meaningless: Example 1 verified 3 of 4
-# restarts at τ^l = 1e-11 N·m and 1 of 4 at 3e-12; Example 2 6, 2 and 0 of 8 at 1e-6, 1e-8 and
-# 1e-10 (its bound 1e-4 still 7 of 8); at 1e-300 the energy unit τ0²/K underflowed to zero
-# and every restart crashed.  With the floor: Example 1 4 of 4 at 1e-11, 3e-12 and 1e-300,
-# Example 2 6 of 8 at each of 1e-6, 1e-8 and 1e-10 (the bound still holds as a row).  The
-# shipped problems' bounds are 0.17-6 times that smallest scale.
-TORQUE_UNIT_FLOOR = 1e-3
-
-
-def torque_unit(tau_lower: np.ndarray, tau_upper: np.ndarray, stiffness: np.ndarray) -> float:
+def torque_unit(tau_lower: np.ndarray, tau_upper: np.ndarray, stiffness: np.ndarray,
+                floor: float = DEFAULT_MODEL_SETTINGS.torque_unit_floor) -> float:
     """The torque unit τ0 [N·m] of joints with these bounds (the loaded joints') and joint
-    stiffnesses: the largest lower bound, unless that is negligible (TORQUE_UNIT_FLOOR);
-    otherwise a tenth of the smallest finite upper bound, or min K_q · 0.1 rad without one."""
+    stiffnesses: the largest lower bound, unless it is below ``floor`` times the problem's
+    smallest other torque scale (:attr:`ModelSettings.torque_unit_floor`); otherwise a tenth
+    of the smallest finite upper bound, or min K_q · 0.1 rad without one."""
     upper = tau_upper[np.isfinite(tau_upper)]
     joint = 0.1 * float(np.min(stiffness))
     without_lower = 0.1 * float(np.min(upper)) if upper.size else joint
     lower = float(np.max(tau_lower, initial=0.0))
-    return lower if lower >= TORQUE_UNIT_FLOOR * min(without_lower, joint) else without_lower
-
-
-# The solver works in natural units (module docstring): a problem's length L and torque unit
-# τ0 must lie within UNIT_RANGE of 1 in SI, and the hand's size, every stiffness and finite
-# upper torque bound within SCALE_RANGE of 1 in those units, for its residuals, their squares
-# and its Jacobians to stay finite and meaningful in double precision.  Outside them (an
-# object of 1e-150 m, contact springs of 1e300 N/m, an upper bound of 1e300 N·m, a joint
-# 1e300 m from its parent) every restart divided by zero or overflowed; now the problem is
-# refused with a line naming the key.  The shipped problems' scales are within 1e4 of 1
-# (Example 2's contact springs: 1.8e3 in units of τ0/L²).
-UNIT_RANGE = 1e100
-SCALE_RANGE = 1e12
+    return lower if lower >= floor * min(without_lower, joint) else without_lower
 
 
 def loaded_joints(hand: HandModel) -> np.ndarray:
@@ -138,17 +116,6 @@ def loaded_joints(hand: HandModel) -> np.ndarray:
     for idx in hand.finger_joints:
         loaded[np.asarray(idx, dtype=int)] = True
     return loaded
-
-
-def natural_units(spec: ProblemSpec, hand: HandModel, arrays: ProblemArrays) -> tuple[float, float]:
-    """The problem's length L [m] and torque unit τ0 [N·m] (module docstring), after checking
-    that its scales are ones the solver can work in and that its torque bounds can hold
-    (:func:`input_problems`): raises ConfigError, one line per problem."""
-    L, tau0, problems = input_problems(spec, hand, arrays)
-    if problems:
-        src = f"{spec.source}: " if spec.source else ""
-        raise ConfigError([f"{src}{key}: {text}" for key, text in problems])
-    return L, tau0
 
 
 def input_problems(spec: ProblemSpec, hand: HandModel, arrays: ProblemArrays
@@ -168,30 +135,28 @@ def input_problems(spec: ProblemSpec, hand: HandModel, arrays: ProblemArrays
 # problem used to run all its restarts to "infeasible" with friction and equilibrium named as
 # the worst violations (the Barrett hand with contacts at its distal joints: 0 of 16).  The
 # contact points' moment arms about each joint, the norms of their Jacobian columns, are
-# taken at ARM_SAMPLES probe configurations (:func:`probe_configurations`): a point on the
-# axis has none at any of them, any other point some at almost all.
-ARM_SAMPLES = 3
-ARM_ZERO = 1e-9  # a moment arm below this times L [m/rad] is none
+# taken at ModelSettings.arm_samples probe configurations (:func:`probe_configurations`).
 
 
-def idle_joint_problems(spec: ProblemSpec, hand: HandModel, arrays: ProblemArrays, L: float
+def idle_joint_problems(spec: ProblemSpec, hand: HandModel, arrays: ProblemArrays, L: float,
+                        settings: ModelSettings = DEFAULT_MODEL_SETTINGS
                         ) -> list[tuple[str, str]]:
     """(key, text) of each loaded joint with a positive lower torque bound that no contact
-    can load (see ARM_SAMPLES): one line per joint, naming the contact point when one finger
+    can load (see ModelSettings.arm_samples): one line per joint, naming the contact point when one finger
     moves it and the bound otherwise."""
     lower = np.asarray(arrays.torque_lower, dtype=float)
     suspects = loaded_joints(hand) & (lower > 0.0)
     if not suspects.any():
         return []
     arm = np.zeros((hand.n_fingers, hand.m))
-    for q in probe_configurations(hand, ARM_SAMPLES):
+    for q in probe_configurations(hand, settings.arm_samples):
         kin = hand.kinematics(q, chains=False)
         a = np.linalg.norm(kin.J_HC, axis=1)  # (n, m): the contact points' moment arms
         if spec.contacts.model == "SF":  # a torsional moment turns a joint through ω
             a = a + L * np.linalg.norm(kin.Jw_HL, axis=1)
         arm = np.maximum(arm, a)
     problems = []
-    for j in np.flatnonzero(suspects & np.all(arm <= ARM_ZERO * L, axis=0)):
+    for j in np.flatnonzero(suspects & np.all(arm <= settings.arm_zero * L, axis=0)):
         name, bound = hand.joint_names[j], f"{lower[j]:g} N·m"
         movers = [c for c, idx in enumerate(hand.finger_joints) if j in idx]
         if len(movers) == 1:
@@ -212,29 +177,34 @@ def idle_joint_problems(spec: ProblemSpec, hand: HandModel, arrays: ProblemArray
     return problems
 
 
-def scale_problems(spec: ProblemSpec, hand: HandModel, arrays: ProblemArrays
+def scale_problems(spec: ProblemSpec, hand: HandModel, arrays: ProblemArrays,
+                   settings: ModelSettings = DEFAULT_MODEL_SETTINGS
                    ) -> tuple[float, float, list[tuple[str, str]]]:
-    """(L, τ0, the (key, text) of each scale outside UNIT_RANGE or SCALE_RANGE)."""
+    """(L, τ0, the (key, text) of each scale outside ``settings.unit_range`` (L and τ0 in SI)
+    or ``settings.scale_range`` (the hand, the stiffnesses and the upper bounds in natural
+    units); outside them every restart divided by zero or overflowed)."""
+    unit_range, scale_range = settings.unit_range, settings.scale_range
     loaded = loaded_joints(hand)
     stiffness = np.asarray(arrays.stiffness, dtype=float)
     upper = np.asarray(arrays.torque_upper, dtype=float)[loaded]
     L = float(spec.object.size)
-    tau0 = torque_unit(np.asarray(arrays.torque_lower, dtype=float)[loaded], upper, stiffness)
+    tau0 = torque_unit(np.asarray(arrays.torque_lower, dtype=float)[loaded], upper, stiffness,
+                       settings.torque_unit_floor)
     problems = []
     for key, what, value, unit in (("object", "a size L", L, "m"),
                                    ("hand.torque_limits", "a torque unit τ0", tau0, "N·m")):
-        if not 1.0 / UNIT_RANGE <= value <= UNIT_RANGE:
-            problems.append((key, f"expected {what} between {1.0 / UNIT_RANGE:g} and "
-                                  f"{UNIT_RANGE:g} {unit}, got {value:g} {unit}"))
+        if not 1.0 / unit_range <= value <= unit_range:
+            problems.append((key, f"expected {what} between {1.0 / unit_range:g} and "
+                                  f"{unit_range:g} {unit}, got {value:g} {unit}"))
     if problems:
         return L, tau0, problems
 
     def within(key: str, what: str, values, unit: float, unit_text: str) -> None:
         values = np.asarray(values, dtype=float)
         for v in values[(values > 0) & np.isfinite(values)]:  # (0: no such term)
-            if not 1.0 / SCALE_RANGE <= v / unit <= SCALE_RANGE:
-                problems.append((key, f"expected {what} within {1.0 / SCALE_RANGE:g} to "
-                                      f"{SCALE_RANGE:g} times the problem's unit {unit_text} = "
+            if not 1.0 / scale_range <= v / unit <= scale_range:
+                problems.append((key, f"expected {what} within {1.0 / scale_range:g} to "
+                                      f"{scale_range:g} times the problem's unit {unit_text} = "
                                       f"{unit:.3g}, got {v:g} ({v / unit:.3g} times it)"))
                 return
 
@@ -242,9 +212,9 @@ def scale_problems(spec: ProblemSpec, hand: HandModel, arrays: ProblemArrays
     kin = hand.kinematics(np.clip(np.zeros(hand.m), hand.lower, hand.upper))
     with np.errstate(all="ignore"):  # (an overflowing URDF is what this finds)
         size = float(np.max(np.linalg.norm(np.concatenate([kin.p_HC, kin.p_HR]), axis=1)))
-    if not 1.0 / SCALE_RANGE <= size / L <= SCALE_RANGE:
-        problems.append(("hand.urdf", f"expected a hand within {1.0 / SCALE_RANGE:g} to "
-                                      f"{SCALE_RANGE:g} times the object's size L = {L:g} m, got "
+    if not 1.0 / scale_range <= size / L <= scale_range:
+        problems.append(("hand.urdf", f"expected a hand within {1.0 / scale_range:g} to "
+                                      f"{scale_range:g} times the object's size L = {L:g} m, got "
                                       f"one whose points reach {size:g} m from the palm"))
     c = spec.contacts
     k = [float(x) for x in c.stiffness]
@@ -258,10 +228,117 @@ def scale_problems(spec: ProblemSpec, hand: HandModel, arrays: ProblemArrays
     return L, tau0, problems
 
 
+class Checked(NamedTuple):
+    """A problem that passed every check beyond its file (:func:`check_problem`), with the
+    runtime objects the checks built: the hand, the object's surface in its natural chart,
+    the per-joint values in the hand's joint order, the natural units L [m] and τ0 [N·m]."""
+
+    spec: ProblemSpec
+    hand: HandModel
+    surface: Surface
+    arrays: ProblemArrays
+    L: float
+    tau0: float
+
+
+def check_problem(spec: ProblemSpec, hand: HandModel | None = None) -> Checked:
+    """The one check of a problem beyond its file, behind ``kinegrasp validate``, ``solve``,
+    ``sweep`` (:func:`problem_lines`) and :func:`build_kinestatic`: the URDF and the fingers
+    (``HandModel``; not again when ``hand`` is given), the object (``make_surface``), the
+    per-joint values against the hand's joints, then the scales and idle joints
+    (:func:`input_problems`).  Raises a :class:`~kinegrasp_cli.errors.KinegraspError`, one
+    line per problem naming the key: the URDF's and the object's problems together, else the
+    per-joint values', else the scales' (``<file>: <key>: <text>``)."""
+    checked, failures, problems = _check(spec, hand)
+    if len(failures) == 1:
+        raise failures[0]
+    if failures:  # report both at once
+        raise KinegraspError([line for exc in failures for line in exc.problems]) from failures[0]
+    if problems:
+        src = f"{spec.source}: " if spec.source else ""
+        raise ConfigError([f"{src}{key}: {text}" for key, text in problems])
+    assert checked is not None
+    return checked
+
+
+def problem_lines(spec: ProblemSpec, hand: HandModel | KinegraspError | None = None
+                  ) -> list[tuple[str, str]]:
+    """:func:`check_problem`'s problems as (key, text) pairs, none when the problem is sound
+    (a sweep reports them per grid value).  hand: the problem's hand if built already, or the
+    error building it raised (a sweep builds each distinct hand once).  A problem of the URDF,
+    the object or the per-joint values has the key of its section ("hand", "object") and its
+    whole line as text."""
+    if isinstance(hand, KinegraspError):
+        failures, problems = [hand], []
+    else:
+        _, failures, problems = _check(spec, hand)
+    return [("object" if isinstance(exc, ShapeError) else "hand", line)
+            for exc in failures for line in exc.problems] + problems
+
+
+def _check(spec: ProblemSpec, hand: HandModel | None
+           ) -> tuple[Checked | None, list[KinegraspError], list[tuple[str, str]]]:
+    """(the checked problem or None, the errors building the hand, the surface or the
+    per-joint values raised, the (key, text) of the scales' and idle joints' problems)."""
+    failures: list[KinegraspError] = []
+    if hand is None:
+        try:
+            hand = HandModel(spec.hand, planar=spec.planar)
+        except KinegraspError as exc:
+            failures.append(exc)
+    try:
+        surface = make_surface(spec.object)
+    except KinegraspError as exc:
+        failures.append(exc)
+    if failures:
+        return None, failures, []
+    try:
+        arrays = resolve_problem_arrays(spec, hand.joint_names)
+    except KinegraspError as exc:  # (per-joint values naming other joints)
+        return None, [exc], []
+    L, tau0, problems = input_problems(spec, hand, arrays)
+    if problems:
+        return None, [], problems
+    return Checked(spec, hand, surface, arrays, L, tau0), [], []
+
+
+class Dimensions(NamedTuple):
+    """Problem size (SPEC §1.2-1.3).
+
+    n_v = D_pose + 3m + Σ a_c variables; n_e = Σ (D − b_c) + D + m equations, with b_c the
+    orientation freedom a contact leaves (spatial: 3, 1 with normal alignment; planar: 1, 0
+    with alignment); n_s = n_v − n_e = 2m + Σ (a_c + b_c − D).
+    """
+
+    D: int
+    m: int
+    a: tuple[int, ...]
+    b: tuple[int, ...]
+    n_v: int
+    n_e: int
+    n_s: int
+
+
+def problem_dimensions(spec: ProblemSpec, m: int, surface_dim: int) -> Dimensions:
+    D = 3 if spec.planar else 6
+    regions = spec.contacts.regions or (None,) * spec.n_fingers
+    a = tuple(0 if r is not None and r.point is not None else surface_dim for r in regions)
+    if spec.planar:
+        b_c = 0 if spec.contacts.normal_alignment else 1
+    else:
+        b_c = 1 if spec.contacts.normal_alignment else 3
+    b = (b_c,) * spec.n_fingers
+    n_v = D + 3 * m + sum(a)
+    n_e = sum(D - bc for bc in b) + D + m
+    return Dimensions(D, m, a, b, n_v, n_e, n_v - n_e)
+
+
 def build_kinestatic(spec: ProblemSpec, hand: HandModel | None = None) -> Kinestatic:
-    """Resolve a problem spec into numbers (loads the URDF unless ``hand`` is given)."""
-    hand = hand if hand is not None else HandModel(spec.hand, planar=spec.planar)
-    surface = make_surface(spec.object)
+    """Resolve a problem spec into numbers (loads the URDF unless ``hand`` is given), after
+    :func:`check_problem`."""
+    checked = check_problem(spec, hand)
+    hand, surface, arrays, L, tau0 = (checked.hand, checked.surface, checked.arrays, checked.L,
+                                      checked.tau0)
     if surface.pole_axes and not any(spec.contacts.regions or ()):
         # Put the parametrisation's poles on the longest axis: its tips are the least likely
         # contact locations, while the flat faces (poles of the natural chart) are the likeliest.
@@ -269,8 +346,6 @@ def build_kinestatic(spec: ProblemSpec, hand: HandModel | None = None) -> Kinest
         longest = int(np.argmax(spec.object.semi_axes))
         if longest in surface.pole_axes and longest != surface.pole_axis:
             surface = make_surface(spec.object, pole_axis=longest)
-    arrays = resolve_problem_arrays(spec, hand.joint_names)
-    L, tau0 = natural_units(spec, hand, arrays)
     loaded = loaded_joints(hand)
 
     c = spec.contacts
