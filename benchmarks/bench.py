@@ -45,18 +45,13 @@ from threadpoolctl import threadpool_limits
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))
 
-from kinegrasp_cli.batch import _limit_threads as limit_threads
 from kinegrasp_cli.batch import restart_seeds, run_batch, run_restarts
-from kinegrasp_cli.config import (
-    ROBUST_FRICTION_MARGIN,
-    ROBUST_PUSH,
-    ROBUST_STABILITY_MARGIN,
-    load_problem,
-    push_loads,
-)
+from kinegrasp_cli.config import load_problem, push_loads
+from kinegrasp_cli.executor import limit_threads
 from kinegrasp_cli.model import build_kinestatic
 from kinegrasp_cli.problem import GraspNLP, Stage
 from kinegrasp_cli.placement import initial_placement
+from kinegrasp_cli.settings import INPUT_RULES
 from kinegrasp_cli.solve import grasp_from_y
 from kinegrasp_cli.verify import verify_grasp
 
@@ -90,9 +85,10 @@ def problems(quick: bool):
         # the robust preset (robust: true): margin 0.2, stability, a push of 0.5 f_n
         robust = allegro_sphere()
         robust = dataclasses.replace(
-            robust, loads=tuple(push_loads(ROBUST_PUSH, False)),
-            contacts=dataclasses.replace(robust.contacts, friction_margin=ROBUST_FRICTION_MARGIN,
-                                         stability_margin=ROBUST_STABILITY_MARGIN))
+            robust, loads=tuple(push_loads(INPUT_RULES.robust_push, False)),
+            contacts=dataclasses.replace(robust.contacts,
+                                         friction_margin=INPUT_RULES.robust_friction_margin,
+                                         stability_margin=INPUT_RULES.robust_stability_margin))
         out.append(("allegro 4 fingers, sphere, robust", robust, 3 if quick else 16))
     return out
 

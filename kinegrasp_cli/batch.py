@@ -17,25 +17,21 @@ one at a time so that only the one that kills its worker is recorded as CRASHED.
 
 from __future__ import annotations
 
-import math
 import functools
-import multiprocessing as mp
+import math
 import os
-import signal
-import threading
 import time
 import traceback
 from collections.abc import Callable, Iterable
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from concurrent.futures.process import BrokenProcessPool
 from typing import NamedTuple
 
 import numpy as np
 
+from .executor import ProcessPool, WorkerDied
 from .model import Kinestatic, build_kinestatic
 from .placement import axis_prior, pinches_across_axes
 from .robust import solve_carrying_loads
-from .settings import DEFAULT_SETTINGS, SolverSettings
+from .settings import BATCH_SETTINGS, DEFAULT_SETTINGS, SolverSettings
 from .solve import STATUS_NAMES, RestartResult, crashed_result, solve_restart
 from .specs import ProblemSpec
 from .stability import supported as stability_supported
@@ -70,29 +66,17 @@ def default_workers(requested: int) -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def _limit_threads() -> None:
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ[var] = "1"
-    try:
-        from threadpoolctl import threadpool_limits
-
-        threadpool_limits(1)
-    except Exception:  # pragma: no cover - threadpoolctl is a dependency; be lenient
-        pass
-
-
 # Per-worker state, set by the initializer (never at import, never pickled).
 _WORKER_MODEL: Kinestatic | None = None
 
 
 def _init_worker(spec: ProblemSpec) -> None:
+    """(after the executor's common set-up: SIGINT ignored, one BLAS thread)"""
     global _WORKER_MODEL
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _limit_threads()
     _WORKER_MODEL = build_kinestatic(spec)
 
 
-def _safe_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence,
+def safe_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence,
                   prior=None, settings: SolverSettings | None = None) -> RestartResult:
     """One restart; an exception is a CRASHED result.  settings: None for the solver's
     defaults (:func:`~kinegrasp_cli.solve.solve_restart`'s)."""
@@ -116,7 +100,7 @@ def _task(restart: int, seed: np.random.SeedSequence, prior=None,
     assert _WORKER_MODEL is not None, "worker not initialised"
     if os.environ.get(FAULT_ENV, "") == str(restart):
         os._exit(70)
-    return _safe_restart(_WORKER_MODEL, restart, seed, prior, settings)
+    return safe_restart(_WORKER_MODEL, restart, seed, prior, settings)
 
 
 def prior_restarts(model: Kinestatic, restarts: int,
@@ -164,36 +148,33 @@ def run_restarts(spec: ProblemSpec, restarts: Iterable[int], seeds: list[np.rand
                     prior = learned_prior(done, learn) if n else None
                     for i in phase:
                         _record(done, progress,
-                                _safe_restart(model, i, seeds[i], prior, settings))
+                                safe_restart(model, i, seeds[i], prior, settings))
             except KeyboardInterrupt:
                 return done, True, prior
         return done, False, prior
 
-    ctx = worker_context()
-    size = min(workers, len(todo))
-    pool = _pool(ctx, size, spec)
+    pool = ProcessPool(min(workers, len(todo)), _init_worker, (spec,))
     try:
         for n, phase in enumerate(phases):
             prior = learned_prior(done, learn) if n else None
             survivors = _run_phase(pool, phase, seeds, prior, done, progress, settings)
             if survivors:
-                # a worker died: the pool is broken; re-run the restarts it took with it one
-                # at a time, then go on in a new pool
-                pool.shutdown(wait=False, cancel_futures=True)
-                more, interrupted = _run_serially(ctx, spec, sorted(survivors), seeds, progress,
+                # a worker died and took these restarts with it: re-run them one at a time,
+                # then go on (the pool starts anew on its next submit)
+                pool.close()
+                more, interrupted = _run_serially(spec, sorted(survivors), seeds, progress,
                                                   prior, settings)
                 done += more
                 if interrupted:
                     return done, True, prior
-                pool = _pool(ctx, size, spec)
     except KeyboardInterrupt:
-        _terminate(pool)
+        pool.terminate()
         return done, True, prior
-    pool.shutdown(wait=True)
+    pool.close()
     return done, False, prior
 
 
-def _run_phase(pool: ProcessPoolExecutor, todo: list[int], seeds, prior, done: list, progress,
+def _run_phase(pool: ProcessPool, todo: list[int], seeds, prior, done: list, progress,
                settings: SolverSettings | None = None) -> list[int]:
     """Run ``todo`` in ``pool``, recording into ``done``; returns the restarts lost with a
     worker that died (an exception in a restart is a CRASHED result, not a loss)."""
@@ -201,31 +182,18 @@ def _run_phase(pool: ProcessPoolExecutor, todo: list[int], seeds, prior, done: l
     survivors: list[int] = []
     pending = set(futures)
     while pending:
-        finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+        finished = pool.wait_any(pending)
+        pending -= finished
         for f in finished:
             i = futures[f]
             try:
-                r = f.result()
-            except BrokenProcessPool:
+                r = pool.result(f)
+            except WorkerDied:
                 # every restart still in flight fails with the worker
                 survivors.append(i)
                 continue
             _record(done, progress, r)
     return survivors
-
-
-def worker_context() -> mp.context.BaseContext:
-    """How worker processes start: forked when that is safe, spawned otherwise.
-
-    A forked worker inherits the imported numpy, scipy and Pinocchio: it starts in milliseconds
-    where a spawned one spends about 0.5 s importing them (Example 1's 48 restarts take 1.7 s
-    on two workers).  Forking is safe only from a process with no other threads (a thread may
-    hold a lock the child would inherit locked), so a parent with threads (a Dask client, a
-    caller's thread pool) gets spawned workers.  Results do not depend on the choice.
-    """
-    if "fork" in mp.get_all_start_methods() and threading.active_count() == 1:
-        return mp.get_context("fork")
-    return mp.get_context("spawn")
 
 
 def _record(done: list[RestartResult], progress, r: RestartResult) -> None:
@@ -234,36 +202,23 @@ def _record(done: list[RestartResult], progress, r: RestartResult) -> None:
         progress(r)
 
 
-def _pool(ctx, workers: int, spec: ProblemSpec) -> ProcessPoolExecutor:
-    return ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
-                               initargs=(spec,))
-
-
-def _terminate(pool: ProcessPoolExecutor) -> None:
-    for proc in list(getattr(pool, "_processes", {}).values()):
-        proc.terminate()
-    pool.shutdown(wait=False, cancel_futures=True)
-
-
-def _run_serially(ctx, spec: ProblemSpec, todo: list[int], seeds, progress, prior=None,
+def _run_serially(spec: ProblemSpec, todo: list[int], seeds, progress, prior=None,
                   settings: SolverSettings | None = None) -> tuple[list[RestartResult], bool]:
     """Restarts that were in flight when a worker died, one at a time in a one-worker pool,
     so that the restart that kills its worker is identified and recorded as CRASHED."""
     done: list[RestartResult] = []
-    pool = _pool(ctx, 1, spec)
+    pool = ProcessPool(1, _init_worker, (spec,))
     try:
         for i in todo:
             try:
-                r = pool.submit(_task, i, seeds[i], prior, settings).result()
-            except BrokenProcessPool:
+                r = pool.result(pool.submit(_task, i, seeds[i], prior, settings))
+            except WorkerDied:
                 r = crashed_result(i, seeds[i], "worker process died while running this restart")
-                pool.shutdown(wait=False, cancel_futures=True)
-                pool = _pool(ctx, 1, spec)
             _record(done, progress, r)
     except KeyboardInterrupt:
-        _terminate(pool)
+        pool.terminate()
         return done, True
-    pool.shutdown(wait=True)
+    pool.close()
     return done, False
 
 
@@ -287,16 +242,13 @@ def run_batch(spec: ProblemSpec, restarts: int | None = None, workers: int | Non
                        workers, prior)
 
 
-# Two verified grasps are the same grasp when every joint angle [rad] of the three
-# configurations and the palm pose (translation / object size, rotation matrix entries) agree
-# to this tolerance.
-DUPLICATE_TOL = 1e-6
-
-
-def rank(results: list[RestartResult], L: float | None = None) -> list[int]:
+def rank(results: list[RestartResult], L: float | None = None,
+         tol: float = BATCH_SETTINGS.duplicate_tol) -> list[int]:
     """Restart indices of the distinct verified grasps, best objective first.
 
-    Restarts that converged to the same grasp (within ``DUPLICATE_TOL``) are listed once, by
+    Restarts that converged to the same grasp (within ``tol``: every joint angle [rad] of the
+    three configurations and the palm pose, translation / L and rotation entries,
+    :attr:`~kinegrasp_cli.settings.BatchSettings.duplicate_tol`) are listed once, by
     the first of them in rank order; every restart keeps its row in ``/restarts``.
     """
     ok = [r for r in results if r.feasible]
@@ -308,7 +260,7 @@ def rank(results: list[RestartResult], L: float | None = None) -> list[int]:
         scale = L if L else max(float(np.max(np.abs(g.palm_pose[:3, 3]))), 1e-12)
         key = np.concatenate([g.q_touch, g.q_grasp, g.q_ref, g.palm_pose[:3, 3] / scale,
                               g.palm_pose[:3, :3].ravel()])
-        if any(np.max(np.abs(key - k)) <= DUPLICATE_TOL for k in keys):
+        if any(np.max(np.abs(key - k)) <= tol for k in keys):
             continue
         kept.append(r)
         keys.append(key)

@@ -64,18 +64,14 @@ Ctrl-C stops the pool: finished points and the index are kept, the partial point
 from __future__ import annotations
 
 import collections
-import concurrent.futures as cf
 import contextlib
 import dataclasses
 import hashlib
 import json
 import math
 import os
-import signal
-import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
-from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -84,15 +80,13 @@ import numpy as np
 from . import __version__
 from .batch import (
     BatchResult,
-    _limit_threads,
-    _safe_restart,
     crashed_result,
     default_workers,
     learned_prior,
     prior_restarts,
     rank,
     restart_seeds,
-    worker_context,
+    safe_restart,
 )
 from .config import (
     SweepSpec,
@@ -100,11 +94,12 @@ from .config import (
     parse_problem_text,
     point_failures,
     point_where,
-    resolve_problem_arrays,
 )
 from .errors import ConfigError, KinegraspError, StoreError
+from .executor import InProcess, ProcessPool, WorkerDied, limit_threads
 from .hand import HandModel
-from .model import Kinestatic, build_kinestatic, input_problems
+from .model import Kinestatic, build_kinestatic, problem_lines
+from .settings import BATCH_SETTINGS, DEFAULT_SETTINGS, SolverSettings
 from .solve import RestartResult
 from .specs import ProblemSpec
 from .store import Results, read_results, write_index
@@ -127,8 +122,6 @@ MANIFEST_FORMAT = "kinegrasp-sweep-manifest"
 # Fixed index columns, around the swept keys: point, <keys...>, then these.
 INDEX_COLUMNS = ("restarts", "feasible", "best_objective", "median_wall_time",
                  "mean_normal_force", "file")
-_MODEL_CACHE_SIZE = 8
-_MAX_ATTEMPTS = 2  # a task whose worker dies twice is recorded as CRASHED
 
 
 class SweepError(KinegraspError):
@@ -169,7 +162,7 @@ def _model_for(spec: ProblemSpec) -> Kinestatic:
     if model is None:
         model = build_kinestatic(spec)
         _MODELS[spec] = model
-        while len(_MODELS) > _MODEL_CACHE_SIZE:
+        while len(_MODELS) > BATCH_SETTINGS.model_cache:
             _MODELS.popitem(last=False)
     else:
         _MODELS.move_to_end(spec)
@@ -177,16 +170,17 @@ def _model_for(spec: ProblemSpec) -> Kinestatic:
 
 
 def restart_task(spec: ProblemSpec, restart: int, seed: np.random.SeedSequence,
-                 prior=None) -> RestartResult:
+                 prior=None, settings: SolverSettings | None = None) -> RestartResult:
     """Run restart ``restart`` of ``spec`` in this process (a pool or Dask worker), drawing
-    pinch axes by ``prior`` (:func:`kinegrasp_cli.batch.learned_prior`; None: uniform).
+    pinch axes by ``prior`` (:func:`kinegrasp_cli.batch.learned_prior`; None: uniform), with
+    the restart's tuning constants ``settings`` (None: the defaults).
 
     Never raises for a failing restart: a crash (also while building the model) becomes a
     CRASHED result, as in :func:`kinegrasp_cli.batch.run_batch`.
     """
     global _THREADS_LIMITED
     if not _THREADS_LIMITED:  # Dask workers have no initializer: limit BLAS on first use
-        _limit_threads()
+        limit_threads()
         _THREADS_LIMITED = True
     t0 = time.monotonic()
     try:
@@ -194,123 +188,17 @@ def restart_task(spec: ProblemSpec, restart: int, seed: np.random.SeedSequence,
     except Exception as exc:  # noqa: BLE001 - a bad point is a CRASHED restart, not a dead sweep
         return crashed_result(restart, seed, f"building the model: {type(exc).__name__}: {exc}",
                               time.monotonic() - t0)
-    return _safe_restart(model, restart, seed, prior)
+    return safe_restart(model, restart, seed, prior, settings)
 
 
 def _init_pool_worker() -> None:
+    """(after the executor's common set-up: SIGINT ignored, one BLAS thread)"""
     global _THREADS_LIMITED
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _limit_threads()
     _THREADS_LIMITED = True
-    # A pool worker never sees EOF on its task queue when the client is killed (kill -9): it
-    # would wait forever.  Exit as soon as the parent is gone.
-    parent = os.getppid()
-
-    def watch() -> None:
-        while os.getppid() == parent:
-            time.sleep(1.0)
-        os._exit(0)
-
-    threading.Thread(target=watch, name="kinegrasp-parent-watch", daemon=True).start()
 
 
 # --------------------------------------------------------------------------------------------
-# Executors: local process pool, in-process (W = 1), Dask distributed
-
-
-class _WorkerDied(Exception):
-    pass
-
-
-class _LocalPool:
-    """W worker processes; a broken pool is replaced on the next submit."""
-
-    name = "local"
-
-    def __init__(self, workers: int):
-        self.workers = workers
-        self._ctx = worker_context()
-        self._pool: cf.ProcessPoolExecutor | None = None
-
-    def _ensure(self) -> cf.ProcessPoolExecutor:
-        if self._pool is None:
-            self._pool = cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=self._ctx,
-                                                initializer=_init_pool_worker)
-        return self._pool
-
-    def submit(self, spec: ProblemSpec, restart: int, seed: np.random.SeedSequence,
-               prior=None) -> cf.Future:
-        try:
-            return self._ensure().submit(restart_task, spec, restart, seed, prior)
-        except BrokenProcessPool:
-            self._drop()
-            return self._ensure().submit(restart_task, spec, restart, seed, prior)
-
-    def wait_any(self, futures) -> set:
-        done, _ = cf.wait(futures, return_when=cf.FIRST_COMPLETED)
-        return done
-
-    def result(self, future: cf.Future) -> RestartResult:
-        try:
-            return future.result()
-        except BrokenProcessPool:
-            if self._pool is not None and getattr(self._pool, "_broken", False):
-                self._drop()
-            raise _WorkerDied("worker process died") from None
-
-    def _drop(self) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(wait=False, cancel_futures=True)
-            self._pool = None
-
-    def abort(self) -> None:
-        if self._pool is not None:
-            for proc in list(getattr(self._pool, "_processes", {}).values()):
-                proc.terminate()
-            self._pool.shutdown(wait=False, cancel_futures=True)
-            self._pool = None
-
-    def close(self) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(wait=True)
-            self._pool = None
-
-
-class _InProcess:
-    """W = 1: run each task in this process when it is waited for (no spawn cost)."""
-
-    name = "local"
-    workers = 1
-
-    def __init__(self):
-        from threadpoolctl import threadpool_limits
-
-        # Same single-threaded BLAS as a pool worker, so results are bitwise identical.
-        self._limits = threadpool_limits(1)
-        self._queue: dict[cf.Future, tuple] = {}
-
-    def submit(self, spec, restart, seed, prior=None) -> cf.Future:
-        f: cf.Future = cf.Future()
-        self._queue[f] = (spec, restart, seed, prior)
-        return f
-
-    def wait_any(self, futures) -> set:
-        for f in futures:  # dicts keep submission order
-            if f.done():
-                return {f}
-        f = next(iter(futures))
-        f.set_result(restart_task(*self._queue.pop(f)))
-        return {f}
-
-    def result(self, future: cf.Future) -> RestartResult:
-        return future.result()
-
-    def abort(self) -> None:
-        self.close()
-
-    def close(self) -> None:
-        self._queue.clear()
-        self._limits.restore_original_limits()
+# Executors: local (:mod:`kinegrasp_cli.executor`) or Dask distributed
 
 
 class _Dask:
@@ -334,8 +222,8 @@ class _Dask:
         threads = sum(self.client.nthreads().values())
         self.workers = max(1, threads)
 
-    def submit(self, spec, restart, seed, prior=None):
-        return self.client.submit(restart_task, spec, restart, seed, prior, pure=False)
+    def submit(self, fn, *args):
+        return self.client.submit(fn, *args, pure=False)
 
     def wait_any(self, futures) -> set:
         with self.client.as_current():
@@ -346,9 +234,9 @@ class _Dask:
         try:
             return future.result()
         except Exception as exc:  # noqa: BLE001 - KilledWorker (a task kills workers), lost data
-            raise _WorkerDied(f"dask: {type(exc).__name__}: {exc}") from None
+            raise WorkerDied(f"dask: {type(exc).__name__}: {exc}") from None
 
-    def abort(self) -> None:
+    def terminate(self) -> None:
         self.close()
 
     def close(self) -> None:
@@ -569,11 +457,10 @@ def _read_manifest(path: Path) -> dict | None:
 
 
 def check_points(sweep: SweepSpec, points: Sequence[tuple[dict, ProblemSpec]]) -> None:
-    """Raise ConfigError for the points whose hand or scales no solver could work with (what
-    ``kinegrasp validate`` checks beyond the file itself: the URDF, the natural units, lower
-    torque bounds on joints no contact can turn), one
-    line per grid value and problem, before anything is written.  Each distinct hand is loaded
-    once."""
+    """Raise ConfigError for the points whose hand, object or scales no solver could work with
+    (:func:`kinegrasp_cli.model.problem_lines`, what ``kinegrasp validate`` checks beyond the
+    file), one line per grid value and problem, before anything is written.  Each distinct
+    hand is loaded once."""
     hands: dict[tuple, HandModel | KinegraspError] = {}
     failures: dict[tuple[str, str], list[int]] = {}
     for i, (point, spec) in enumerate(points):
@@ -583,14 +470,7 @@ def check_points(sweep: SweepSpec, points: Sequence[tuple[dict, ProblemSpec]]) -
                 hands[key] = HandModel(spec.hand, planar=spec.planar)
             except KinegraspError as exc:
                 hands[key] = exc
-        hand = hands[key]
-        try:
-            if isinstance(hand, KinegraspError):
-                raise hand
-            found = input_problems(spec, hand, resolve_problem_arrays(spec, hand.joint_names))[2]
-        except KinegraspError as exc:  # (the URDF, or per-joint values naming other joints)
-            found = [("hand", line) for line in exc.problems]
-        for path, text in found:
+        for path, text in problem_lines(spec, hands[key]):
             failures.setdefault((point_where(sweep, point, path), f"{path}: {text}"), []).append(i)
     if failures:
         raise ConfigError(point_failures(sweep, failures))
@@ -601,15 +481,18 @@ def run_sweep(sweep: SweepSpec, points: Sequence[tuple[dict, ProblemSpec]], *,
               command: str = "kinegrasp sweep",
               progress: Callable[[int, RestartResult], None] | None = None,
               on_start: Callable[[int, int, int], None] | None = None,
-              on_point: Callable[[int, dict[str, Any]], None] | None = None) -> SweepOutcome:
+              on_point: Callable[[int, dict[str, Any]], None] | None = None,
+              settings: SolverSettings | None = None) -> SweepOutcome:
     """Run every unfinished point of ``sweep`` and write its files into ``sweep.output``.
 
     points: ``config.expand_sweep(sweep)``.  workers: local worker processes (``None``: the
     base problem's ``solver.workers``; 0 = all cores); ignored with ``scheduler`` (a Dask
     scheduler address, e.g. ``tcp://host:8786``).  progress(point, result) is called per
     finished restart, on_start(n_points, n_skipped, n_restarts_to_run) once before solving,
-    on_point(point, row) per written point.  Raises :class:`SweepError` when ``OUT`` does not
-    fit (see the module docstring); Ctrl-C returns with ``interrupted=True``.
+    on_point(point, row) per written point.  settings: the restarts' tuning constants (None:
+    the defaults), as :func:`kinegrasp_cli.batch.run_batch` takes them.  Raises
+    :class:`SweepError` when ``OUT`` does not fit (see the module docstring); Ctrl-C returns
+    with ``interrupted=True``.
     """
     t0 = time.monotonic()
     out = Path(sweep.output)
@@ -651,87 +534,111 @@ def run_sweep(sweep: SweepSpec, points: Sequence[tuple[dict, ProblemSpec]], *,
     else:
         base_workers = points[0][1].solver.workers if workers is None else workers
         w = min(default_workers(base_workers), n_tasks)
-        backend = _LocalPool(w) if w > 1 else _InProcess()
-    n_workers = backend.workers
+        backend = ProcessPool(w, _init_pool_worker) if w > 1 else InProcess()
 
-    queue = collections.deque((i, r) for i in todo for r in range(points[i][1].solver.restarts))
-    retry: collections.deque[tuple[int, int]] = collections.deque()
-    seeds = {i: restart_seeds(points[i][1].solver.seed, points[i][1].solver.restarts)
-             for i in todo}
-    done: dict[int, dict[int, RestartResult]] = {i: {} for i in todo}
-    # A point's restarts from prior_restarts(...) on wait for its first ones, whose pinches give
-    # their axis prior, exactly as kinegrasp solve runs them (batch.run_restarts).
-    first = {i: _first_restarts(points[i][1]) for i in todo}
-    priors: dict[int, Any] = {i: None for i in todo if first[i] == 0}  # known priors
-    held: dict[int, list[tuple[int, int]]] = collections.defaultdict(list)
-    started: dict[int, float] = {}
-    attempts: collections.Counter[tuple[int, int]] = collections.Counter()
-    inflight: dict[Any, tuple[int, int]] = {}
-    window = 2 * n_workers  # keeps points finishing (and being written) in order
-    computed = 0
+    def finished(i: int, by_restart: dict[int, RestartResult], wall: float, prior) -> None:
+        rows[i] = _write_point(points[i][1], by_restart, wall, backend.workers, command, prior)
+        write_idx()
+        if on_point:
+            on_point(i, rows[i])
+
+    tasks = _Tasks(points, todo, backend, settings)
     interrupted = False
-
-    def submit(i: int, r: int) -> None:
-        if r >= first[i] and i not in priors:  # the point's first restarts are still running
-            held[i].append((i, r))
-            return
-        started.setdefault(i, time.monotonic())
-        inflight[backend.submit(points[i][1], r, seeds[i][r], priors.get(i))] = (i, r)
-
-    def release(i: int) -> None:
-        """The point's first restarts are done: its prior, and the restarts held for it."""
-        if i in priors or any(r not in done[i] for r in range(first[i])):
-            return
-        priors[i] = learned_prior(done[i].values())
-        queue.extendleft(reversed(held.pop(i, [])))
-
     try:
-        while queue or retry or inflight:
-            if retry:
-                # A task whose worker died runs alone, so that the task that kills workers is
-                # the only one marked CRASHED.
-                if not inflight:
-                    submit(*retry.popleft())
-            else:
-                while queue and len(inflight) < window:
-                    submit(*queue.popleft())
-            for f in backend.wait_any(inflight):
-                i, r = inflight.pop(f)
-                try:
-                    res = backend.result(f)
-                except _WorkerDied as exc:
-                    attempts[(i, r)] += 1
-                    if attempts[(i, r)] < _MAX_ATTEMPTS:
-                        retry.append((i, r))
-                        continue
-                    res = crashed_result(r, seeds[i][r], str(exc))
-                done[i][r] = res
-                release(i)
-                spec = points[i][1]
-                if len(done[i]) == spec.solver.restarts:
-                    rows[i] = _write_point(spec, done.pop(i), time.monotonic() - started[i],
-                                           n_workers, command, priors.get(i))
-                    computed += 1
-                    columns = write_idx()
-                    if on_point:
-                        on_point(i, rows[i])
-                if progress:
-                    progress(i, res)
+        tasks.run(finished, progress)
     except KeyboardInterrupt:
         interrupted = True
-        backend.abort()
+        backend.terminate()
     else:
         backend.close()
     columns = write_idx()
     return SweepOutcome(str(out), str(index_path), columns, len(points), len(plan.finished),
-                        computed, interrupted, time.monotonic() - t0, n_workers, backend.name)
+                        tasks.computed, interrupted, time.monotonic() - t0, backend.workers,
+                        "dask" if dask is not None else "local")
 
 
-def _first_restarts(spec: ProblemSpec) -> int:
+class _Tasks:
+    """The tasks (point, restart) of a sweep's unfinished points, run by one backend.
+
+    Tasks are submitted in order, at most ``2 W`` at a time, which keeps points finishing (and
+    being written) in order.  A point's restarts from ``prior_restarts(...)`` on wait for its
+    first ones, whose pinches give their axis prior, exactly as ``kinegrasp solve`` runs them
+    (:func:`kinegrasp_cli.batch.run_restarts`).  A task whose worker died runs again alone,
+    so that the task that kills workers is the only one recorded as CRASHED (after
+    ``BatchSettings.worker_attempts`` deaths).
+    """
+
+    def __init__(self, points: Sequence[tuple[dict, ProblemSpec]], todo: list[int], backend,
+                 settings: SolverSettings | None):
+        self.points, self.backend, self.settings = points, backend, settings
+        self.queue = collections.deque((i, r) for i in todo
+                                       for r in range(points[i][1].solver.restarts))
+        self.retry: collections.deque[tuple[int, int]] = collections.deque()
+        self.seeds = {i: restart_seeds(points[i][1].solver.seed, points[i][1].solver.restarts)
+                      for i in todo}
+        self.done: dict[int, dict[int, RestartResult]] = {i: {} for i in todo}
+        self.first = {i: _first_restarts(points[i][1], settings) for i in todo}
+        self.priors: dict[int, Any] = {i: None for i in todo if self.first[i] == 0}  # known
+        self.held: dict[int, list[tuple[int, int]]] = collections.defaultdict(list)
+        self.started: dict[int, float] = {}
+        self.attempts: collections.Counter[tuple[int, int]] = collections.Counter()
+        self.inflight: dict[Any, tuple[int, int]] = {}
+        self.window = 2 * backend.workers
+        self.computed = 0
+
+    def submit(self, i: int, r: int) -> None:
+        if r >= self.first[i] and i not in self.priors:  # its first restarts are still running
+            self.held[i].append((i, r))
+            return
+        self.started.setdefault(i, time.monotonic())
+        future = self.backend.submit(restart_task, self.points[i][1], r, self.seeds[i][r],
+                                     self.priors.get(i), self.settings)
+        self.inflight[future] = (i, r)
+
+    def release(self, i: int) -> None:
+        """The point's first restarts are done: its prior, and the restarts held for it."""
+        if i in self.priors or any(r not in self.done[i] for r in range(self.first[i])):
+            return
+        self.priors[i] = learned_prior(self.done[i].values(), self.settings or DEFAULT_SETTINGS)
+        self.queue.extendleft(reversed(self.held.pop(i, [])))
+
+    def run(self, finished: Callable[[int, dict[int, RestartResult], float, Any], None],
+            progress: Callable[[int, RestartResult], None] | None) -> None:
+        """Run every task; finished(point, its results by restart, wall time, prior) as each
+        point's last restart completes, then progress(point, result) per restart."""
+        while self.queue or self.retry or self.inflight:
+            if self.retry:
+                if not self.inflight:
+                    self.submit(*self.retry.popleft())
+            else:
+                while self.queue and len(self.inflight) < self.window:
+                    self.submit(*self.queue.popleft())
+            for f in self.backend.wait_any(self.inflight):
+                i, r = self.inflight.pop(f)
+                try:
+                    res = self.backend.result(f)
+                except WorkerDied as exc:
+                    self.attempts[(i, r)] += 1
+                    if self.attempts[(i, r)] < BATCH_SETTINGS.worker_attempts:
+                        self.retry.append((i, r))
+                        continue
+                    res = crashed_result(r, self.seeds[i][r], str(exc))
+                self.done[i][r] = res
+                self.release(i)
+                if len(self.done[i]) == self.points[i][1].solver.restarts:
+                    finished(i, self.done.pop(i), time.monotonic() - self.started[i],
+                             self.priors.get(i))
+                    self.computed += 1
+                if progress:
+                    progress(i, res)
+
+
+def _first_restarts(spec: ProblemSpec, settings: SolverSettings | None = None) -> int:
     """:func:`~kinegrasp_cli.batch.prior_restarts` of a point (0 for a point whose model
     cannot be built: its restarts are CRASHED results, in any order)."""
     try:
-        return prior_restarts(_model_for(spec), spec.solver.restarts)
+        return prior_restarts(_model_for(spec), spec.solver.restarts,
+                              settings or DEFAULT_SETTINGS)
     except Exception:  # noqa: BLE001 - restart_task reports it, restart by restart
         return 0
 

@@ -11,9 +11,13 @@ import pytest
 
 import helpers
 from kinegrasp_cli import batch
-from kinegrasp_cli.batch import crashed_result, learned_prior, prior_restarts, run_batch, worker_context
+from kinegrasp_cli.batch import crashed_result, learned_prior, prior_restarts, run_batch
+from kinegrasp_cli.executor import worker_context
 from kinegrasp_cli.model import build_kinestatic
-from kinegrasp_cli.solve import PRIOR_RESTARTS, axis_prior, initial_placement
+from kinegrasp_cli.placement import axis_prior, initial_placement
+from kinegrasp_cli.settings import DEFAULT_SETTINGS
+
+PRIOR_RESTARTS = DEFAULT_SETTINGS.prior_restarts
 
 
 @pytest.mark.skipif("fork" not in mp.get_all_start_methods(), reason="no fork on this platform")

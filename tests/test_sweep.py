@@ -23,6 +23,7 @@ from kinegrasp_cli.batch import crashed_result
 from kinegrasp_cli.cli import app
 from kinegrasp_cli.config import expand_sweep, load_sweep
 from kinegrasp_cli.jobs import solve_problem
+from kinegrasp_cli.settings import DEFAULT_SETTINGS, SolverSettings
 from kinegrasp_cli.specs import OutputSpec
 from kinegrasp_cli.store import read_index, read_results, write_results
 from kinegrasp_cli.sweep import SweepError, index_row, key_column, run_sweep
@@ -191,7 +192,7 @@ def fake_restarts(monkeypatch):
     """Restarts that 'crash' instantly; ``calls`` counts them, ``interrupt_at`` raises ^C."""
     state = {"calls": 0, "interrupt_at": None}
 
-    def fake(spec, restart, seed, prior=None):
+    def fake(spec, restart, seed, prior=None, settings=None):
         state["calls"] += 1
         if state["calls"] == state["interrupt_at"]:
             raise KeyboardInterrupt
@@ -330,44 +331,48 @@ def test_run_sweep_raises_sweep_error_not_exit(tmp_path, fake_restarts):
         run_sweep(sweep, points, workers=1)
 
 
-def test_a_points_later_restarts_wait_for_its_prior(tmp_path, monkeypatch):
-    """Example 2 (its placements pinch across axes), 2 points × 11 restarts, fake restarts:
-    each point's restarts from PRIOR_RESTARTS on run after its first ones, with their prior,
-    as kinegrasp solve runs them; the file records the prior."""
+@pytest.mark.parametrize("settings", [None, SolverSettings(prior_restarts=3)])
+def test_a_points_later_restarts_wait_for_its_prior(tmp_path, monkeypatch, settings):
+    """Example 2 (its placements pinch across axes), 2 points × (k + 3) restarts, fake
+    restarts: each point's restarts from k = SolverSettings.prior_restarts on run after its
+    first ones, with their prior, as kinegrasp solve runs them; every task gets the sweep's
+    settings; the file records the prior."""
     from kinegrasp_cli.batch import learned_prior
-    from kinegrasp_cli.solve import PRIOR_RESTARTS
 
+    learn = settings or DEFAULT_SETTINGS
+    k = learn.prior_restarts
     calls = []
 
-    def fake(spec, restart, seed, prior=None):
-        calls.append((spec.contacts.friction, restart, prior))
+    def fake(spec, restart, seed, prior=None, settings=None):
+        calls.append((spec.contacts.friction, restart, prior, settings))
         return crashed_result(restart, seed, "fake restart")._replace(
             pinches=helpers.fake_pinches(restart))
 
     monkeypatch.setattr(sweep_mod, "restart_task", fake)
     base = yaml.safe_load((CONFIGS / "example2.yaml").read_text())
     base["hand"]["urdf"] = str((CONFIGS / base["hand"]["urdf"]).resolve())
-    base["solver"].update(restarts=PRIOR_RESTARTS + 3, workers=1)
+    base["solver"].update(restarts=k + 3, workers=1)
     base["output"] = None
     (tmp_path / "base.yaml").write_text(yaml.safe_dump(base, sort_keys=False))
     (tmp_path / "sweep.yaml").write_text(yaml.safe_dump(
         {"name": "pinch", "base": "base.yaml", "grid": {"contacts.friction": [0.45, 0.5]},
          "output": "out"}, sort_keys=False))
     sweep, points = loaded(tmp_path / "sweep.yaml")
-    run_sweep(sweep, points, workers=1)
+    run_sweep(sweep, points, workers=1, settings=settings)
+    assert calls and all(given == settings for *_, given in calls)
     for mu, (_, spec) in zip((0.45, 0.5), points):
-        mine = [(r, prior) for m, r, prior in calls if m == mu]
+        mine = [(r, prior) for m, r, prior, _ in calls if m == mu]
         order = [r for r, _ in mine]
-        assert sorted(order) == list(range(PRIOR_RESTARTS + 3))
-        assert max(order.index(r) for r in range(PRIOR_RESTARTS)) < min(
-            order.index(r) for r in range(PRIOR_RESTARTS, PRIOR_RESTARTS + 3))
+        assert sorted(order) == list(range(k + 3))
+        assert max(order.index(r) for r in range(k)) < min(
+            order.index(r) for r in range(k, k + 3))
         res = read_results(spec.output.path)
         expected = learned_prior(
-            crashed_result(r, np.random.SeedSequence(0), "")._replace(
-                pinches=helpers.fake_pinches(r))
-            for r in range(PRIOR_RESTARTS))
-        assert all(prior is None for r, prior in mine if r < PRIOR_RESTARTS)
-        assert all(prior == expected for r, prior in mine if r >= PRIOR_RESTARTS)
+            (crashed_result(r, np.random.SeedSequence(0), "")._replace(
+                pinches=helpers.fake_pinches(r)) for r in range(k)), learn)
+        assert expected is not None
+        assert all(prior is None for r, prior in mine if r < k)
+        assert all(prior == expected for r, prior in mine if r >= k)
         np.testing.assert_array_equal(res.attrs["pinch_axis_prior"], expected)
 
 
