@@ -81,9 +81,6 @@ class Status(enum.IntEnum):
 
 STATUS_NAMES = tuple(s.name.lower() for s in Status)
 
-PRIOR_RESTARTS = DEFAULT_SETTINGS.prior_restarts
-"""(An alias of ``SolverSettings().prior_restarts`` for older callers; use the settings.)"""
-
 _EXIT_STATUS = {
     StopReason.CONVERGED: Status.CONVERGED, StopReason.FEASIBLE: Status.CONVERGED,
     StopReason.STALLED: Status.CONVERGED, StopReason.TARGET_REACHED: Status.CONVERGED,
