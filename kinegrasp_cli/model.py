@@ -14,6 +14,10 @@ Natural units (SPEC §1.5) used to nondimensionalise the solver's variables and 
 
 All of them scale consistently with the unit system, so a problem written in mm solves exactly
 as the same problem in m.
+
+:func:`check_problem` is the one check of a problem beyond its file (the URDF, the object, the
+per-joint values, the scales, idle joints): ``kinegrasp validate``, ``solve`` and ``sweep`` and
+:func:`build_kinestatic` all go through it.
 """
 
 from __future__ import annotations
