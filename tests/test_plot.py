@@ -504,7 +504,7 @@ def test_cli_show_simulated(which, planar_file, spatial_file, tmp_path):
             assert "settled forces (dashed)" in texts and "no settled configuration" in texts
     finally:
         plt.close(fig)
-    s = plot._with_replay(plot.scene_from_results(res, spec), None, replays, True,
+    s = plot.with_replay(plot.scene_from_results(res, spec), None, replays, True,
                           HandModel(spec.hand, planar=spec.planar))
     if which == "spatial":  # the settled hand, in the settled object's frame [mm]
         assert s.settled_fingers is not None
