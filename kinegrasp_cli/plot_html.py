@@ -5,6 +5,7 @@ plotly traces in legend groups, hover texts with units, self-contained (plotly.j
 from __future__ import annotations
 
 import math
+from functools import partial
 from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -88,18 +89,28 @@ def figure_html(s: Scene):
     (configurations, forces, cones, palm and frame, labels toggle from the legend)."""
     go = _plotly()
     fig = go.Figure()
-    cl, sc = cone_length(s), force_scale(s)
-    planar = s.planar
-    Scatter = go.Scatter if planar else go.Scatter3d
+    for add in (_add_object, _add_hand, _add_fingertips, _add_forces, _add_contacts_and_frame,
+                _add_finger_labels):
+        for trace in add(go, s):
+            fig.add_trace(trace)
+    _layout(fig, s)
+    return fig
 
-    def xyz(P: np.ndarray) -> dict:
-        P = np.atleast_2d(P)
-        d = {"x": P[:, 0], "y": P[:, 1]}
-        if not planar:
-            d["z"] = P[:, 2]
-        return d
 
-    if planar:
+def _xyz(s: Scene, P: np.ndarray) -> dict:
+    """Trace coordinates of points P (k, 3) [mm]: x, y (and z when spatial)."""
+    P = np.atleast_2d(P)
+    d = {"x": P[:, 0], "y": P[:, 1]}
+    if not s.planar:
+        d["z"] = P[:, 2]
+    return d
+
+
+def _add_object(go, s: Scene) -> list:
+    """The object, the friction cones and the palm."""
+    fig = _Traces()
+    cl = cone_length(s)
+    if s.planar:
         o = s.object_outline
         fig.add_trace(go.Scatter(x=o[:, 0], y=o[:, 1], fill="toself", mode="lines",
                                  line={"color": COLORS["object_edge"]},
@@ -137,6 +148,15 @@ def figure_html(s: Scene):
                                     k=list(range(2, len(P))), color=COLORS["palm"],
                                     opacity=0.6, name="palm", legendgroup="palm",
                                     showlegend=True, hoverinfo="skip"))
+    return fig
+
+
+def _add_hand(go, s: Scene) -> list:
+    """The three configurations, one trace per finger, in a legend group each."""
+    fig = _Traces()
+    planar = s.planar
+    Scatter = go.Scatter if planar else go.Scatter3d
+    xyz = partial(_xyz, s)
     for name in DRAW_ORDER:
         width = {"touch": 12, "grasp": 5, "ref": 3} if not planar else \
             {"touch": 7, "grasp": 3.5, "ref": 2}
@@ -153,7 +173,15 @@ def figure_html(s: Scene):
                 opacity=0.8 if (name == "touch" and not planar) else 1.0,
                 text=[f"{s.finger_names[c]}, {PLAIN_LABELS[name]}"] * len(poly),
                 hovertemplate=_hover(planar)))
-    # fingertip displacement x^t -> x^g (the contact springs' deflection)
+    return fig
+
+
+def _add_fingertips(go, s: Scene) -> list:
+    """Each fingertip's displacement x^t -> x^g (the contact springs' deflection)."""
+    fig = _Traces()
+    planar = s.planar
+    Scatter = go.Scatter if planar else go.Scatter3d
+    xyz = partial(_xyz, s)
     d = s.displacements
     xt = s.fingertips_grasp - d
     for c in range(len(s.finger_names)):
@@ -166,7 +194,16 @@ def figure_html(s: Scene):
                     "color": COLORS["grasp"], "line": {"color": "black", "width": 1}},
             legendgroup="tip", showlegend=c == 0, name="fingertip x<sup>t</sup> → x<sup>g</sup>",
             text=[msg, msg], hovertemplate=_hover(planar)))
-    # forces, the settled forces (--simulated), the force scale
+    return fig
+
+
+def _add_forces(go, s: Scene) -> list:
+    """The forces, the settled forces and hand (--simulated), the force scale."""
+    fig = _Traces()
+    planar = s.planar
+    Scatter = go.Scatter if planar else go.Scatter3d
+    xyz = partial(_xyz, s)
+    sc = force_scale(s)
     for c, (p, f) in enumerate(zip(s.contact_points, s.forces)):
         msg = (f"{s.finger_names[c]}: force on object |f| = {np.linalg.norm(f):.3g} N, "
                f"normal {s.normal_forces[c]:.3g} N")
@@ -199,6 +236,15 @@ def figure_html(s: Scene):
                               mode="text", text=[force_text(ref)], legendgroup="scale",
                               showlegend=False, textfont={"color": COLORS["force"]},
                               hoverinfo="skip"))
+    return fig
+
+
+def _add_contacts_and_frame(go, s: Scene) -> list:
+    """The contact points and the palm frame H."""
+    fig = _Traces()
+    planar = s.planar
+    Scatter = go.Scatter if planar else go.Scatter3d
+    xyz = partial(_xyz, s)
     fig.add_trace(Scatter(
         **xyz(s.contact_points), mode="markers",
         marker={"size": 9 if planar else 5, "color": "white",
@@ -217,7 +263,14 @@ def figure_html(s: Scene):
                               textfont={"color": COLORS["frame"], "size": 14},
                               legendgroup="frame", showlegend=a == 0, name="palm frame H",
                               hovertemplate=_hover(planar, f"palm frame H, {lab}<sub>H</sub>")))
-    # finger labels, merged where contacts are close; a leader line from label to contact
+    return fig
+
+
+def _add_finger_labels(go, s: Scene) -> list:
+    """Finger names, merged where contacts are close, with a leader line to the contact."""
+    fig = _Traces()
+    Scatter = go.Scatter if s.planar else go.Scatter3d
+    xyz = partial(_xyz, s)
     for gi, g in enumerate(label_groups(s, s.contact_points, 0.15 * s.L)):
         anchor = s.contact_points[g].mean(axis=0)
         out = -unit(s.contact_normals[g].mean(axis=0))
@@ -228,6 +281,12 @@ def figure_html(s: Scene):
                               textfont={"color": "#303030", "size": 13},
                               legendgroup="labels", showlegend=gi == 0, name="finger names",
                               hoverinfo="skip"))
+    return fig
+
+
+def _layout(fig, s: Scene) -> None:
+    """Axes in mm (equal scale), the caption as the title, the legend toggling groups."""
+    planar = s.planar
     axis = lambda name: {"title": f"{name} [mm]", "ticksuffix": ""}  # noqa: E731
     if planar:
         fig.update_yaxes(scaleanchor="x", scaleratio=1, **axis("y"))
@@ -240,7 +299,13 @@ def figure_html(s: Scene):
     fig.update_layout(title={"text": title, "font": {"size": 12}}, template="plotly_white",
                       margin={"l": 10, "r": 10, "t": 24 + 17 * n_lines, "b": 10},
                       legend={"itemsizing": "constant", "groupclick": "togglegroup"})
-    return fig
+
+
+class _Traces(list):
+    """A list of traces with plotly's ``add_trace`` spelling."""
+
+    def add_trace(self, trace) -> None:
+        self.append(trace)
 
 
 def write_html(results: Results, spec: ProblemSpec, path: str | Path, *,

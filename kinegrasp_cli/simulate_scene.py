@@ -333,19 +333,33 @@ def scene_xml(problem: ReplayProblem, X_WH: np.ndarray, q_touch: np.ndarray,
     inward normals m(γ_c) at the contacts, world (= object frame).
     """
     P, s, sc = problem, problem.settings, problem.scales
-    hand, model, spec = P.hand, P.model, P.spec
-    stiffness = model.stiffness
-    w0 = sc.omega0
-    damp = 2.0 * s.zeta / w0  # c = damp · k
-    r = s.tip_radius * sc.L
     place = placement(problem, X_WH, q_touch, contact_normals)
-    index = {name: j for j, name in enumerate(hand.joint_names)}
-    follower = {f[0]: f for f in hand.mimic}
+    children = _chain_tree(P)
     tips: dict[str, list[int]] = {}
-    for c, link in enumerate(hand.finger_links):
+    for c, link in enumerate(P.hand.finger_links):
         tips.setdefault(link, []).append(c)
+    bodies = [_link_body(P, place, j, children, tips)
+              for j in children.get(P.spec.hand.palm_link, [])]
+    # (a contact on the palm link itself is not a finger: HandModel refuses it)
+    return (
+        '<mujoco model="kinegrasp-replay">'
+        '<compiler angle="radian" autolimits="true"/>'
+        f'<option timestep="{sc.dt!r}" integrator="implicitfast" cone="elliptic" '
+        'solver="Newton" iterations="200" tolerance="1e-12" ls_iterations="50" '
+        f'gravity="0 0 0" ccd_tolerance="{1e-10 * sc.L!r}" '
+        'ccd_iterations="500"/>'
+        f'{P._object_asset()}'
+        f'<worldbody><body name="palm" pos="{_v(place.palm_pos)}" quat="{_v(place.palm_quat)}">'
+        f'{"".join(bodies)}</body>{P._object_body(s.density)}</worldbody>'
+        + _constraints_xml(P, friction_scale)
+        + '</mujoco>'
+    )
 
-    # The links to build: every link on a path palm -> contact link.
+
+def _chain_tree(P: ReplayProblem) -> dict[str, list[_Joint]]:
+    """The links to build, every link on a path palm -> contact link: parent link -> the
+    joints to its kept children."""
+    hand, spec = P.hand, P.spec
     keep = set()
     for link in hand.finger_links:
         cur = link
@@ -363,59 +377,74 @@ def scene_xml(problem: ReplayProblem, X_WH: np.ndarray, q_touch: np.ndarray,
     for j in P.joints.values():
         if j.child in keep:
             children.setdefault(j.parent, []).append(j)
+    return children
+
+
+def _link_body(P: ReplayProblem, place: Placement, j: _Joint,
+               children: dict[str, list[_Joint]], tips: dict[str, list[int]]) -> str:
+    """The body of joint j's child link, its joint (armature and damping for ω0), its
+    fingertip spheres and, recursively, its children."""
+    s, sc, hand = P.settings, P.scales, P.hand
+    damp = 2.0 * s.zeta / sc.omega0  # c = damp · k
     link_mass = 0.01 * sc.tip_mass
-    link_inertial = (f'<inertial pos="0 0 0" mass="{link_mass!r}" '
-                     f'diaginertia="{_v([link_mass * (0.1 * sc.L) ** 2] * 3)}"/>')
+    parts = [f'<body name="{j.child}" pos="{_v(j.xyz)}" quat="{_v(_quat(j.R))}">',
+             f'<inertial pos="0 0 0" mass="{link_mass!r}" '
+             f'diaginertia="{_v([link_mass * (0.1 * sc.L) ** 2] * 3)}"/>']
+    if j.kind in ("revolute", "continuous", "prismatic"):
+        follower = {f[0]: f for f in hand.mimic}
+        lead = follower[j.name][1] if j.name in follower else hand.joint_names.index(j.name)
+        K = float(P.model.stiffness[lead])
+        mult = follower[j.name][2] if j.name in follower else 1.0
+        arm = K / sc.omega0 ** 2 * max(1.0, mult * mult)
+        kind = "slide" if j.kind == "prismatic" else "hinge"
+        limits = (f' limited="true" range="{j.lower!r} {j.upper!r}"'
+                  if j.kind != "continuous" and j.upper > j.lower else ' limited="false"')
+        parts.append(f'<joint name="{j.name}" type="{kind}" axis="{_v(j.axis)}"{limits} '
+                     f'damping="{damp * K!r}" armature="{arm!r}"/>')
+    for c in tips.get(j.child, []):
+        parts.append(_tip_body(P, place, c))
+    for k in children.get(j.child, []):
+        parts.append(_link_body(P, place, k, children, tips))
+    parts.append("</body>")
+    return "".join(parts)
+
+
+def _tip_body(P: ReplayProblem, place: Placement, c: int) -> str:
+    """Fingertip c's sphere on its spring joints: slides along the normal and tangents
+    (k_n, k_t; PC: k_t = 0, the tangents slide freely), SF: a twist hinge (k_torsion)."""
+    s, sc, model = P.settings, P.scales, P.model
+    damp = 2.0 * s.zeta / sc.omega0
+    r = s.tip_radius * sc.L
     k_n, k_t, k_tor = model.k_contact
     if model.contact_model == "PC":
         k_t = 0.0  # the tangents slide freely: no tangential spring in the model
+    axes = place.tip_axes[c]
+    ks = [k_n] + [k_t] * (len(axes) - 1 - int(model.torsion))
+    names = tip_joints(P, c)
+    joints = "".join(
+        f'<joint name="{name}" type="slide" axis="{_v(a)}" stiffness="{k!r}" '
+        f'damping="{damp * max(k, k_n)!r}" armature="0"/>'
+        for name, a, k in zip(names, axes, ks))
+    if model.torsion:
+        joints += (f'<joint name="{names[-1]}" type="hinge" axis="{_v(axes[-1])}" '
+                   f'stiffness="{k_tor!r}" damping="{damp * k_tor!r}" '
+                   f'armature="{k_tor / sc.omega0 ** 2!r}"/>')
+    tip_inertia = _v([sc.tip_mass * r * r] * 3)
+    return (f'<body name="tip{c}" pos="{_v(place.tip_centres[c])}">'
+            f'<inertial pos="0 0 0" mass="{sc.tip_mass!r}" diaginertia="{tip_inertia}"/>'
+            f'{joints}<geom name="tip{c}" type="sphere" size="{r!r}" contype="0" '
+            'conaffinity="0"/></body>')
+
+
+def _constraints_xml(P: ReplayProblem, friction_scale: float) -> str:
+    """The contact pairs (each fingertip sphere with the object, friction μ), the mimic
+    equalities and the servos."""
+    s, sc, model, hand, spec = P.settings, P.scales, P.model, P.hand, P.spec
     mu = model.mu * friction_scale
     nu = model.nu * friction_scale
     # SF: spatial, torsional friction about the normal (condim 4); planar, the model's torsion
     # is about z, a tangent of the contact: MuJoCo's rolling friction (condim 6)
     condim = (6 if spec.planar else 4) if model.torsion else 3
-    tip_mass = sc.tip_mass
-    tip_inertia = _v([tip_mass * r * r] * 3)
-
-    def tip_body(c: int) -> str:
-        axes = place.tip_axes[c]
-        ks = [k_n] + [k_t] * (len(axes) - 1 - int(model.torsion))
-        names = tip_joints(problem, c)
-        joints = "".join(
-            f'<joint name="{name}" type="slide" axis="{_v(a)}" stiffness="{k!r}" '
-            f'damping="{damp * max(k, k_n)!r}" armature="0"/>'
-            for name, a, k in zip(names, axes, ks))
-        if model.torsion:
-            joints += (f'<joint name="{names[-1]}" type="hinge" axis="{_v(axes[-1])}" '
-                       f'stiffness="{k_tor!r}" damping="{damp * k_tor!r}" '
-                       f'armature="{k_tor / w0 ** 2!r}"/>')
-        return (f'<body name="tip{c}" pos="{_v(place.tip_centres[c])}">'
-                f'<inertial pos="0 0 0" mass="{tip_mass!r}" diaginertia="{tip_inertia}"/>'
-                f'{joints}<geom name="tip{c}" type="sphere" size="{r!r}" contype="0" '
-                'conaffinity="0"/></body>')
-
-    def body(j: _Joint) -> str:
-        parts = [f'<body name="{j.child}" pos="{_v(j.xyz)}" quat="{_v(_quat(j.R))}">',
-                 link_inertial]
-        if j.kind in ("revolute", "continuous", "prismatic"):
-            lead = follower[j.name][1] if j.name in follower else index[j.name]
-            K = float(stiffness[lead])
-            mult = follower[j.name][2] if j.name in follower else 1.0
-            arm = K / w0 ** 2 * max(1.0, mult * mult)
-            kind = "slide" if j.kind == "prismatic" else "hinge"
-            limits = (f' limited="true" range="{j.lower!r} {j.upper!r}"'
-                      if j.kind != "continuous" and j.upper > j.lower else ' limited="false"')
-            parts.append(f'<joint name="{j.name}" type="{kind}" axis="{_v(j.axis)}"{limits} '
-                         f'damping="{damp * K!r}" armature="{arm!r}"/>')
-        for c in tips.get(j.child, []):
-            parts.append(tip_body(c))
-        for k in children.get(j.child, []):
-            parts.append(body(k))
-        parts.append("</body>")
-        return "".join(parts)
-
-    palm = "".join(body(j) for j in children.get(spec.hand.palm_link, []))
-    # (a contact on the palm link itself is not a finger: HandModel refuses it)
     solref = f'{s.constraint_time / sc.omega_max!r} 1'
     solimp = f'{s.impedance!r} {s.impedance!r} 0.001 0.5 2'
     fr = f"{mu!r} {mu!r} 0 {nu!r} {nu!r}" if spec.planar else f"{mu!r} {mu!r} {nu!r} 0 0"
@@ -426,19 +455,9 @@ def scene_xml(problem: ReplayProblem, X_WH: np.ndarray, q_touch: np.ndarray,
         f'<joint joint1="{name}" joint2="{hand.joint_names[lead]}" '
         f'polycoef="{off!r} {mult!r} 0 0 0" solref="{solref}" solimp="{solimp}"/>'
         for name, lead, mult, off in hand.mimic)
-    actuators = "".join(f'<position name="servo_{name}" joint="{name}" kp="{float(stiffness[j])!r}"/>'
+    actuators = "".join(f'<position name="servo_{name}" joint="{name}" '
+                        f'kp="{float(model.stiffness[j])!r}"/>'
                         for j, name in enumerate(hand.joint_names))
-    return (
-        '<mujoco model="kinegrasp-replay">'
-        '<compiler angle="radian" autolimits="true"/>'
-        f'<option timestep="{sc.dt!r}" integrator="implicitfast" cone="elliptic" '
-        'solver="Newton" iterations="200" tolerance="1e-12" ls_iterations="50" '
-        f'gravity="0 0 0" ccd_tolerance="{1e-10 * sc.L!r}" '
-        'ccd_iterations="500"/>'
-        f'{P._object_asset()}'
-        f'<worldbody><body name="palm" pos="{_v(place.palm_pos)}" quat="{_v(place.palm_quat)}">'
-        f'{palm}</body>{P._object_body(s.density)}</worldbody>'
-        f'<contact>{pairs}</contact>'
-        + (f'<equality>{equalities}</equality>' if equalities else '')
-        + f'<actuator>{actuators}</actuator></mujoco>'
-    )
+    return (f'<contact>{pairs}</contact>'
+            + (f'<equality>{equalities}</equality>' if equalities else '')
+            + f'<actuator>{actuators}</actuator>')
