@@ -14,7 +14,8 @@ import numpy as np
 
 from .plot_mpl import Label, display, drawn_texts, place_labels, pyplot, save, tidy_ticks3d
 from .plot_scene import (
-    COLORS, DRAW_ORDER, LABELS, STYLE, CONFIGS, Replay, Scene, bounds, caption, cone_length,
+    COLORS, CONFIGS, DRAW_ORDER, LABELS, STYLE, Replay, Scene, bounds, capsule_mesh,
+    capsule_outline, caption, cone_length,
     cone_surface, dense_points, force_reference, force_scale, force_text, frame_length,
     group_name, label_groups, objective_text, runtime, scene_from_results, tangent2, unit,
     view_angles, with_replay,
@@ -29,8 +30,12 @@ def _legend_handles(s: Scene) -> list:
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
 
-    h = [Line2D([], [], color=COLORS[c], lw=STYLE[c][0], ls=STYLE[c][1], marker="o",
-                ms=STYLE[c][2], mfc="white", label=LABELS[c]) for c in CONFIGS]
+    h = [Line2D([], [], color=COLORS[c], lw=STYLE.line(c)[0], ls=STYLE.line(c)[1], marker="o",
+                ms=STYLE.line(c)[2], mfc="white", label=LABELS[c]) for c in CONFIGS]
+    if s.shapes:
+        h.append(Patch(facecolor=(0.5, 0.5, 0.5, 2 * STYLE.shape_alpha),
+                       edgecolor=(0.2, 0.2, 0.2, STYLE.shape_edge_alpha),
+                       label="collision shapes (configuration's colour)"))
     h += [
         Line2D([], [], color=COLORS["grasp"], lw=1.2, marker="D", ms=4.5, mec="black",
                mew=0.6, label="fingertip $x^t \\to x^g$"),
@@ -171,6 +176,7 @@ def _draw_planar(ax, s: Scene) -> None:
     if len(s.palm) >= 2:
         ax.plot(s.palm[:, 0], s.palm[:, 1], color=COLORS["palm"], lw=6, solid_capstyle="round",
                 zorder=3)
+    _draw_shapes(ax, s)
     _draw_hand(ax, s)
     _draw_forces(ax, s, sc)
     ax.plot(s.contact_points[:, 0], s.contact_points[:, 1], ls="none", marker="o", ms=5,
@@ -192,11 +198,48 @@ def _draw_planar(ax, s: Scene) -> None:
     ax.grid(True, lw=0.4, alpha=0.5)
 
 
+def _shape_layers(s: Scene) -> list[tuple[str, str, Any]]:
+    """(artist id, colour, shapes) to draw: the palm's shapes once (they do not move), then
+    each configuration's finger shapes, in the hand's drawing order."""
+    palm = s.palm_shapes()
+    layers = [("shape:palm", COLORS["palm_edge"], palm)] if palm is not None and len(palm.radius) \
+        else []
+    for name in DRAW_ORDER:
+        sh = s.finger_shapes(name)
+        if sh is not None and len(sh.radius):
+            layers.append((f"shape:{name}", COLORS[name], sh))
+    return layers
+
+
+def _draw_shapes(ax, s: Scene) -> None:
+    """The collision shapes: planar, each capsule's outline (a stadium) as a faint patch;
+    spatial, its surface.  Under the hand's lines, over the object and the cones; every
+    artist's gid is ``shape:<configuration>`` (or ``shape:palm``)."""
+    from matplotlib.colors import to_rgba
+    from matplotlib.patches import Polygon
+
+    for z, (gid, color, sh) in enumerate(_shape_layers(s)):
+        ls = STYLE.line(gid.split(":")[1])[1] if gid != "shape:palm" else "-"
+        face = to_rgba(color, STYLE.shape_alpha)
+        edge = to_rgba(color, STYLE.shape_edge_alpha)
+        for a, b, r in zip(sh.a, sh.b, sh.radius):
+            if s.planar:
+                o = capsule_outline(a, b, r, STYLE.outline_points)
+                art = ax.add_patch(Polygon(o[:, :2], closed=True, facecolor=face, edgecolor=edge,
+                                           lw=STYLE.shape_edge_width, ls=ls, zorder=3.2 + 0.1 * z))
+            else:
+                X, Y, Z = capsule_mesh(a, b, r, STYLE.mesh_around, STYLE.mesh_along)
+                # no mesh lines: a dozen shapes in three configurations would be a thicket
+                art = ax.plot_surface(X, Y, Z, color=face, linewidth=0, shade=True,
+                                      antialiased=False, zorder=3.2 + 0.1 * z)
+            art.set_gid(gid)
+
+
 def _draw_hand(ax, s: Scene) -> None:
     """The three configurations, touching (widest) at the bottom, grasping over it, reference
     (thin, dashed) on top: where they coincide they read as nested strokes."""
     for z, name in enumerate(DRAW_ORDER):
-        lw, ls, ms = STYLE[name]
+        lw, ls, ms = STYLE.line(name)
         for poly, jt in zip(s.fingers[name], s.joints[name]):
             ax.plot(*poly.T[: 2 if s.planar else 3], color=COLORS[name], lw=lw, ls=ls,
                     solid_capstyle="round", zorder=4 + z)
@@ -263,6 +306,7 @@ def _draw_spatial(ax, s: Scene, elev: float, azim: float) -> None:
                                              edgecolor=COLORS["palm_edge"], lw=1.0, zorder=3))
     elif len(s.palm) == 2:
         ax.plot(*s.palm.T, color=COLORS["palm"], lw=5, zorder=3)
+    _draw_shapes(ax, s)
     _draw_hand(ax, s)
     _draw_forces(ax, s, sc)
     ax.plot(*s.contact_points.T, ls="none", marker="o", ms=5, mfc="white",

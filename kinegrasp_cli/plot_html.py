@@ -14,7 +14,8 @@ import numpy as np
 
 from .errors import KinegraspError
 from .plot_scene import (
-    COLORS, DRAW_ORDER, PLAIN_LABELS, Replay, Scene, atomic_output, bounds, caption,
+    COLORS, DRAW_ORDER, PLAIN_LABELS, STYLE, Replay, Scene, atomic_output, bounds,
+    capsule_mesh, capsule_outline, caption,
     cone_length, cone_surface, force_reference, force_scale, force_text, frame_length,
     group_name, label_groups, runtime, scene_from_results, tangent2, unit, with_replay,
 )
@@ -89,7 +90,7 @@ def figure_html(s: Scene):
     (configurations, forces, cones, palm and frame, labels toggle from the legend)."""
     go = _plotly()
     fig = go.Figure()
-    for add in (_add_object, _add_hand, _add_fingertips, _add_forces, _add_contacts_and_frame,
+    for add in (_add_object, _add_shapes, _add_hand, _add_fingertips, _add_forces, _add_contacts_and_frame,
                 _add_finger_labels):
         for trace in add(go, s):
             fig.add_trace(trace)
@@ -149,6 +150,45 @@ def _add_object(go, s: Scene) -> list:
                                     opacity=0.6, name="palm", legendgroup="palm",
                                     showlegend=True, hoverinfo="skip"))
     return fig
+
+
+def _add_shapes(go, s: Scene) -> list:
+    """The collision shapes: the palm's once, each configuration's finger shapes in a legend
+    group of their own (``shapes_<configuration>``, ``shapes_palm``); planar, each capsule's
+    outline filled; spatial, its surface as a mesh."""
+    out = []
+    palm = s.palm_shapes()
+    layers = [("palm", COLORS["palm_edge"], palm, "collision shapes, palm")] \
+        if palm is not None and len(palm.radius) else []
+    for name in DRAW_ORDER:
+        sh = s.finger_shapes(name)
+        if sh is not None and len(sh.radius):
+            layers.append((name, COLORS[name], sh, f"collision shapes, {PLAIN_LABELS[name]}"))
+    for name, color, sh, label in layers:
+        group = f"shapes_{name}"
+        for i, (a, b, r) in enumerate(zip(sh.a, sh.b, sh.radius)):
+            hover = f"{sh.links[i]}: {'sphere' if np.allclose(a, b) else 'capsule'}, " \
+                f"radius {r:.3g} mm"
+            common = {"legendgroup": group, "showlegend": i == 0, "name": label}
+            if s.planar:
+                o = capsule_outline(a, b, r, STYLE.outline_points)
+                out.append(go.Scatter(x=o[:, 0], y=o[:, 1], fill="toself", mode="lines",
+                                      line={"color": color, "width": 1},
+                                      fillcolor=_rgba(color, 2 * STYLE.shape_alpha),
+                                      opacity=1.0, hoverinfo="text", text=hover, **common))
+            else:
+                v, i_, j_, k_ = _grid_mesh(capsule_mesh(a, b, r, STYLE.mesh_around,
+                                                        STYLE.mesh_along))
+                out.append(go.Mesh3d(x=v[:, 0], y=v[:, 1], z=v[:, 2], i=i_, j=j_, k=k_,
+                                     color=color, opacity=0.25, flatshading=False,
+                                     hovertemplate=f"{hover}<extra></extra>", **common))
+    return out
+
+
+def _rgba(color: str, alpha: float) -> str:
+    """'#rrggbb' -> 'rgba(r,g,b,alpha)'."""
+    r, g, b = (int(color[i:i + 2], 16) for i in (1, 3, 5))
+    return f"rgba({r},{g},{b},{alpha:g})"
 
 
 def _add_hand(go, s: Scene) -> list:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+from dataclasses import dataclass
 import os
 import secrets
 from collections.abc import Iterator, Mapping, Sequence
@@ -50,13 +51,35 @@ LABELS = {
     "ref": "reference $q^r$",
 }
 PLAIN_LABELS = {"touch": "touching q^t", "grasp": "grasping q^g", "ref": "reference q^r"}
-STYLE = {  # (line width, line style, marker size)
-    # Drawn touching (widest) first, then grasping, then reference (thinnest, dashed) on top,
-    # so that configurations that coincide stay visible as nested strokes.
-    "touch": (4.2, "-", 6.0),
-    "grasp": (2.4, "-", 4.5),
-    "ref": (1.5, (0, (3, 1.5)), 3.5),
-}
+
+
+@dataclass(frozen=True)
+class PlotStyle:
+    """How the pictures draw the hand, a line of why each (units: matplotlib points)."""
+
+    # (line width, line style, marker size) per configuration.  Drawn touching (widest) first,
+    # then grasping, then reference (thinnest, dashed) on top, so that configurations that
+    # coincide stay visible as nested strokes.
+    touch: tuple = (4.2, "-", 6.0)
+    grasp: tuple = (2.4, "-", 4.5)
+    ref: tuple = (1.5, (0, (3, 1.5)), 3.5)
+    # Collision shapes (hand.geometry): a faint fill in the configuration's colour and a thin
+    # edge, so that contacts, forces and the hand's lines stay readable through them.
+    shape_alpha: float = 0.10
+    shape_edge_alpha: float = 0.55
+    shape_edge_width: float = 0.8
+    # Points per half circle of a planar outline; around the axis and per hemisphere of a 3D
+    # capsule (coarse: three configurations of a dozen shapes in three views).
+    outline_points: int = 24
+    mesh_around: int = 18
+    mesh_along: int = 6
+
+    def line(self, config: str) -> tuple:
+        """(line width, line style, marker size) of configuration ``config``."""
+        return getattr(self, config)
+
+
+STYLE = PlotStyle()
 DRAW_ORDER = ("touch", "grasp", "ref")
 MM = 1e3  # scene coordinates are drawn in millimetres
 
@@ -86,6 +109,23 @@ class Replay(NamedTuple):
     drift: float | None = None
     q_settled: np.ndarray | None = None
     object_pose: np.ndarray | None = None
+
+
+class ShapeSet(NamedTuple):
+    """The hand's collision shapes (hand.geometry, docs/volumes.md) in one configuration,
+    world frame [mm]: segment ends a, b shape (s, 3) (a sphere: a = b), radius shape (s,),
+    finger shape (s,) int (-1: the palm), link names (s,)."""
+
+    a: np.ndarray
+    b: np.ndarray
+    radius: np.ndarray
+    finger: np.ndarray
+    links: tuple[str, ...]
+
+    def select(self, keep: np.ndarray) -> ShapeSet:
+        """The shapes where ``keep`` (shape (s,) bool) holds."""
+        return ShapeSet(self.a[keep], self.b[keep], self.radius[keep], self.finger[keep],
+                        tuple(x for x, k in zip(self.links, keep) if k))
 
 
 class Scene(NamedTuple):
@@ -132,6 +172,17 @@ class Scene(NamedTuple):
     replay: Replay | None = None  # the /simulation row of this grasp, if any
     simulated: bool = False  # draw the replay's settled forces beside the predicted ones
     settled_fingers: list[np.ndarray] | None = None  # --simulated: the replay's hand [mm]
+    shapes: dict[str, ShapeSet] | None = None  # config -> the collision shapes; None: none
+
+    def finger_shapes(self, config: str) -> ShapeSet | None:
+        """The shapes on finger links in configuration ``config`` (None without shapes)."""
+        sh = (self.shapes or {}).get(config)
+        return None if sh is None else sh.select(sh.finger >= 0)
+
+    def palm_shapes(self) -> ShapeSet | None:
+        """The palm's shapes (the same in every configuration; None without shapes)."""
+        sh = (self.shapes or {}).get("touch")
+        return None if sh is None else sh.select(sh.finger < 0)
 
     @property
     def displacements(self) -> np.ndarray:
@@ -248,7 +299,26 @@ def scene_from_results(results: Results, spec: ProblemSpec, rank: int = 0,
                    and np.isfinite(sol["stability"][rank]) else None),
         L=float(spec.object.size) * MM,
         object_outline=surface_outline(surface, spec.planar) * MM,
+        shapes=shape_sets(hand, X, qs),
     )
+
+
+def shape_sets(hand: HandModel, X_WH: np.ndarray, qs: Mapping[str, np.ndarray]
+               ) -> dict[str, ShapeSet] | None:
+    """The hand's collision shapes in each configuration of ``qs`` (name -> q, shape (m,)),
+    world frame [mm]; None when the hand has none.  X_WH: shape (4, 4), translation [m]."""
+    shapes = hand.shapes
+    if not shapes:
+        return None
+    s = len(shapes)
+    radius = np.array([sh.radius for sh in shapes]) * MM
+    finger = np.array([sh.finger for sh in shapes], dtype=int)
+    links = tuple(sh.link for sh in shapes)
+    out = {}
+    for name, q in qs.items():
+        P = world(X_WH, hand.shape_points(np.asarray(q, dtype=float), jacobians=False)[0]) * MM
+        out[name] = ShapeSet(P[:s], P[s:], radius, finger, links)
+    return out
 
 
 def replays_from_simulation(columns: Mapping[str, Any], attrs: Mapping[str, Any],
@@ -444,6 +514,9 @@ def all_points(s: Scene) -> np.ndarray:
         pts.append(s.object_outline)
     else:
         pts.append(s.object_outline.reshape(3, -1).T)
+    for sh in (s.shapes or {}).values():  # the shapes' extent: their ends ± the radius
+        for end in (sh.a, sh.b):
+            pts += [end - sh.radius[:, None], end + sh.radius[:, None]]
     sc, cl = force_scale(s), cone_length(s)
     pts.append(s.contact_points + sc * s.forces)
     pts.append(s.contact_points + cl * s.contact_normals)
@@ -466,6 +539,42 @@ def dense_points(s: Scene) -> np.ndarray:
             t = np.linspace(0, 1, 12)[:, None]
             out += [a + t * (b - a) for a, b in zip(poly[:-1], poly[1:])]
     return np.vstack(out)
+
+
+def capsule_outline(a: np.ndarray, b: np.ndarray, radius: float, points: int = 24
+                    ) -> np.ndarray:
+    """The planar outline of a capsule (a sphere when a = b) in the xy plane: shape (2 points
+    + 1, 3) [same unit as a, b], closed (the last point is the first), every point at
+    ``radius`` from the segment a–b: a half circle about b, a side, a half circle about a."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    d = (b - a)[:2]
+    n = float(np.hypot(*d))
+    phi0 = math.atan2(d[1], d[0]) - math.pi / 2 if n > 1e-12 else 0.0
+    t = np.linspace(0.0, math.pi, points)
+    arc = lambda c, start: c[:2] + radius * np.column_stack(  # noqa: E731
+        [np.cos(start + t), np.sin(start + t)])
+    ring = np.vstack([arc(b, phi0), arc(a, phi0 + math.pi)])
+    ring = np.vstack([ring, ring[:1]])
+    z = np.full((len(ring), 1), 0.5 * (a[2] + b[2]))
+    return np.hstack([ring, z])
+
+
+def capsule_mesh(a: np.ndarray, b: np.ndarray, radius: float, around: int = 18,
+                 along: int = 6) -> np.ndarray:
+    """A capsule's surface (a sphere when a = b) as a grid for plot_surface and
+    Mesh3d: shape (3, 2 along + 2, around + 1), rows from the pole beyond a to the pole
+    beyond b."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    ell = float(np.linalg.norm(b - a))
+    u = (b - a) / ell if ell > 1e-12 else np.array([0.0, 0.0, 1.0])
+    e1, e2 = basis(u)
+    th = np.linspace(-math.pi / 2, 0.0, along + 1)
+    z = np.concatenate([radius * np.sin(th), ell + radius * np.sin(-th[::-1])])
+    rho = np.concatenate([radius * np.cos(th), radius * np.cos(th[::-1])])
+    phi = np.linspace(0.0, 2.0 * math.pi, around + 1)
+    ring = np.cos(phi)[:, None] * e1 + np.sin(phi)[:, None] * e2  # (B, 3)
+    grid = a + z[:, None, None] * u + rho[:, None, None] * ring[None]  # (A, B, 3)
+    return np.moveaxis(grid, -1, 0)
 
 
 def label_groups(s: Scene, points: np.ndarray, size: float) -> list[list[int]]:
