@@ -132,7 +132,7 @@ def tidy_ticks3d(fig, axes: Sequence) -> None:
             axis.set_major_locator(MaxNLocator(nbins=max(1, int(length / room)),
                                                steps=[1, 2, 2.5, 5, 10]))
     for _ in range(6):
-        pairs = overlapping_texts(fig, pad=0.5)
+        pairs = overlapping_texts(fig)  # (any overlap: the check the tests make)
         if not pairs:
             break
         ticks = tick_owner(axes)

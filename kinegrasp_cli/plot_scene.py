@@ -71,8 +71,8 @@ class PlotStyle:
     # Points per half circle of a planar outline; around the axis and per hemisphere of a 3D
     # capsule (coarse: three configurations of a dozen shapes in three views).
     outline_points: int = 24
-    mesh_around: int = 18
-    mesh_along: int = 6
+    mesh_around: int = 12
+    mesh_along: int = 4
 
     def line(self, config: str) -> tuple:
         """(line width, line style, marker size) of configuration ``config``."""

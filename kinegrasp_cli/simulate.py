@@ -31,7 +31,8 @@ import numpy as np
 from .errors import SimulationError
 from .geometry import so3_log
 from .simulate_scene import (
-    ReplayProblem, ReplaySettings, compile_scene, placement, scene_xml, tip_joints,
+    ReplayProblem, ReplaySettings, compile_scene, fingertip_radii, placement, scene_xml,
+    tip_joints,
 )
 from .specs import GRAVITY, ProblemSpec
 from .store import Results
@@ -83,7 +84,9 @@ class GraspReplay(NamedTuple):
     draws it).  object_pose: shape (4, 4), the settled object pose X_WO (translation [m]).
     push_translation [L], push_rotation [rad]: shape (P,), the object's displacement from its
     settled pose at the end of each push; gravity_*: shape (G,) likewise (empty without
-    --gravity).  wall_time [s].
+    --gravity).  wall_time [s].  link_penetration [L]: at q^t, the deepest a hand shape
+    (hand.geometry) enters the object or another finger's shape; link_force [N]: the normal
+    force the shapes carry after the settle (both 0 without shapes).
     """
 
     rank: int
@@ -102,6 +105,8 @@ class GraspReplay(NamedTuple):
     gravity_translation: np.ndarray
     gravity_rotation: np.ndarray
     wall_time: float
+    link_penetration: float = 0.0
+    link_force: float = 0.0
 
 
 class Simulation(NamedTuple):
@@ -136,6 +141,8 @@ class Simulation(NamedTuple):
             "gravity_translation": np.array([r.gravity_translation for r in g]).reshape(len(g), G),
             "gravity_rotation": np.array([r.gravity_rotation for r in g]).reshape(len(g), G),
             "wall_time": col("wall_time"),
+            "link_penetration": col("link_penetration"),
+            "link_force": col("link_force"),
             "push_directions": np.array(self.push_directions, dtype=object),
             "gravity_directions": np.array(self.gravity_directions, dtype=object),
         }
@@ -174,6 +181,13 @@ class _Run:
             m.body_pos[m.body(f"tip{c}").id] = place.tip_centres[c]
             for name, axis in zip(tip_joints(problem, c), place.tip_axes[c]):
                 m.jnt_axis[m.joint(name).id] = axis
+        radii = fingertip_radii(problem, normals, np.asarray(sol["contact_points"][k], dtype=float),
+                                np.asarray(sol["fingertip_points_grasp"][k], dtype=float)
+                                ) if problem.shapes else {}
+        for i, r in radii.items():
+            m.geom_size[m.geom(f"shape{i}_object").id, 0] = r
+        self.shape_geoms = {m.geom(f"shape{i}").id for i in range(len(problem.shapes))} | {
+            m.geom(f"shape{i}_object").id for i in radii}
         self.m = m
         self.d = mujoco.MjData(m)
         mujoco.mj_setConst(m, self.d)
@@ -187,6 +201,21 @@ class _Run:
             d.qpos[m.jnt_qposadr[m.joint(name).id]] = value
         mujoco.mj_forward(m, d)
         self._check_touch(np.asarray(sol["contact_points"][k], dtype=float), k)
+        self.link_penetration = self.shape_contacts()[0] / problem.L
+
+    def shape_contacts(self) -> tuple[float, float]:
+        """The hand shapes' contacts now: (the deepest penetration [m], >= 0; the sum of their
+        normal forces [N]).  Both 0 without shapes or contacts."""
+        m, d = self.m, self.d
+        depth, force = 0.0, 0.0
+        out = np.zeros(6)
+        for i in range(d.ncon):
+            con = d.contact[i]
+            if int(con.geom[0]) in self.shape_geoms or int(con.geom[1]) in self.shape_geoms:
+                depth = max(depth, -float(con.dist))
+                mujoco.mj_contactForce(m, d, i, out)
+                force += abs(float(out[0]))
+        return depth, force
 
     def _check_touch(self, s: np.ndarray, k: int) -> None:
         """At q^t each sphere touches the object at the stored s(γ) (to the stored problem's
@@ -324,7 +353,8 @@ def replay_grasp(problem: ReplayProblem, sol: dict, k: int, params: ReplayParams
         return GraspReplay(k, False, False, 0, math.inf, math.inf, math.inf, math.inf,
                            np.full((n, 3), np.nan), np.full(problem.hand.m, np.nan),
                            np.full((4, 4), np.nan), inf, inf.copy(), np.full(G, math.inf),
-                           np.full(G, math.inf), time.perf_counter() - t0)
+                           np.full(G, math.inf), time.perf_counter() - t0,
+                           run.link_penetration, math.inf)
     p0, R0 = run.pose()
     drift_t = float(np.linalg.norm(p0)) / L
     drift_r = float(np.linalg.norm(so3_log(R0)))
@@ -337,6 +367,7 @@ def replay_grasp(problem: ReplayProblem, sol: dict, k: int, params: ReplayParams
     fn_mean = float(np.mean(np.sum(run.forces_stored * normals, axis=1)))
     # (normal forces in the object frame: the normals are stored in it)
     contacts = int(np.sum(np.sum(f * normals, axis=1) >= s.min_contact_force * fn_mean))
+    link_force = run.shape_contacts()[1]
     start = mujoco.MjData(run.m)
     mujoco.mj_copyData(start, run.m, run.d)
     push = fn_mean * params.push
@@ -345,7 +376,10 @@ def replay_grasp(problem: ReplayProblem, sol: dict, k: int, params: ReplayParams
     weight = problem.scales.mass * GRAVITY
     loads = [run.load(w * weight, start, p0, R0) for w in grav_w]
     ok = lambda t, r: t <= s.max_translation and r <= s.max_rotation  # noqa: E731
-    held = (contacts == len(f) and fn_mean > 0 and ok(drift_t, drift_r)
+    # links that enter the object or each other, or that carry the load, are not the grasp
+    links_clear = (run.link_penetration <= s.max_penetration
+                   and link_force <= s.min_contact_force * fn_mean)
+    held = (contacts == len(f) and fn_mean > 0 and ok(drift_t, drift_r) and links_clear
             and all(ok(*x) for x in pushes) and all(ok(*x) for x in loads))
     return GraspReplay(
         rank=k, held=bool(held), stable=True, contacts=contacts, drift_translation=drift_t, drift_rotation=drift_r,
@@ -355,7 +389,8 @@ def replay_grasp(problem: ReplayProblem, sol: dict, k: int, params: ReplayParams
         push_rotation=np.array([x[1] for x in pushes]),
         gravity_translation=np.array([x[0] for x in loads]),
         gravity_rotation=np.array([x[1] for x in loads]),
-        wall_time=time.perf_counter() - t0)
+        wall_time=time.perf_counter() - t0, link_penetration=run.link_penetration,
+        link_force=link_force)
 
 
 def simulate_results(results: Results, spec: ProblemSpec, *, grasps: int | None = None,
@@ -412,6 +447,8 @@ def simulate_results(results: Results, spec: ProblemSpec, *, grasps: int | None 
         "push_time": (settings.push_ramp + settings.push_hold) / sc.omega0,
         "mujoco_version": mujoco.__version__,
         "held_count": int(sum(r.held for r in out)),
+        "hand_shapes": len(problem.shapes), "shape_pairs": len(problem.shape_pairs),
+        "max_penetration": settings.max_penetration,
     }
     return Simulation(tuple(out), tuple(push_names), tuple(grav_names), attrs, problem.model.n)
 

@@ -46,8 +46,8 @@ from .model import Kinestatic, build_kinestatic
 from .shapes import make_surface
 from .specs import ProblemSpec
 
-__all__ = ["Placement", "ReplayProblem", "ReplaySettings", "compile_scene", "placement",
-           "scene_xml", "tip_joints"]
+__all__ = ["Placement", "ReplayProblem", "ReplaySettings", "compile_scene", "fingertip_radii",
+           "placement", "scene_xml", "shape_object_geom", "tip_joints"]
 
 
 @dataclass(frozen=True)
@@ -90,6 +90,14 @@ class ReplaySettings:
     min_contact_force: float = 0.01
     # A push is stopped once the object is this many thresholds away (it has left the hand).
     lost_factor: float = 5.0
+    # Hand shapes (hand.geometry): a grasp is not held when, at q^t, a shape penetrates the
+    # object or another finger's shape deeper than this (times L; a verified grasp keeps them
+    # clear to 1e-6 L), or when after the settle the shapes carry more than min_contact_force
+    # (times the mean stored normal force): then links, not the fingertips, hold the object.
+    max_penetration: float = 1e-3
+    # A fingertip shape's radius never shrinks below this fraction of itself (see
+    # fingertip_radii): a segment that still catches its link passing through the object.
+    min_fingertip_radius: float = 1e-3
     # Superquadric / rounded cylinder mesh: longitude × latitude vertices.
     mesh_longitudes: int = 256
     mesh_latitudes: int = 128
@@ -182,6 +190,12 @@ class ReplayProblem:
         self.compiled: dict[float, mujoco.MjModel] = {}  # friction scale -> scene (_Run)
         self.object_geom = self._object_geom()
         self.scales = self._scales()
+        # hand.geometry's shapes: collide with the object, and with other fingers' shapes
+        # where they can meet (HandModel.shape_pairs; palm-finger pairs are not modelled)
+        self.shapes = self.hand.shapes
+        geometry = spec.hand.geometry
+        self.shape_pairs = (self.hand.shape_pairs(geometry.margin) if self.shapes
+                            else np.zeros((0, 2), dtype=int))
 
     # ---- object
     def _object_geom(self) -> str:
@@ -350,6 +364,7 @@ def scene_xml(problem: ReplayProblem, X_WH: np.ndarray, q_touch: np.ndarray,
         'ccd_iterations="500"/>'
         f'{P._object_asset()}'
         f'<worldbody><body name="palm" pos="{_v(place.palm_pos)}" quat="{_v(place.palm_quat)}">'
+        f'{_shape_geoms(P, P.spec.hand.palm_link)}'
         f'{"".join(bodies)}</body>{P._object_body(s.density)}</worldbody>'
         + _constraints_xml(P, friction_scale)
         + '</mujoco>'
@@ -401,12 +416,55 @@ def _link_body(P: ReplayProblem, place: Placement, j: _Joint,
                   if j.kind != "continuous" and j.upper > j.lower else ' limited="false"')
         parts.append(f'<joint name="{j.name}" type="{kind}" axis="{_v(j.axis)}"{limits} '
                      f'damping="{damp * K!r}" armature="{arm!r}"/>')
+    parts.append(_shape_geoms(P, j.child))
     for c in tips.get(j.child, []):
         parts.append(_tip_body(P, place, c))
     for k in children.get(j.child, []):
         parts.append(_link_body(P, place, k, children, tips))
     parts.append("</body>")
     return "".join(parts)
+
+
+def _shape_geoms(P: ReplayProblem, link: str) -> str:
+    """The geoms of ``link``'s collision shapes (hand.geometry), in its body's frame, which
+    is the URDF link frame: ``shape<i>`` (i the shape's index in HandModel.shapes), a capsule
+    from a to b or a sphere at a.  A fingertip shape has a twin ``shape<i>_object`` for the
+    object pair, whose radius each grasp shrinks (:func:`fingertip_radii`)."""
+    out = []
+    for i, sh in enumerate(P.shapes):
+        if sh.link != link:
+            continue
+        where = (f'type="sphere" pos="{_v(sh.a)}"' if sh.kind == "sphere"
+                 or np.allclose(sh.a, sh.b) else f'type="capsule" fromto="{_v(sh.a)} {_v(sh.b)}"')
+        for name in [f"shape{i}"] + ([f"shape{i}_object"] if sh.fingertip else []):
+            out.append(f'<geom name="{name}" {where} size="{sh.radius!r}" contype="0" '
+                       'conaffinity="0" group="3"/>')
+    return "".join(out)
+
+
+def shape_object_geom(P: ReplayProblem, i: int) -> str:
+    """The geom of shape i that collides with the object."""
+    return f"shape{i}_object" if P.shapes[i].fingertip else f"shape{i}"
+
+
+def fingertip_radii(P: ReplayProblem, contact_normals: np.ndarray, contact_points: np.ndarray,
+                    fingertips_grasp: np.ndarray) -> dict[int, float]:
+    """Shape index -> the radius of its object twin, for every fingertip shape: its radius
+    less what the model lets it sink into the object (docs/volumes.md, the verifier's
+    allowance): FINGERTIP_ALLOWANCE r plus the contact spring's deflection along the inward
+    normal, m_c · (x^g_c − x^t_c).  contact_normals, contact_points (x^t_c = s(γ_c)),
+    fingertips_grasp (x^g_c): shape (n, 3), object frame [m]."""
+    from .hand import FINGERTIP_ALLOWANCE
+
+    out = {}
+    for i, sh in enumerate(P.shapes):
+        if sh.fingertip:
+            c = sh.finger
+            sink = max(0.0, float(np.dot(contact_normals[c],
+                                         fingertips_grasp[c] - contact_points[c])))
+            out[i] = max(sh.radius - FINGERTIP_ALLOWANCE * sh.radius - sink,
+                         P.settings.min_fingertip_radius * sh.radius)
+    return out
 
 
 def _tip_body(P: ReplayProblem, place: Placement, c: int) -> str:
@@ -448,9 +506,16 @@ def _constraints_xml(P: ReplayProblem, friction_scale: float) -> str:
     solref = f'{s.constraint_time / sc.omega_max!r} 1'
     solimp = f'{s.impedance!r} {s.impedance!r} 0.001 0.5 2'
     fr = f"{mu!r} {mu!r} 0 {nu!r} {nu!r}" if spec.planar else f"{mu!r} {mu!r} {nu!r} 0 0"
-    pairs = "".join(f'<pair geom1="tip{c}" geom2="object" condim="{condim}" friction="{fr}" '
+    geom_pairs = [(f"tip{c}", "object", condim) for c in range(model.n)]
+    # the hand's shapes: with the object and with other fingers' shapes (condim 3: friction,
+    # no torsion; a link that meets something is not the modelled contact)
+    geom_pairs += [(shape_object_geom(P, i), "object", 3) for i in range(len(P.shapes))]
+    geom_pairs += [(f"shape{i}", f"shape{j}", 3) for i, j in P.shape_pairs]
+    fr3 = f"{mu!r} {mu!r} 0 0 0"
+    pairs = "".join(f'<pair geom1="{g1}" geom2="{g2}" condim="{dim}" '
+                    f'friction="{fr if g1.startswith("tip") else fr3}" '
                     f'solref="{solref}" solimp="{solimp}" margin="0" gap="0"/>'
-                    for c in range(model.n))
+                    for g1, g2, dim in geom_pairs)
     equalities = "".join(
         f'<joint joint1="{name}" joint2="{hand.joint_names[lead]}" '
         f'polycoef="{off!r} {mult!r} 0 0 0" solref="{solref}" solimp="{solimp}"/>'

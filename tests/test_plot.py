@@ -589,3 +589,124 @@ def test_sweep_keys_leave_out_constant_overrides():
             "median_wall_time": np.full(4, 0.1), "mean_normal_force": np.full(4, 0.5),
             "file": np.array(["0000.h5", "0001.h5", "0002.h5", "0003.h5"], dtype=object)}
     assert sweep_keys(Index(cols, {})) == ["contacts.friction", "contacts.stiffness"]
+
+
+# --------------------------------------------------------------------------------------------
+# The hand's collision shapes (hand.geometry, docs/volumes.md)
+
+
+def with_geometry(spec, **geometry):
+    from kinegrasp_cli.specs import GeometrySpec
+
+    return dataclasses.replace(spec, hand=dataclasses.replace(
+        spec.hand, geometry=GeometrySpec(**geometry)))
+
+
+@pytest.fixture(scope="module")
+def shapes_files(tmp_path_factory) -> dict[str, Path]:
+    """Synthetic results of the shipped hands with their URDF capsules: planar_2f (one per
+    phalanx, no palm shapes) and the SAH (three per finger, four on the palm)."""
+    d = tmp_path_factory.mktemp("shapes")
+    return {"planar": synthetic_results(d / "planar.h5", with_geometry(example1(), urdf=True)),
+            "spatial": synthetic_results(d / "spatial.h5", with_geometry(example2(), urdf=True))}
+
+
+def _shape_counts(res, spec) -> tuple[int, int]:
+    shapes = HandModel(spec.hand, planar=spec.planar).shapes
+    return sum(sh.finger >= 0 for sh in shapes), sum(sh.finger < 0 for sh in shapes)
+
+
+def _gids(fig) -> list[str]:
+    return [str(a.get_gid()) for ax in fig.axes for a in ax.get_children()
+            if str(a.get_gid()).startswith("shape:")]
+
+
+@pytest.mark.parametrize("which", ["planar", "spatial"])
+def test_shapes_are_drawn_in_every_configuration(which, shapes_files, planar_file,
+                                                 spatial_file):
+    import matplotlib.pyplot as plt
+
+    res, spec = _load(shapes_files[which])
+    fingers, palm = _shape_counts(res, spec)
+    assert fingers > 0 and (palm > 0) == (which == "spatial")
+    fig = plot.figure_results(res, spec)
+    try:
+        gids = _gids(fig)
+        views = sum(getattr(ax, "name", "") == "3d" for ax in fig.axes) or 1
+        for config in plot.CONFIGS:  # each configuration's finger shapes, in every view
+            assert gids.count(f"shape:{config}") == fingers * views
+        assert gids.count("shape:palm") == palm * views  # the palm's once: it does not move
+        assert plot.overlapping_texts(fig) == []
+        texts = " ".join(t.get_text() for t in plot.drawn_texts(fig))
+        assert "collision shapes" in texts
+    finally:
+        plt.close(fig)
+    # a file without shapes draws none, as before
+    res0, spec0 = _load(planar_file if which == "planar" else spatial_file)
+    assert plot.scene_from_results(res0, spec0).shapes is None
+    fig = plot.figure_results(res0, spec0)
+    try:
+        assert _gids(fig) == []
+        assert "collision shapes" not in " ".join(t.get_text() for t in plot.drawn_texts(fig))
+    finally:
+        plt.close(fig)
+
+
+@pytest.mark.parametrize("which", ["planar", "spatial"])
+def test_html_shapes_per_configuration(which, shapes_files, planar_file, spatial_file):
+    res, spec = _load(shapes_files[which])
+    fingers, palm = _shape_counts(res, spec)
+    fig = plot.figure_html(plot.scene_from_results(res, spec))
+    groups = [t.legendgroup for t in fig.data if str(t.legendgroup).startswith("shapes_")]
+    for config in plot.CONFIGS:
+        assert groups.count(f"shapes_{config}") == fingers
+    assert groups.count("shapes_palm") == palm
+    kinds = {type(t).__name__ for t in fig.data if str(t.legendgroup).startswith("shapes_")}
+    assert kinds == ({"Scatter"} if which == "planar" else {"Mesh3d"})
+    res0, spec0 = _load(planar_file if which == "planar" else spatial_file)
+    fig0 = plot.figure_html(plot.scene_from_results(res0, spec0))
+    assert not [t for t in fig0.data if str(t.legendgroup).startswith("shapes_")]
+
+
+def test_scene_shapes_follow_the_hand(shapes_files):
+    """The scene's shapes are HandModel's segment ends in each configuration, world [mm]."""
+    res, spec = _load(shapes_files["spatial"])
+    s = plot.scene_from_results(res, spec, rank=1)
+    hand = HandModel(spec.hand, planar=spec.planar)
+    X = res.solutions["palm_pose"][1]
+    for config, key in (("touch", "q_touch"), ("grasp", "q_grasp"), ("ref", "q_ref")):
+        P, _ = hand.shape_points(res.solutions[key][1], jacobians=False)
+        P = (P @ X[:3, :3].T + X[:3, 3]) * 1e3
+        k = len(hand.shapes)
+        np.testing.assert_allclose(s.shapes[config].a, P[:k], atol=1e-9)
+        np.testing.assert_allclose(s.shapes[config].b, P[k:], atol=1e-9)
+        np.testing.assert_allclose(s.shapes[config].radius,
+                                   [sh.radius * 1e3 for sh in hand.shapes])
+
+
+def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    d = b - a
+    t = np.clip(((p - a) @ d) / max(float(d @ d), 1e-300), 0.0, 1.0)
+    return np.linalg.norm(p - (a + t[:, None] * d), axis=1)
+
+
+@pytest.mark.parametrize("length", [0.0, 0.3, 7.0])
+def test_capsule_outline_is_at_its_radius_from_the_segment(length):
+    from kinegrasp_cli.plot_scene import capsule_mesh, capsule_outline
+
+    rng = np.random.default_rng(int(10 * length))
+    a = np.array([*rng.uniform(-5, 5, 2), 0.0])
+    u = np.array([*rng.standard_normal(2), 0.0])
+    b = a + length * u / np.linalg.norm(u)
+    r = 1.7
+    o = capsule_outline(a, b, r, points=24)
+    assert np.allclose(o[0], o[-1])  # closed
+    np.testing.assert_allclose(_segment_distance(o, a, b), r, rtol=1e-12)
+    # it goes once around: the outline encloses the segment (winding of its midpoint is 1)
+    c = 0.5 * (a + b)
+    ang = np.unwrap(np.arctan2(o[:, 1] - c[1], o[:, 0] - c[0]))
+    assert abs(abs(ang[-1] - ang[0]) - 2 * np.pi) < 1e-9
+    # and the 3D surface likewise, for a segment in any direction
+    b3 = a + length * np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    grid = capsule_mesh(a, b3, r, around=12, along=5)
+    np.testing.assert_allclose(_segment_distance(grid.reshape(3, -1).T, a, b3), r, rtol=1e-12)
