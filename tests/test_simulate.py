@@ -117,6 +117,110 @@ def test_a_planar_replay_measures_every_direction(ex1):
 
 
 # --------------------------------------------------------------------------------------------
+# The hand's collision shapes (hand.geometry) in the scene
+
+
+def with_geometry(spec, **geometry):
+    from kinegrasp_cli.specs import GeometrySpec
+
+    return dataclasses.replace(spec, hand=dataclasses.replace(
+        spec.hand, geometry=GeometrySpec(**geometry)))
+
+
+def test_the_scene_has_the_hand_shapes_on_their_links(ex2):
+    """Each shape is a geom of its radius on its link's body, its ends where HandModel's FK
+    puts them at q^t; pairs: every fingertip with the object, every shape with the object,
+    every pair of shapes that can meet."""
+    import mujoco
+
+    from kinegrasp_cli.simulate_scene import ReplayProblem, compile_scene, scene_xml
+
+    res, spec = ex2
+    sol = res.solutions
+    X, q = np.asarray(sol["palm_pose"][0]), np.asarray(sol["q_touch"][0])
+    plain = ReplayProblem(spec, ReplaySettings())
+    assert "shape" not in scene_xml(plain, X, q, sol["contact_normals"][0])
+    P = ReplayProblem(with_geometry(spec, urdf=True), ReplaySettings())
+    shapes = P.hand.shapes
+    assert len(shapes) == 13 and len(P.shape_pairs) > 0  # 3 per finger, 4 on the palm
+    m = compile_scene(scene_xml(P, X, q, sol["contact_normals"][0]), "the test")
+    d = mujoco.MjData(m)
+    for name, value in P.hand.full_configuration(q).items():
+        d.qpos[m.jnt_qposadr[m.joint(name).id]] = value
+    mujoco.mj_forward(m, d)
+    ends = P.hand.shape_points(q, jacobians=False)[0] @ X[:3, :3].T + X[:3, 3]
+    for i, sh in enumerate(shapes):
+        names = [f"shape{i}"] + ([f"shape{i}_object"] if sh.fingertip else [])
+        for name in names:
+            g = m.geom(name).id
+            assert m.geom_size[g, 0] == pytest.approx(sh.radius, rel=1e-12)
+            half = m.geom_size[g, 1] if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE else 0
+            axis = d.geom_xmat[g].reshape(3, 3)[:, 2]
+            got = np.array([d.geom_xpos[g] - half * axis, d.geom_xpos[g] + half * axis])
+            want = np.array([ends[i], ends[len(shapes) + i]])
+            if np.linalg.norm(got[0] - want[0]) > np.linalg.norm(got[0] - want[1]):
+                got = got[::-1]  # (MuJoCo's capsule axis may point either way)
+            np.testing.assert_allclose(got, want, atol=1e-9)
+    assert m.npair == P.model.n + len(shapes) + len(P.shape_pairs)
+
+
+def _palm_capsule(res, spec, through: bool):
+    """The problem with one palm capsule (radius 3 mm): through the object's centre, or at
+    the palm origin, clear of the object."""
+    from kinegrasp_cli.specs import ShapeSpec
+
+    X = np.asarray(res.solutions["palm_pose"][0])
+    centre_H = X[:3, :3].T @ -X[:3, 3]  # the object's centre in the palm frame
+    L = spec.object.size
+    assert np.linalg.norm(centre_H) > 2 * L  # the palm origin is far from the object
+    c = centre_H if through else np.zeros(3)
+    e = np.array([0.0, 0.0, 0.005])
+    shape = ShapeSpec("capsule", tuple(c - e), tuple(c + e), 0.003)
+    return with_geometry(spec, links=(("palm", (shape,)),))
+
+
+def test_a_capsule_through_the_object_is_not_held(ex2):
+    res, spec = ex2
+    (free,) = simulate_results(res, spec, grasps=1, params=MARGIN).grasps
+    assert free.link_penetration == 0 and free.link_force == 0
+    (clear,) = simulate_results(res, _palm_capsule(res, spec, through=False), grasps=1,
+                                params=MARGIN).grasps
+    assert clear.link_penetration == 0 and clear.link_force == 0
+    assert clear.held == free.held
+    # (the same settle, to the constraint solver's tolerance: an inactive pair changes nothing)
+    scale = np.max(np.linalg.norm(free.contact_forces, axis=1))
+    np.testing.assert_allclose(clear.contact_forces, free.contact_forces, atol=1e-4 * scale)
+    sim = simulate_results(res, _palm_capsule(res, spec, through=True), grasps=1,
+                           params=MARGIN)
+    (through,) = sim.grasps
+    assert through.link_penetration > 0.05  # [L]: the capsule sits deep inside
+    assert not through.held
+    assert sim.params["hand_shapes"] == 1 and "link_penetration" in sim.arrays()
+
+
+def test_a_fingertip_shape_may_press_in_by_the_spring_deflection(ex2):
+    """The thumb's distal capsule ends where its contact point is (as chains capsules do);
+    at q^g it is inside the object by the contact spring's deflection, as the model intends:
+    the replay does not count that as a link contact."""
+    from kinegrasp_cli.specs import ShapeSpec
+
+    res, spec = ex2
+    sol = res.solutions
+    r = 0.004
+    capsule = ShapeSpec("capsule", (0.012, 0.0, 0.0), (0.0295 - r, 0.0, 0.0), r)
+    shaped = with_geometry(spec, links=(("thumb_distal", (capsule,)),))
+    c = spec.hand.fingers.index(next(f for f in spec.hand.fingers if f.name == "thumb"))
+    m = np.asarray(sol["contact_normals"][0][c])
+    sink = float(m @ (sol["fingertip_points_grasp"][0][c] - sol["contact_points"][0][c]))
+    assert sink > 1e-5  # [m]: the capsule at full radius would be inside by this much
+    (free,) = simulate_results(res, spec, grasps=1, params=MARGIN).grasps
+    (g,) = simulate_results(res, shaped, grasps=1, params=MARGIN).grasps
+    fn = float(np.mean(np.sum(free.contact_forces * sol["contact_normals"][0], axis=1)))
+    assert g.link_penetration == 0 and g.link_force <= 0.01 * fn
+    assert g.held == free.held
+
+
+# --------------------------------------------------------------------------------------------
 # CLI
 
 
