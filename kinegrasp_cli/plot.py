@@ -17,6 +17,9 @@ Scene (world = object frame, SPEC §1.1), drawn in millimetres:
   that configurations that coincide read as nested strokes.  Each finger is a polyline through
   its chain link origins (palm -> tip, :meth:`HandModel.chain_points`) ending at the contact
   point (:meth:`HandModel.contact_points`); no meshes, so any URDF works;
+- with ``hand.geometry``, the hand's collision shapes (capsules, spheres) in each
+  configuration's colour, a faint fill under the lines: planar outlines, 3D surfaces, plotly
+  meshes; the palm's once (they do not move);
 - per fingertip: a marker at ``x^g`` and an arrow from ``x^t``; its length, the contact
   spring's deflection, is in the caption (with the note that ``q^g`` enters the object by
   design when it does);

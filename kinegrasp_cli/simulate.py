@@ -469,6 +469,9 @@ def format_simulation(sim: Simulation, name: str = "") -> str:
         return "\n".join(lines + ["(no stored solutions to replay)"])
     header = (f"{'rank':>4} {'held':>4} {'fingers':>7} {'drift [L]':>9} {'[deg]':>6} {'|q-q^g|':>8} "
               f"{'force err':>9}  {'worst load':>10} {'[L]':>7} {'[deg]':>7} {'time [s]':>8}")
+    shapes = bool(p.get("hand_shapes"))
+    if shapes:  # the hand's shapes: how deep they start inside, what they carry settled
+        header += f" {'link pen [L]':>12} {'link f [N]':>10}"
     lines += ["", header]
     for g in sim.grasps:
         n = g.contact_forces.shape[0]
@@ -483,7 +486,8 @@ def format_simulation(sim: Simulation, name: str = "") -> str:
             f"{g.rank:>4} {'yes' if g.held else 'no':>4} {f'{g.contacts}/{n}':>7} "
             f"{g.drift_translation:>9.2e} "
             f"{math.degrees(g.drift_rotation):>6.2f} {g.joint_error:>8.1e} "
-            f"{100 * g.force_error:>8.3g}%  {w} {g.wall_time:>8.2f}")
+            f"{100 * g.force_error:>8.3g}%  {w} {g.wall_time:>8.2f}"
+            + (f" {g.link_penetration:>12.2e} {g.link_force:>10.3g}" if shapes else ""))
     if sim.grasps:
         fe = np.array([g.force_error for g in sim.grasps])
         dr = np.array([g.drift_translation for g in sim.grasps])
