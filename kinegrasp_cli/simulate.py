@@ -181,13 +181,17 @@ class _Run:
             m.body_pos[m.body(f"tip{c}").id] = place.tip_centres[c]
             for name, axis in zip(tip_joints(problem, c), place.tip_axes[c]):
                 m.jnt_axis[m.joint(name).id] = axis
-        radii = fingertip_radii(problem, normals, np.asarray(sol["contact_points"][k], dtype=float),
-                                np.asarray(sol["fingertip_points_grasp"][k], dtype=float)
-                                ) if problem.shapes else {}
-        for i, r in radii.items():
+        s_c = np.asarray(sol["contact_points"][k], dtype=float)
+        # fingertip shapes' object twins: the verifier's allowance at q^t for the check
+        # below, then at q^g (the spring's deflection too) for the replay
+        touch_radii = fingertip_radii(problem, normals, s_c) if problem.shapes else {}
+        self.grasp_radii = fingertip_radii(
+            problem, normals, s_c, np.asarray(sol["fingertip_points_grasp"][k], dtype=float)
+        ) if problem.shapes else {}
+        for i, r in touch_radii.items():
             m.geom_size[m.geom(f"shape{i}_object").id, 0] = r
         self.shape_geoms = {m.geom(f"shape{i}").id for i in range(len(problem.shapes))} | {
-            m.geom(f"shape{i}_object").id for i in radii}
+            m.geom(f"shape{i}_object").id for i in touch_radii}
         self.m = m
         self.d = mujoco.MjData(m)
         mujoco.mj_setConst(m, self.d)
@@ -200,8 +204,12 @@ class _Run:
         for name, value in theta.items():
             d.qpos[m.jnt_qposadr[m.joint(name).id]] = value
         mujoco.mj_forward(m, d)
-        self._check_touch(np.asarray(sol["contact_points"][k], dtype=float), k)
+        self._check_touch(s_c, k)
         self.link_penetration = self.shape_contacts()[0] / problem.L
+        if self.grasp_radii:
+            for i, r in self.grasp_radii.items():
+                m.geom_size[m.geom(f"shape{i}_object").id, 0] = r
+            mujoco.mj_forward(m, d)
 
     def shape_contacts(self) -> tuple[float, float]:
         """The hand shapes' contacts now: (the deepest penetration [m], >= 0; the sum of their

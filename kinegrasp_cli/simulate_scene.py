@@ -448,20 +448,21 @@ def shape_object_geom(P: ReplayProblem, i: int) -> str:
 
 
 def fingertip_radii(P: ReplayProblem, contact_normals: np.ndarray, contact_points: np.ndarray,
-                    fingertips_grasp: np.ndarray) -> dict[int, float]:
+                    fingertips_grasp: np.ndarray | None = None) -> dict[int, float]:
     """Shape index -> the radius of its object twin, for every fingertip shape: its radius
     less what the model lets it sink into the object (docs/volumes.md, the verifier's
-    allowance): FINGERTIP_ALLOWANCE r plus the contact spring's deflection along the inward
-    normal, m_c · (x^g_c − x^t_c).  contact_normals, contact_points (x^t_c = s(γ_c)),
-    fingertips_grasp (x^g_c): shape (n, 3), object frame [m]."""
+    allowance): FINGERTIP_ALLOWANCE r at q^t (``fingertips_grasp`` None), plus at q^g the
+    contact spring's deflection along the inward normal, m_c · (x^g_c − x^t_c).
+    contact_normals, contact_points (x^t_c = s(γ_c)), fingertips_grasp (x^g_c): shape (n, 3),
+    object frame [m]."""
     from .hand import FINGERTIP_ALLOWANCE
 
     out = {}
     for i, sh in enumerate(P.shapes):
         if sh.fingertip:
             c = sh.finger
-            sink = max(0.0, float(np.dot(contact_normals[c],
-                                         fingertips_grasp[c] - contact_points[c])))
+            sink = 0.0 if fingertips_grasp is None else max(0.0, float(np.dot(
+                contact_normals[c], fingertips_grasp[c] - contact_points[c])))
             out[i] = max(sh.radius - FINGERTIP_ALLOWANCE * sh.radius - sink,
                          P.settings.min_fingertip_radius * sh.radius)
     return out
