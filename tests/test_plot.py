@@ -710,3 +710,13 @@ def test_capsule_outline_is_at_its_radius_from_the_segment(length):
     b3 = a + length * np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
     grid = capsule_mesh(a, b3, r, around=12, along=5)
     np.testing.assert_allclose(_segment_distance(grid.reshape(3, -1).T, a, b3), r, rtol=1e-12)
+
+
+def test_cli_show_draws_the_shapes(shapes_files, tmp_path):
+    out, html = tmp_path / "f.png", tmp_path / "f.html"
+    r = CliRunner().invoke(app, ["show", str(shapes_files["spatial"]), "-o", str(out),
+                                 "--html", str(html)])
+    assert r.exit_code == 0, r.output
+    assert_png(out)
+    assert_html(html)
+    assert "collision shapes, touching q^t" in html.read_text(encoding="utf-8")
