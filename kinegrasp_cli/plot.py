@@ -53,16 +53,20 @@ from .plot_figure import draw_results, figure_results
 from .plot_html import figure_html, html_title, write_html
 from .plot_mpl import drawn_texts, overlapping_texts
 from .plot_scene import (
-    COLORS, CONFIGS, Replay, Scene, caption, cone_surface, enters_object, force_reference,
-    label_groups, replays_from_simulation, scene_from_results, view_angles, with_replay,
+    COLORS, CONFIGS, STYLE, PlotStyle, Replay, Scene, ShapeSet, caption, cone_surface,
+    enters_object, force_reference, label_groups, replays_from_simulation, scene_from_results,
+    view_angles, with_replay,
 )
 from .plot_sweep import plot_sweep, sweep_keys
 
 __all__ = [
     "COLORS",
     "CONFIGS",
+    "STYLE",
+    "PlotStyle",
     "Replay",
     "Scene",
+    "ShapeSet",
     "caption",
     "cone_surface",
     "draw_results",
