@@ -127,22 +127,24 @@ def with_geometry(spec, **geometry):
         spec.hand, geometry=GeometrySpec(**geometry)))
 
 
-def test_the_scene_has_the_hand_shapes_on_their_links(ex2):
+@pytest.mark.parametrize("which, count", [("ex1", 4), ("ex2", 13)])
+def test_the_scene_has_the_hand_shapes_on_their_links(which, count, request):
     """Each shape is a geom of its radius on its link's body, its ends where HandModel's FK
     puts them at q^t; pairs: every fingertip with the object, every shape with the object,
-    every pair of shapes that can meet."""
+    every pair of shapes that can meet.  The shipped URDFs' capsules: planar_2f one per
+    phalanx; the SAH three per finger and four on the palm."""
     import mujoco
 
     from kinegrasp_cli.simulate_scene import ReplayProblem, compile_scene, scene_xml
 
-    res, spec = ex2
+    res, spec = request.getfixturevalue(which)
     sol = res.solutions
     X, q = np.asarray(sol["palm_pose"][0]), np.asarray(sol["q_touch"][0])
     plain = ReplayProblem(spec, ReplaySettings())
     assert "shape" not in scene_xml(plain, X, q, sol["contact_normals"][0])
     P = ReplayProblem(with_geometry(spec, urdf=True), ReplaySettings())
     shapes = P.hand.shapes
-    assert len(shapes) == 13 and len(P.shape_pairs) > 0  # 3 per finger, 4 on the palm
+    assert len(shapes) == count and len(P.shape_pairs) > 0
     m = compile_scene(scene_xml(P, X, q, sol["contact_normals"][0]), "the test")
     d = mujoco.MjData(m)
     for name, value in P.hand.full_configuration(q).items():
@@ -196,6 +198,33 @@ def test_a_capsule_through_the_object_is_not_held(ex2):
     assert through.link_penetration > 0.05  # [L]: the capsule sits deep inside
     assert not through.held
     assert sim.params["hand_shapes"] == 1 and "link_penetration" in sim.arrays()
+
+
+def test_cli_simulate_reports_the_shapes(ex1, tmp_path):
+    """A file whose stored problem has hand.geometry (here Example 1's line-model grasps
+    with planar_2f's capsules, written through the public store): the table has the shapes'
+    columns, the group their penetration, and these grasps' distal capsules start inside the
+    ellipse (docs/volumes.md finds the same with another method)."""
+    from kinegrasp_cli.config import dump_problem
+    from kinegrasp_cli.store import write_results
+
+    res, spec = ex1
+    shaped = with_geometry(spec, urdf=True)
+    path = tmp_path / "shapes.h5"
+    write_results(path, problem_yaml=dump_problem(shaped), urdf_text=res.urdf_text,
+                  joint_names=res.joint_names, finger_links=res.finger_links,
+                  contact_points_local=res.contact_points_local,
+                  contact_normals_local=res.contact_normals_local, solutions=res.solutions,
+                  restarts=res.restarts, status_names=res.status_names,
+                  seed_entropy=res.seed_entropy, command="test")
+    result = invoke("simulate", path, "--grasps", "1")
+    assert result.exit_code == 0, result.output
+    assert "link pen [L]" in result.output and "link f [N]" in result.output
+    cols, attrs = read_simulation(path)
+    assert attrs["hand_shapes"] == 4
+    assert cols["link_penetration"][0] > 1e-3 and not cols["held"][0]
+    assert "link pen" not in invoke("simulate", res.path, "--grasps", "1", "-o",
+                                    tmp_path / "plain.h5").output
 
 
 def test_a_fingertip_shape_may_press_in_by_the_spring_deflection(ex2):
