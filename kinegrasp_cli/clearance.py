@@ -33,7 +33,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .shapes import Surface
+from .shapes import Ellipse, Ellipsoid, Superquadric, Surface
 
 __all__ = ["PointDistance", "SegmentDistance", "SegmentPairDistance", "point_distances",
            "segment_distances", "segment_pair_distances"]
@@ -65,13 +65,15 @@ class PointDistance(NamedTuple):
 class SegmentDistance(NamedTuple):
     """Signed distances of capsules to the object: d shape (k,) [m], ``d = D + ρ`` before the
     radius is taken off (the caller subtracts ρ); dA, dB: shape (k, 3), its gradients;
-    t: shape (k,), the parameter of the deepest point; exact as in :class:`PointDistance`."""
+    t: shape (k,), the parameter of the deepest point; exact as in :class:`PointDistance`;
+    x: the closest surface point of A + t (B − A) (a warm start for the next call)."""
 
     d: np.ndarray
     dA: np.ndarray
     dB: np.ndarray
     t: np.ndarray
     exact: np.ndarray
+    x: np.ndarray | None = None  # shape (k, 3): the closest surface points (the witnesses)
 
 
 class SegmentPairDistance(NamedTuple):
@@ -108,7 +110,14 @@ def point_distances(surface: Surface, P: np.ndarray, hessian: bool = False,
     first projection did not converge (the rounded cylinder's edges).
     """
     P = np.asarray(P, dtype=float).reshape(-1, 3)
-    best = _project(surface, P, hessian, x0)
+    if _nearest_multiplier(surface) is not None:
+        # an ellipse or ellipsoid: the closest point directly (inside too), then the same
+        # checks and derivatives as any projection (its Newton step is ~0 from there)
+        best = _project(surface, P, hessian, _ellipsoid_nearest(surface, P))
+        if best.exact.all():
+            return best
+    else:
+        best = _project(surface, P, hessian, x0)
     inside = np.flatnonzero((best.d < 0.0) | ~best.exact)
     if inside.size:
         L = _size(surface)
@@ -226,11 +235,183 @@ def _first_order(surface: Surface, P: np.ndarray, hessian: bool):
     return f, grad, H
 
 
-def segment_distances(surface: Surface, A: np.ndarray, B: np.ndarray) -> SegmentDistance:
+def segment_distances(surface: Surface, A: np.ndarray, B: np.ndarray,
+                      warm: tuple[np.ndarray, np.ndarray] | None = None) -> SegmentDistance:
     """Least signed distance to the surface over each segment A_i-B_i (shapes (k, 3) [m]),
-    with its gradients (module doc).  Subtract the capsule's radius to get its clearance."""
+    with its gradients (module doc).  Subtract the capsule's radius to get its clearance.
+
+    warm: (t, x), shapes (k,) and (k, 3), a previous result's witnesses (``t``, ``x``) to
+    start from.  Every segment is first solved by a joint Newton iteration
+    (:func:`_segment_newton`, from ``warm`` or from the best of its ends and midpoint); one
+    that it cannot certify as the global minimum (its core inside the object, a flat face
+    parallel to it, no convergence) is solved by the safeguarded nested search.  Both converge
+    to the same unique minimum, so the start changes the result only by rounding.
+    """
     A = np.asarray(A, dtype=float).reshape(-1, 3)
     B = np.asarray(B, dtype=float).reshape(-1, 3)
+    E = B - A
+    k = A.shape[0]
+    if warm is not None:
+        t0, x0 = np.asarray(warm[0], dtype=float), np.asarray(warm[1], dtype=float)
+    else:
+        ends = np.stack([A, A + 0.5 * E, B])  # (3, k, 3)
+        t0 = np.array([0.0, 0.5, 1.0])[np.argmin(surface.radial(ends), axis=0)]
+        x0 = surface.radial_projection(A + t0[:, None] * E)
+    t, x, n, d, ok = _segment_newton(surface, A, E, t0, x0)
+    if ok.all():
+        return SegmentDistance(d, (1.0 - t)[:, None] * n, t[:, None] * n, t,
+                               np.ones(k, dtype=bool), x)
+    slow = np.flatnonzero(~ok)
+    s = _segment_search(surface, A[slow], B[slow])
+    if n is None:  # (a singular Newton system: every segment the safe way)
+        return s
+    dA, dB = (1.0 - t)[:, None] * n, t[:, None] * n
+    t, x, d = t.copy(), x.copy(), d.copy()
+    t[slow], x[slow], d[slow], dA[slow], dB[slow] = s.t, s.x, s.d, s.dA, s.dB
+    exact = np.ones(k, dtype=bool)
+    exact[slow] = s.exact
+    return SegmentDistance(d, dA, dB, t, exact, x)
+
+
+def _rgh(surface: Surface, x: np.ndarray):
+    """r, ∇r and ∇²r at x, shape (k, 3), in one pass where the surface has one."""
+    if type(surface).implicit_hessian is Superquadric.implicit_hessian:
+        return surface._radial_v(x, 2)  # (the general superquadric's own combined pass)
+    return surface.radial(x), surface.implicit_grad(x), surface.implicit_hessian(x)
+
+
+def _segment_newton(surface: Surface, A: np.ndarray, E: np.ndarray, t: np.ndarray,
+                    x: np.ndarray):
+    """Newton's method on the joint conditions of a segment's closest point outside the object.
+
+    Unknowns (x, λ, t): ``x − A − t E + λ ∇r(x) = 0, r(x) = 1`` (x the closest surface point
+    of P = A + t E) and ``∇r(x) · E = 0`` (φ'(t) = 0), the last replaced by ``t = 0`` or
+    ``t = 1`` while the segment's end is the closest point (φ' of the right sign there).  From
+    a start near the witness it converges in a few steps, where :func:`segment_distances`'s
+    nested search (a projection per step of t) takes tens.  Returns (t, x, n, d, certified):
+    certified only where the result is provably the global minimum (module doc of
+    :func:`segment_distances`); the caller solves the others the safe way.
+    """
+    k = A.shape[0]
+    L = _size(surface)
+    eye = np.eye(3)
+    t = np.clip(t, 0.0, 1.0)
+    e2 = np.einsum("ki,ki->k", E, E)
+    point = e2 <= 1e-24 * L * L  # a sphere (A = B): t stays 0
+    t = np.where(point, 0.0, t)
+    P = A + t[:, None] * E
+    _, g, _ = _rgh(surface, x)
+    gg = np.einsum("ki,ki->k", g, g)
+    lam = np.einsum("ki,ki->k", P - x, g) / np.where(gg > 0, gg, 1.0)
+    floor = _nearest_multiplier(surface)
+    if floor is not None:  # (start, and stay, on the closest point's branch: λ > floor)
+        lam = np.maximum(lam, 0.5 * floor)
+    K = np.zeros((k, 5, 5))
+    res = np.zeros((k, 5))
+    done = np.zeros(k, dtype=bool)
+    tol = SEGMENT_TOL * L
+    for _ in range(SEGMENT_ITERATIONS):
+        r, g, Hr = _rgh(surface, x)
+        gE = np.einsum("ki,ki->k", g, E)
+        # the end stays the closest point while φ' points out of [0, 1]
+        fixed = point | ((t <= 0.0) & (gE >= 0.0)) | ((t >= 1.0) & (gE <= 0.0))
+        res[:, :3] = x - P + lam[:, None] * g
+        res[:, 3] = r - 1.0
+        res[:, 4] = np.where(fixed, 0.0, gE)
+        K[:, :3, :3] = eye + lam[:, None, None] * Hr
+        K[:, :3, 3] = g
+        K[:, :3, 4] = -E
+        K[:, 3, :3] = g
+        K[:, 4, :3] = np.where(fixed[:, None], 0.0, np.einsum("kij,kj->ki", Hr, E))
+        K[:, 4, 4] = fixed
+        with np.errstate(all="ignore"):
+            try:
+                step = np.linalg.solve(K, -res[:, :, None])[:, :, 0]
+            except np.linalg.LinAlgError:
+                return t, x, None, None, np.zeros(k, dtype=bool)
+        step[done] = 0.0
+        if floor is not None:
+            over = lam + step[:, 3] <= floor
+            if over.any():
+                step[over] *= (0.5 * (floor - lam[over]) / step[over, 3])[:, None]
+        x = x + step[:, :3]
+        lam = lam + step[:, 3]
+        tn = np.clip(t + step[:, 4], 0.0, 1.0)
+        dt = np.abs(tn - t)
+        t = tn
+        P = A + t[:, None] * E
+        small = (np.abs(step[:, :3]).max(axis=1) <= tol) & (dt * np.sqrt(e2) <= tol)
+        done |= small | ~np.isfinite(step).all(axis=1)
+        if done.all():
+            break
+    r, g, Hr = _rgh(surface, x)
+    gn = np.sqrt(np.einsum("ki,ki->k", g, g))
+    n = g / np.where(gn > 0, gn, 1.0)[:, None]
+    d = np.einsum("ki,ki->k", P - x, n)
+    gE = np.einsum("ki,ki->k", n, E)
+    # Outside a convex set, a surface point x with p − x along its outward normal is the
+    # projection of p; φ is convex in t, so φ'(t) = 0 (or the right sign at an end) is its
+    # global minimum over the segment.
+    resid = np.linalg.norm(x - P + d[:, None] * n, axis=1)
+    stat = np.where(point, True, np.where(t <= 0.0, gE >= -1e-9 * np.sqrt(e2),
+                                          np.where(t >= 1.0, gE <= 1e-9 * np.sqrt(e2),
+                                                   np.abs(gE) <= 1e-9 * np.sqrt(e2))))
+    nearest = (d > 1e-9 * L) & (surface.radial(P) > 1.0)
+    if floor is not None:
+        # An ellipse or ellipsoid: x_i = p_i a_i² / (a_i² + λ), and the closest boundary point
+        # (inside too) is the one stationary point with λ > −min a_i² (Eberly, "Distance from
+        # a point to an ellipse, an ellipsoid, or a hyperellipsoid").
+        nearest |= lam > floor
+    certified = (done & np.isfinite(d) & (np.abs(r - 1.0) <= 1e-9) & (resid <= 1e-9 * L)
+                 & stat & nearest)
+    return t, x, n, d, certified
+
+
+def _ellipsoid_nearest(surface: Surface, P: np.ndarray) -> np.ndarray:
+    """The closest boundary point of an ellipse or ellipsoid to each point of P, shape (k, 3)
+    (inside or outside): ``x_i = a_i² p_i / (a_i² + μ)`` with μ the root in (−min a_i², ∞) of
+    the decreasing convex ``F(μ) = Σ (a_i p_i / (a_i² + μ))² − 1`` (Eberly), by Newton's method
+    from its left, where it converges monotonically.  A point on the plane of the shortest axis
+    (where the root may not exist) gets the radial projection (the caller's projection goes on
+    from there)."""
+    if isinstance(surface, Ellipse):
+        axes = np.array([surface.a, surface.b])
+    else:
+        axes = np.asarray(surface.semi_axes, dtype=float)
+    dim = axes.size
+    Q = P[:, :dim]
+    a2 = axes**2
+    j = int(np.argmin(axes))
+    mu = -a2[j] + axes[j] * np.abs(Q[:, j])  # F(μ0) ≥ 0
+    ok = np.abs(Q[:, j]) > 1e-12 * axes[j]
+    for _ in range(PROJECTION_ITERATIONS * 2):
+        w = axes * Q / (a2 + mu[:, None])
+        F = np.einsum("ki,ki->k", w, w) - 1.0
+        dF = -2.0 * np.einsum("ki,ki->k", w * w, 1.0 / (a2 + mu[:, None]))
+        with np.errstate(all="ignore"):
+            step = np.where(ok, -F / dF, 0.0)
+        mu = mu + step
+        if np.all(np.abs(step) <= PROJECTION_TOL * a2.max()):
+            break
+    x = surface.radial_projection(P)
+    x[ok, :dim] = a2 * Q[ok] / (a2 + mu[ok, None])
+    return x
+
+
+def _nearest_multiplier(surface: Surface) -> float | None:
+    """−min a_i² (with a small relative margin) for an ellipse or an ellipsoid, else None."""
+    if isinstance(surface, Ellipse):
+        axes = np.array([surface.a, surface.b])
+    elif isinstance(surface, Ellipsoid):
+        axes = np.asarray(surface.semi_axes, dtype=float)
+    else:
+        return None
+    return -float(np.min(axes)) ** 2 * (1.0 - 1e-9)
+
+
+def _segment_search(surface: Surface, A: np.ndarray, B: np.ndarray) -> SegmentDistance:
+    """The safeguarded nested search of :func:`segment_distances`: a Newton iteration over t,
+    bracketed, with a full projection (:func:`point_distances`) of every trial point."""
     E = B - A
     k = A.shape[0]
     L = _size(surface)
@@ -267,7 +448,8 @@ def segment_distances(surface: Surface, A: np.ndarray, B: np.ndarray) -> Segment
     x = np.where((t <= 0.0)[:, None], d0.x, np.where((t >= 1.0)[:, None], d1.x, x))
     pdist = point_distances(surface, P, x0=x)
     n = pdist.n
-    return SegmentDistance(pdist.d, (1.0 - t)[:, None] * n, t[:, None] * n, t, pdist.exact)
+    return SegmentDistance(pdist.d, (1.0 - t)[:, None] * n, t[:, None] * n, t, pdist.exact,
+                           pdist.x)
 
 
 def _clamp(v):
