@@ -695,33 +695,38 @@ class ObjectClearance(ConstraintGroup):
 
 
 class FingerClearance(ConstraintGroup):
-    """Finger-finger clearance (hand.geometry): (|c_i − c_j| − r_i − r_j − margin) / L ≥ 0 per
-    pair of shapes (i, j) on different fingers, at the configurations ``config`` (0: q^t,
-    1: q^g), closed form (:func:`clearance.segment_pair_distances`)."""
+    """Hand-shape clearance (hand.geometry): (|c_i − c_j| − r_i − r_j − margin) / L ≥ 0 per
+    pair of shapes (i, j) (on different fingers, or a palm shape and a finger's), closed form
+    (:func:`clearance.segment_pair_distances`).  pairs: per configuration (0: q^t, 1: q^g),
+    its pairs, shape (p_c, 2) int; the rows are the configurations' pairs one after another."""
 
     name, kind, unit = "clearance_fingers", "ineq", "L"
 
-    def __init__(self, pairs: np.ndarray, configs: tuple[int, ...], radius: np.ndarray,
-                 margin: float, L: float, nz: int):
-        pairs = np.asarray(pairs, dtype=int).reshape(-1, 2)
-        if not set(configs) <= {0, 1}:
-            raise ValueError(f"FingerClearance: expected configurations 0 or 1, got {configs}")
-        self.configs = tuple(configs)
-        super().__init__(len(pairs) * len(self.configs), nz)
-        self.i, self.j = pairs[:, 0], pairs[:, 1]
+    def __init__(self, pairs: dict[int, np.ndarray], radius: np.ndarray, margin: float,
+                 L: float, nz: int):
+        if not set(pairs) <= {0, 1}:
+            raise ValueError(f"FingerClearance: expected configurations 0 or 1, got "
+                             f"{sorted(pairs)}")
         radius = np.asarray(radius, dtype=float)
-        self.offset = radius[self.i] + radius[self.j] + float(margin)
-        self.L, self.k = float(L), len(pairs)
+        self.parts = []
+        start = 0
+        for c, pc in sorted(pairs.items()):
+            pc = np.asarray(pc, dtype=int).reshape(-1, 2)
+            if len(pc):
+                i, j = pc[:, 0], pc[:, 1]
+                self.parts.append((c, i, j, radius[i] + radius[j] + float(margin),
+                                   slice(start, start + len(pc))))
+                start += len(pc)
+        super().__init__(start, nz)
+        self.L = float(L)
 
     def compute(self, pt, value, jacobian):
-        i, j, k, L = self.i, self.j, self.k, self.L
-        if not k:
-            return
-        for n, c in enumerate(self.configs):
+        L = self.L
+        for c, i, j, offset, own in self.parts:
             sp = pt.shapes[c]
             d = segment_pair_distances(sp.A[i], sp.B[i], sp.A[j], sp.B[j])
-            rows = slice(self.rows.start + n * k, self.rows.start + (n + 1) * k)
-            value[rows] = (d.d - self.offset) / L
+            rows = slice(self.rows.start + own.start, self.rows.start + own.stop)
+            value[rows] = (d.d - offset) / L
             if jacobian is not None:
                 jacobian[rows] = ((d.dA1[:, None, :] @ sp.dA[i])[:, 0]
                                   + (d.dB1[:, None, :] @ sp.dB[i])[:, 0]

@@ -491,44 +491,102 @@ class HandModel:
         self._shape_support = support[:, None, self._iv_act]
 
     def shape_pairs(self, margin: float = 0.0) -> np.ndarray:
-        """Pairs (i, j), i < j, of shapes on different fingers (palm shapes excluded) that
-        some configuration may bring within ``margin`` [m] of each other: shape (p, 2) int.
+        """Pairs (i, j), i < j, of shapes that some configuration may bring within ``margin``
+        [m] of each other: shapes on different fingers, and a palm shape with a finger's;
+        shape (p, 2) int.  Shapes of one finger are never paired.
 
-        A finger whose chain joints all turn (none slides) keeps every point of its link k
-        within ``Σ_{i<k} |o_{i+1} − o_i| + |p − o_k|`` of its first chain link's origin o_1
-        (fixed in the palm: it lies on its joint's axis), by the triangle inequality along the
-        joint origins o_i.  A pair whose fingers' balls (that bound plus the radius, about
-        o_1) are farther apart than the margin can never meet and is skipped.
+        A finger whose chain joints all turn (none slides) keeps every point p of a shape on
+        its link k within ``Σ_{i<k} |o_{i+1} − o_i| + |p − o_k|`` of its first chain link's
+        origin o_1 (fixed in the palm: it lies on its joint's axis), by the triangle inequality
+        along the joint origins o_i.  A pair of finger shapes whose balls (that bound plus the
+        radius, about each o_1) are farther apart than the margin can never meet, and so can a
+        palm shape farther than its radius, the margin and the ball's radius from o_1.  A palm
+        shape and a shape of the finger's first link with shapes (only shapeless links between
+        it and the palm) that already meet at the neutral configuration are joined at the
+        finger's base by construction (its proximal phalanx starts at the palm's edge) and are
+        not paired either (:meth:`palm_joined_pairs`).
         """
         shapes = self.shapes
-        n = self.n_fingers
         if not shapes:
             return np.zeros((0, 2), dtype=int)
+        roots, reach = self._shape_reach()
+        joined = {tuple(p) for p in self.palm_joined_pairs(margin)}
+        pairs = []
+        for i, si in enumerate(shapes):
+            for j in range(i + 1, len(shapes)):
+                sj = shapes[j]
+                if si.finger == sj.finger:
+                    continue
+                if si.finger < 0 or sj.finger < 0:
+                    palm, other = (si, sj) if si.finger < 0 else (sj, si)
+                    f = j if si.finger < 0 else i
+                    c = other.finger
+                    gap = _point_segment_distance(roots[c], palm.a, palm.b) - palm.radius
+                    if gap > reach[f] + margin or (i, j) in joined:
+                        continue
+                elif (np.linalg.norm(roots[si.finger] - roots[sj.finger])
+                      > self._finger_reach(reach, si.finger) + self._finger_reach(reach, sj.finger)
+                      + margin):
+                    continue
+                pairs.append((i, j))
+        return np.array(pairs, dtype=int).reshape(-1, 2)
+
+    def _finger_reach(self, reach: np.ndarray, c: int) -> float:
+        own = [reach[i] for i, sh in enumerate(self.shapes) if sh.finger == c]
+        return max(own) if own else 0.0
+
+    def _shape_reach(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per finger, its first chain link's origin o_1 (palm frame), shape (F, 3) [m]; per
+        shape, the radius of the ball about its finger's o_1 that holds it in every
+        configuration (:meth:`shape_pairs`; inf on a finger with a sliding joint, 0 for a palm
+        shape), shape (s,) [m]."""
         kin = self.kinematics(self.neutral(), jacobians=False)
-        roots, reach = np.zeros((n, 3)), np.full(n, np.inf)
+        roots = np.zeros((self.n_fingers, 3))
+        reach = np.zeros(len(self.shapes))
+        at: dict[str, float] = {}
         r0 = 0
         for c, chain in enumerate(self.chain_links):
             o = kin.p_HR[r0:r0 + len(chain)]
             r0 += len(chain)
             roots[c] = o[0]
-            if self.prismatic[self.finger_joints[c]].any():
-                continue
+            slides = bool(self.prismatic[self.finger_joints[c]].any())
             cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(o, axis=0), axis=1))])
-            at = {x: cum[i] for i, x in enumerate(chain)}
-            reach[c] = max(at[sh.link] + max(np.linalg.norm(sh.a), np.linalg.norm(sh.b))
-                           + sh.radius for sh in shapes if sh.finger == c) \
-                if any(sh.finger == c for sh in shapes) else 0.0
-        pairs = []
+            for i, x in enumerate(chain):
+                at[x] = np.inf if slides else cum[i]
+        for i, sh in enumerate(self.shapes):
+            if sh.finger >= 0:
+                reach[i] = (at[sh.link] + max(np.linalg.norm(sh.a), np.linalg.norm(sh.b))
+                            + sh.radius)
+        return roots, reach
+
+    def palm_joined_pairs(self, margin: float = 0.0) -> np.ndarray:
+        """Pairs (i, j), i < j, of a palm shape and a shape on its finger's first link with
+        shapes that are within ``margin`` [m] of each other at the neutral configuration: the
+        finger's base joins them by construction (:meth:`shape_pairs`), shape (p, 2) int.  The
+        verifier does not check these pairs either."""
+        shapes = self.shapes
+        if not shapes or not any(sh.finger < 0 for sh in shapes):
+            return np.zeros((0, 2), dtype=int)
+        first = {}
+        for c, chain in enumerate(self.chain_links):
+            carrying = [x for x in chain if any(sh.link == x and sh.finger == c for sh in shapes)]
+            if carrying:
+                first[c] = carrying[0]
+        P, _ = self.shape_points(self.neutral(), jacobians=False)
+        k = len(shapes)
+        out = []
         for i, si in enumerate(shapes):
             for j in range(i + 1, len(shapes)):
                 sj = shapes[j]
-                if si.finger < 0 or sj.finger < 0 or si.finger == sj.finger:
+                if (si.finger < 0) == (sj.finger < 0):
                     continue
-                c, d = si.finger, sj.finger
-                if np.linalg.norm(roots[c] - roots[d]) > reach[c] + reach[d] + margin:
+                other = sj if si.finger < 0 else si
+                if first.get(other.finger) != other.link:
                     continue
-                pairs.append((i, j))
-        return np.array(pairs, dtype=int).reshape(-1, 2)
+                d = _segment_segment_distance(P[i], P[k + i], P[j], P[k + j])
+                if d - si.radius - sj.radius <= margin:
+                    out.append((i, j))
+        return np.array(out, dtype=int).reshape(-1, 2)
 
     def shape_points(self, q: np.ndarray, jacobians: bool = True
                      ) -> tuple[np.ndarray, np.ndarray | None]:
@@ -1028,3 +1086,17 @@ class _MimicResolver:
             mult, off, cur = mult * k, mult * o + off, lead
             seen.add(cur)
         return cur, mult, off
+
+
+def _point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    """|p − c| for c the point of segment a-b closest to p, shapes (3,) [m]."""
+    e = b - a
+    ee = float(e @ e)
+    t = 0.0 if ee <= 0.0 else min(max(float((p - a) @ e) / ee, 0.0), 1.0)
+    return float(np.linalg.norm(p - a - t * e))
+
+
+def _segment_segment_distance(a1, b1, a2, b2) -> float:
+    """The distance between segments a1-b1 and a2-b2, shapes (3,) [m]."""
+    from .clearance import segment_pair_distances
+    return float(segment_pair_distances(a1, b1, a2, b2).d[0])

@@ -304,8 +304,8 @@ class GraspNLP:
         groups.append(NonPenetration(lay, cols, n, self.chain_finger, L))
         if model.min_separation > 0:
             groups.append(Separation(lay, cols, n, model.min_separation, L))
-        if stage.touch:
-            return groups
+        if stage.touch:  # (hand.geometry: the shapes kept clear from the touch on)
+            return groups + self._clearance_groups()
         groups.append(Equilibrium(lay, cols, F0, L, stage.rigid))
         if not stage.rigid:
             groups.append(Controllability(lay, cols, model.stiffness, tau0))
@@ -331,10 +331,10 @@ class GraspNLP:
         """The clearance groups of hand.geometry (docs/volumes.md); none without shapes.
 
         Object clearance at q^t for every shape (a fingertip shape: D ≥ −FINGERTIP_ALLOWANCE
-        r instead of the margin), and but in the touch stage at q^g for every shape that is no
-        fingertip shape (those press into the object by the springs' deflection, by design);
-        finger-finger clearance at q^t (and q^g) for every pair :meth:`HandModel.shape_pairs`
-        keeps.
+        r instead of the margin), and but in the touch and rigid stages at q^g for every shape
+        that is no fingertip shape (those press into the object by the springs' deflection, by design);
+        hand-shape clearance at q^t for every pair :meth:`HandModel.shape_pairs` keeps (finger
+        pairs and palm-finger pairs), and at q^g for those without a fingertip shape.
         """
         shapes = self.hand.shapes
         if not shapes:
@@ -346,8 +346,10 @@ class GraspNLP:
         k = len(shapes)
         cfg, idx = [np.zeros(k, dtype=int)], [np.arange(k)]
         marg = [np.where(tip, -FINGERTIP_ALLOWANCE * radius, margin)]
-        configs = (0,) if self.stage.touch else (0, 1)
-        if not self.stage.touch:
+        # q^g only where it is a variable: the touch and rigid stages have q^t alone (a rigid
+        # stage's q^g is a stale copy of the placement's joints)
+        configs = (0,) if self.stage.touch or self.stage.rigid else (0, 1)
+        if len(configs) == 2:
             rest = np.flatnonzero(~tip)
             cfg.append(np.ones(rest.size, dtype=int))
             idx.append(rest)
@@ -357,8 +359,12 @@ class GraspNLP:
             self.surface, np.concatenate(cfg), idx, radius[idx], np.concatenate(marg),
             self.model.L, self.layout.size)]
         pairs = self.hand.shape_pairs(margin)
+        # at q^g a fingertip shape is where its contact spring's deflection puts it, inside
+        # the object by design (as above): only the pairs without one
+        by_config = {c: pairs if c == 0 else pairs[~(tip[pairs[:, 0]] | tip[pairs[:, 1]])]
+                     for c in configs}
         if len(pairs):
-            groups.append(FingerClearance(pairs, configs, radius, margin, self.model.L,
+            groups.append(FingerClearance(by_config, radius, margin, self.model.L,
                                           self.layout.size))
         return groups
 
@@ -560,7 +566,7 @@ class GraspNLP:
         pt = Point(y, R, Jr, B, t, kt, W, dW, self.surface_points(y), U, dU, self._align_skews)
         if self.hand.shapes:  # hand.geometry: the shapes at q^t (and q^g)
             pt.shapes = (self._shape_points(pt, y[lay.qt], lay.qt, jac),)
-            if not self.stage.touch:
+            if not (self.stage.touch or self.stage.rigid):
                 pt.shapes += (self._shape_points(pt, y[lay.qg], lay.qg, jac),)
         if self.stage.touch:
             return pt

@@ -270,7 +270,8 @@ def clearance_violations(model: Kinestatic, R: np.ndarray, t: np.ndarray, qt: np
     of L: ``clearance_object`` (every shape at q^t, a fingertip shape down to
     −FINGERTIP_ALLOWANCE r; at q^g every shape, a fingertip shape down to that plus its
     contact's normal spring deflection, shape (n,) [m]) and ``clearance_fingers`` (pairs of
-    shapes on different fingers, at q^t and q^g)."""
+    shapes on different fingers and palm-finger pairs, at q^t and q^g, a fingertip shape at
+    q^g allowed its deflection)."""
     from .hand import FINGERTIP_ALLOWANCE
     hand, surface, L = model.hand, model.surface, model.L
     shapes = hand.shapes
@@ -280,6 +281,11 @@ def clearance_violations(model: Kinestatic, R: np.ndarray, t: np.ndarray, qt: np
     finger = np.array([sh.finger for sh in shapes])
     worst_obj = worst_ff = 0.0
     k = len(shapes)
+    # every pair of shapes on different fingers, and every palm-finger pair but those the
+    # finger's base joins by construction (HandModel.palm_joined_pairs)
+    joined = {tuple(p) for p in hand.palm_joined_pairs(margin)}
+    pairs = [(i, j) for i in range(k) for j in range(i + 1, k)
+             if finger[i] != finger[j] and (i, j) not in joined]
     for c, q in enumerate((qt, qg)):
         P, _ = hand.shape_points(q, jacobians=False)
         W = P @ R.T + t
@@ -289,12 +295,14 @@ def clearance_violations(model: Kinestatic, R: np.ndarray, t: np.ndarray, qt: np
         if c == 1:
             allowed = np.where(tip, allowed - deflection[np.maximum(finger, 0)], allowed)
         worst_obj = max(worst_obj, float(np.max(allowed - D, initial=0.0)))
-        pairs = [(i, j) for i in range(k) for j in range(i + 1, k)
-                 if finger[i] >= 0 and finger[j] >= 0 and finger[i] != finger[j]]
         if pairs:
             i, j = np.array(pairs).T
             Dp = _pair_distances(A[i], B[i], A[j], B[j]) - radius[i] - radius[j]
-            worst_ff = max(worst_ff, float(np.max(margin - Dp, initial=0.0)))
+            allowed = np.full(len(pairs), margin)
+            if c == 1:  # a fingertip shape where its spring's deflection puts it (as above)
+                allowed = (allowed - np.where(tip[i], deflection[np.maximum(finger[i], 0)], 0.0)
+                           - np.where(tip[j], deflection[np.maximum(finger[j], 0)], 0.0))
+            worst_ff = max(worst_ff, float(np.max(allowed - Dp, initial=0.0)))
     return {"clearance_object": worst_obj / L, "clearance_fingers": worst_ff / L}
 
 
