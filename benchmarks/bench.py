@@ -110,6 +110,31 @@ def evaluation_time(model, n: int = 300) -> float:
     return (time.perf_counter() - t) / n
 
 
+def volumes_evaluation_times(n: int = 200) -> dict[str, dict[str, float]]:
+    """Median seconds of one NLP evaluation with Jacobians (one thread) of the compliant
+    problem, with and without finger volumes (configs/exampleN.yaml against
+    exampleN_volumes.yaml), at points 1e-6 apart around a restart's start point, as an
+    optimizer's iterates are: the clearance projections start from the last evaluation's
+    witnesses (docs/volumes.md)."""
+    out = {}
+    for name in ("example1", "example2"):
+        row = {}
+        for suffix in ("", "_volumes"):
+            model = build_kinestatic(load_problem(REPO / "configs" / f"{name}{suffix}.yaml"))
+            place = initial_placement(model, np.random.default_rng(1))
+            nlp = GraspNLP(model, place.R0, place.align_axes, Stage())
+            z = nlp.z_from_y(place.y0)
+            dz = np.random.default_rng(2).normal(scale=1e-6, size=(n, z.size))
+            times = []
+            for k in range(n):
+                t = time.perf_counter()
+                nlp.evaluate(z + dz[k])
+                times.append(time.perf_counter() - t)
+            row["volumes" if suffix else "lines"] = float(np.median(times))
+        out[name] = row
+    return out
+
+
 def machine_step(n: int = 20000) -> float:
     """CPU seconds of one step of a fixed small-array workload that uses no kinegrasp code (a
     3×3 matrix-vector product, a dot product and a division, as numpy runs them on the tiny
@@ -304,13 +329,19 @@ def main() -> None:
                   f"more than {naive['speedup_lower_bound']:.0f}× (naive found none)")
             print(f"naive FD SLSQP reference (example1 τl 0.005): {ok}/{args.naive} feasible in "
                   f"{cpu:.1f} CPU-s = {ok / cpu:.3f} grasps/CPU-s; kinegrasp speed-up {sp}")
+    with threadpool_limits(1):
+        volumes = volumes_evaluation_times(50 if args.quick else 200)
+    for name, row in volumes.items():
+        print(f"one NLP evaluation with Jacobians, {name}: {1e3 * row['lines']:.2f} ms (lines), "
+              f"{1e3 * row['volumes']:.2f} ms ({name}_volumes.yaml; median, one thread)")
     steps = [t["machine_step_s"] for r in rows for t in r["runs"]]
     info["machine_step_s"] = float(np.median(steps))
     print(f"machine speed probe (a fixed 3×3 numpy step, no kinegrasp code; slower hours read "
           f"higher): {1e6 * np.median(steps):.2f} µs, range {1e6 * min(steps):.2f}–"
           f"{1e6 * max(steps):.2f} over the run's {len(steps)} probes")
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps({"machine": info, "problems": rows, "naive": naive}, indent=2))
+    Path(args.out).write_text(json.dumps({"machine": info, "problems": rows, "naive": naive,
+                                          "volumes_evaluation_s": volumes}, indent=2))
     print(f"wrote {args.out}")
 
 

@@ -24,8 +24,13 @@ hand:
   # "The paper's examples"), so the tabulated bound is infeasible: configs/example1_paper.yaml
   # keeps it and kinegrasp reports it infeasible with a diagnosis.  0.008 is the edge (51 of
   # 64 restarts find a grasp there, none at 0.0085); 0.006 solves with 63 of 64.
+  # CHANGED for the volumes (docs/volumes.md, "Example 1"): τ^l = 0.001 N·m instead of
+  # example1.yaml's 0.006.  The contact point is the pole of the distal capsule's tip sphere,
+  # so a clear fingertip points within ~18° of the surface normal (it may sink 5 % of its
+  # radius); with the soft contact springs no restart balanced τ^l = 0.003 clear of the object
+  # (the compliant stage ends with a distal link in it), 0.001 balances in every restart.
   torque_limits:
-    lower: 0.006                  # [N·m] (table: 0.01)
+    lower: 0.001                  # [N·m] (table: 0.01; example1.yaml: 0.006)
     upper: 0.1                    # [N·m]
   fingers:
     # Table II a): contact point x = (0, 1) cm in the distal link frame = (0, 0.01) m, the tip
@@ -42,7 +47,10 @@ object:
 
 contacts:
   model: PCWF                     # Table II b): "Friction (PCWF)"
-  friction: 0.5                   # Table II b): μ = 0.5 (dimensionless)
+  # CHANGED for the volumes: μ = 0.9 instead of Table II's 0.5.  With the fingertips pointing
+  # at the ellipse (above) the planar hand cannot pinch it head-on: every restart's squeeze
+  # needs friction 0.86 (docs/volumes.md), whatever τ^l.
+  friction: 0.9                   # Table II b): μ = 0.5 (dimensionless)
   # Table II b): K̃ = blkdiag(1, 1) N/cm = 100 N/m normal and tangential (planar PCWF, h = 2).
   stiffness: [100, 100]           # [N/m] [k_n, k_t]
   normal_alignment: false         # Example 1 has no normal alignment (b_c = 1, n_s = 6)

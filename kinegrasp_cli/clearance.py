@@ -275,6 +275,14 @@ def segment_distances(surface: Surface, A: np.ndarray, B: np.ndarray,
 
 def _rgh(surface: Surface, x: np.ndarray):
     """r, ∇r and ∇²r at x, shape (k, 3), in one pass where the surface has one."""
+    inv = _inverse_axes(surface)
+    if inv is not None:  # r = |x / a|, ∇r = x / (a² r), ∇²r = (diag(1 / a²) − ∇r ∇rᵀ) / r
+        q = x * inv
+        r = np.sqrt(np.einsum("ki,ki->k", q, q))
+        rs = np.where(r > 0.0, r, 1.0)
+        g = np.where((r > 0.0)[:, None], q * inv / rs[:, None], 0.0)
+        H = (np.diag(inv * inv) - g[:, :, None] * g[:, None, :]) / rs[:, None, None]
+        return r, g, np.where((r > 0.0)[:, None, None], H, 0.0)
     if type(surface).implicit_hessian is Superquadric.implicit_hessian:
         return surface._radial_v(x, 2)  # (the general superquadric's own combined pass)
     return surface.radial(x), surface.implicit_grad(x), surface.implicit_hessian(x)
@@ -396,6 +404,16 @@ def _ellipsoid_nearest(surface: Surface, P: np.ndarray) -> np.ndarray:
     x = surface.radial_projection(P)
     x[ok, :dim] = a2 * Q[ok] / (a2 + mu[ok, None])
     return x
+
+
+def _inverse_axes(surface: Surface) -> np.ndarray | None:
+    """1 / a_i per world axis, shape (3,) [1/m] (an ellipse's z: 0), for an ellipse or an
+    ellipsoid, else None."""
+    if isinstance(surface, Ellipse):
+        return np.array([1.0 / surface.a, 1.0 / surface.b, 0.0])
+    if type(surface) is Ellipsoid:
+        return 1.0 / np.asarray(surface.semi_axes, dtype=float)
+    return None
 
 
 def _nearest_multiplier(surface: Surface) -> float | None:

@@ -38,3 +38,7 @@ def test_bench_quick_writes_every_problem_and_the_naive_reference(tmp_path):
     assert "machine speed probe" in run.stdout
     for name in names:
         assert name in run.stdout  # the printed table has a row per problem
+    vol = data["volumes_evaluation_s"]  # one evaluation with and without finger volumes
+    assert set(vol) == {"example1", "example2"}
+    assert all(0 < t for row in vol.values() for t in row.values())
+    assert "example2_volumes.yaml; median, one thread" in run.stdout

@@ -85,6 +85,62 @@ def test_segment_distance_is_the_least_over_the_segment(name, make):
     assert np.all((brute - sd.d < 1e-4)[near])  # the grid's spacing, 0.2 mm
 
 
+@pytest.mark.parametrize("name,make", SURFACES, ids=[s[0] for s in SURFACES])
+def test_the_joint_newton_and_a_warm_start_agree_with_the_safe_search(name, make):
+    """segment_distances solves every capsule by one Newton iteration on (x, λ, t) first and
+    keeps it only where it is certified the global minimum; from any start (cold, a warm
+    start at another segment's witness) it must give what the nested search gives."""
+    from kinegrasp_cli.clearance import _segment_search
+    surface, rng = make(), np.random.default_rng(4)
+    A, B = _random(surface, rng, 24, 0.05), _random(surface, rng, 24, 0.05)
+    B[:3] = A[:3]  # spheres
+    safe = _segment_search(surface, A, B)
+    cold = segment_distances(surface, A, B)
+    warm = segment_distances(surface, A, B, warm=(cold.t[::-1].copy(), cold.x[::-1].copy()))
+    ok = safe.exact & (safe.d > -0.005)  # (deep inside: the medial axis, as above)
+    assert ok.sum() >= 8
+    for got in (cold, warm):
+        assert np.all(np.abs(got.d - safe.d)[ok] < 1e-10)
+        assert np.all(np.abs(got.dA - safe.dA)[ok] < 1e-6)
+        assert np.all(np.abs(got.dB - safe.dB)[ok] < 1e-6)
+
+
+def test_palm_finger_pairs_skip_the_finger_bases_and_the_verifier_checks_the_rest():
+    """SAH: the index's and middle's proximal capsules start at the palm box's edge (joined by
+    construction, not paired); the thumb, which can fold onto the palm, is paired with every
+    palm capsule; a grasp with a finger through the palm fails verification."""
+    from kinegrasp_cli.model import build_kinestatic
+    from kinegrasp_cli.verify import clearance_violations
+    model = build_kinestatic(with_geometry(example2(), urdf=True))
+    hand = model.hand
+    shapes = hand.shapes
+    palm = [i for i, sh in enumerate(shapes) if sh.finger < 0]
+    joined = {tuple(p) for p in hand.palm_joined_pairs()}
+    assert joined and all(shapes[j].link in ("index_proximal", "middle_proximal")
+                          for _, j in joined)
+    pairs = {tuple(p) for p in hand.shape_pairs()}
+    assert not pairs & joined
+    thumb = [i for i, sh in enumerate(shapes) if sh.link.startswith("thumb")]
+    assert all((min(p, t), max(p, t)) in pairs for p in palm for t in thumb)
+    q = hand.neutral()
+    free = clearance_violations(model, np.eye(3), np.zeros(3), q, q, np.zeros(model.n))
+    assert free["clearance_fingers"] == 0.0  # (the joined pairs overlap here: not checked)
+    # a sphere on the thumb's middle link big enough to reach into a palm capsule
+    P, _ = hand.shape_points(q, jacobians=False)
+    k = len(shapes)
+    mid = [i for i in thumb if shapes[i].link == "thumb_middle"][0]
+    o = P[mid]  # the capsule's end a: the link's origin
+    gap = min(segment_pair_distances(o, o, P[i], P[k + i]).d[0] - shapes[i].radius
+              for i in palm)
+    ball = ShapeSpec("sphere", (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), gap + 0.003)
+    fat = build_kinestatic(with_geometry(example2(), urdf=True,
+                                         links=(("thumb_middle", (ball,)),)))
+    found = clearance_violations(fat, np.eye(3), np.zeros(3), q, q, np.zeros(fat.n))
+    assert found["clearance_fingers"] * fat.L >= 0.003 - 1e-4  # (it may reach other fingers too)
+    sphere = [i for i, sh in enumerate(fat.hand.shapes) if sh.link == "thumb_middle"][0]
+    assert any(sphere in p for p in fat.hand.shape_pairs())
+
+
 def test_segment_pair_distance_against_dense_samples_and_finite_differences():
     rng, h = np.random.default_rng(3), 1e-7
     A1, B1, A2, B2 = (rng.normal(size=(60, 3)) for _ in range(4))
