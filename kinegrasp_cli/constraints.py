@@ -675,18 +675,14 @@ class ObjectClearance(ConstraintGroup):
         self.surface, self.L = surface, float(L)
         self.config, self.shape, self.offset = config, shape, radius + margin
         self.parts = [(c, np.flatnonzero(config == c)) for c in (0, 1) if (config == c).any()]
-        # Per part, the last evaluation's witnesses (t*, x*): the next projection starts there.
-        # The minimum is unique, so this changes results only by rounding, and the evaluations
-        # of one NLP run in one deterministic sequence (one restart, one process): the same
-        # seed gives the same results for any number of workers.
-        self._warm: list[tuple[np.ndarray, np.ndarray] | None] = [None] * len(self.parts)
 
     def compute(self, pt, value, jacobian):
-        for p, (c, rows) in enumerate(self.parts):  # rows: the group's own; + rows.start: the
-            sp = pt.shapes[c]                        # stacked ones
+        # (no warm start from the last evaluation: a point's values must not depend on which
+        # points were evaluated before it, to the last bit)
+        for c, rows in self.parts:  # rows: the group's own; + rows.start: the stacked ones
+            sp = pt.shapes[c]
             idx = self.shape[rows]
-            sd = segment_distances(self.surface, sp.A[idx], sp.B[idx], warm=self._warm[p])
-            self._warm[p] = (sd.t, sd.x)
+            sd = segment_distances(self.surface, sp.A[idx], sp.B[idx])
             out = self.rows.start + rows
             value[out] = (sd.d - self.offset[rows]) / self.L
             if jacobian is not None:
