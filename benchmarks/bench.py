@@ -111,11 +111,10 @@ def evaluation_time(model, n: int = 300) -> float:
 
 
 def volumes_evaluation_times(n: int = 200) -> dict[str, dict[str, float]]:
-    """Median seconds of one NLP evaluation with Jacobians (one thread) of the compliant
+    """Median CPU seconds of one NLP evaluation with Jacobians (one thread) of the compliant
     problem, with and without finger volumes (configs/exampleN.yaml against
-    exampleN_volumes.yaml), at points 1e-6 apart around a restart's start point, as an
-    optimizer's iterates are: the clearance projections start from the last evaluation's
-    witnesses (docs/volumes.md)."""
+    exampleN_volumes.yaml), at points 1e-6 apart around a restart's start point (seed 1's
+    placement: shapes deep in the object, the projections' dearest case)."""
     out = {}
     for name in ("example1", "example2"):
         row = {}
@@ -126,10 +125,10 @@ def volumes_evaluation_times(n: int = 200) -> dict[str, dict[str, float]]:
             z = nlp.z_from_y(place.y0)
             dz = np.random.default_rng(2).normal(scale=1e-6, size=(n, z.size))
             times = []
-            for k in range(n):
-                t = time.perf_counter()
+            for k in range(n):  # (CPU time: a busy machine's preemptions stay out of it)
+                t = time.process_time()
                 nlp.evaluate(z + dz[k])
-                times.append(time.perf_counter() - t)
+                times.append(time.process_time() - t)
             row["volumes" if suffix else "lines"] = float(np.median(times))
         out[name] = row
     return out
