@@ -18,9 +18,14 @@ its own exact gradient) is used instead, flagged in ``PointDistance.exact``.
 
 Segment to object (:func:`segment_distances`): a capsule (segment A-B, radius ρ) is at
 ``D = min_{t ∈ [0, 1]} d(A + t (B − A)) − ρ``.  The signed distance to a convex set is a convex
-function, so the minimum over t is one-dimensional and convex: a safeguarded Newton iteration on
-``φ'(t) = n · (B − A)``, ``φ'' = (B − A)ᵀ ∇²d (B − A)``.  Its gradient is
-``∂D/∂A = (1 − t*) n*``, ``∂D/∂B = t* n*`` (envelope theorem).  A sphere is a capsule with A = B.
+function, so the minimum over t is one-dimensional and convex.  Every capsule is first solved by
+one Newton iteration on the joint conditions in (x, λ, t), vectorised over the capsules, and
+kept where it is certified the global minimum (outside the object, or on an ellipse/ellipsoid
+on the closest point's branch λ > −min a_i²); the others by a safeguarded Newton iteration on
+``φ'(t) = n · (B − A)``, ``φ'' = (B − A)ᵀ ∇²d (B − A)``, a projection per trial t.  Its gradient
+is ``∂D/∂A = (1 − t*) n*``, ``∂D/∂B = t* n*`` (envelope theorem).  A sphere is a capsule with
+A = B.  On an ellipse or ellipsoid a point's closest boundary point is computed directly
+(:func:`_ellipsoid_nearest`).
 
 Segment to segment (:func:`segment_pair_distances`): closed form (the clamped closest points of
 two segments, as in Ericson, *Real-Time Collision Detection* §5.1.9), D = |c1 − c2| − ρ1 − ρ2
