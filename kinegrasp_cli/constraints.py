@@ -112,7 +112,7 @@ class Point:
 
     # (a slotted class: built once per evaluation, its statics set after the forces)
     __slots__ = ("y", "R", "Jr", "B", "t", "kt", "W", "dW", "sp", "U", "dU", "align_skews",
-                 "statics", "shapes")
+                 "statics", "shapes", "loaded")
 
     def __init__(self, y: np.ndarray, R: np.ndarray, Jr: np.ndarray, B: np.ndarray,
                  t: np.ndarray, kt: HandKinematics, W: np.ndarray, dW: np.ndarray | None,
@@ -123,6 +123,7 @@ class Point:
         self.align_skews = align_skews
         self.statics: Statics | None = None
         self.shapes: tuple[ShapePoints, ...] = ()  # hand.geometry: at q^t (and q^g)
+        self.loaded = None  # the loaded stage's states (kinegrasp_cli.loaded.LoadedStatics)
 
 
 class ShapePoints(NamedTuple):

@@ -77,6 +77,7 @@ from .geometry import (
     so3_log,
     so3_right_jacobian,
 )
+from .loaded import load_arrays, load_layout, loaded_groups, loaded_statics
 from .model import Kinestatic
 from .shapes import SurfacePoint
 
@@ -90,7 +91,8 @@ NLP_CONSTANTS_KEPT = 64
 class Layout:
     """Named slices of the decision vector (never raw offsets)."""
 
-    def __init__(self, planar: bool, m: int, gamma_dims: tuple[int, ...], torsion: bool = False):
+    def __init__(self, planar: bool, m: int, gamma_dims: tuple[int, ...], torsion: bool = False,
+                 n_loads: int = 0):
         self.planar = planar
         self.m = m
         n_pose = 3 if planar else 6
@@ -115,7 +117,9 @@ class Layout:
         o += self.force_dim * len(gamma_dims)
         # SF: each contact's torsional moment f_τ, the last of its force variables
         self.moment = tuple(slice(f.stop - 1, f.stop) for f in self.force) if torsion else ()
-        self.size = o
+        # the loaded stage's states (q^g_k, u_k) per load, last (kinegrasp_cli.loaded)
+        self.loads = load_layout(o, m, planar, n_loads)
+        self.size = self.loads.size
 
     @property
     def n_rot(self) -> int:
@@ -175,6 +179,7 @@ class Stage:
     squeeze: float = 0.0
     demand_power: int = 0
     touch_offset: float = 0.0
+    loads: bool = False
 
 
 def _rotate(R: np.ndarray, V: np.ndarray) -> np.ndarray:
@@ -257,9 +262,14 @@ class GraspNLP:
         self.stage = stage
         self.planar = model.planar
         dims = tuple(0 if g is not None else model.surface.dim for g in model.gamma_fixed)
-        self.layout = lay = Layout(self.planar, model.m, dims, model.torsion)
+        n_loads = len(model.spec.loads) if stage.loads and not (stage.touch or stage.rigid) else 0
+        self.layout = lay = Layout(self.planar, model.m, dims, model.torsion, n_loads)
+        self.loads = lay.loads
+        self.load_arrays = load_arrays(model.spec.loads, model.L) if n_loads else None
         self.scale = np.ones(lay.size)
         self.scale[lay.trans] = model.L
+        for u in lay.loads.u:  # the object's displacements δp, in units of L
+            self.scale[u.start:u.start + (2 if self.planar else 3)] = model.L
         for sl in lay.force:
             self.scale[sl] = model.F0
         for sl in lay.moment:
@@ -324,6 +334,8 @@ class GraspNLP:
             groups.append(TorqueLower(self.lower_idx, self.tau_lower, tau0, nz, dtau))
         if self.offset:
             groups.append(TouchLimits(lay, self.hand.lower, self.hand.upper))
+        if lay.loads.count:
+            groups += loaded_groups(self)
         return groups + self._clearance_groups()
 
     # ---------------------------------------------------------------- hand.geometry (volumes)
@@ -486,6 +498,11 @@ class GraspNLP:
             if sl.stop > sl.start:
                 b = self.model.gamma_bounds[c]
                 lo[sl], hi[sl] = b[:, 0], b[:, 1]
+        for q, u in zip(L.loads.q, L.loads.u):  # loaded states: joint limits; the object
+            lo[q], hi[q] = self.hand.lower, self.hand.upper  # within L and a quarter turn
+            lo[u], hi[u] = -0.5 * np.pi, 0.5 * np.pi
+            p = slice(u.start, u.start + self.dpos)
+            lo[p], hi[p] = -self.model.L, self.model.L
         if self.offset:  # x_t: the offsets the joint ranges allow (the limits are rows)
             span = self.hand.upper - self.hand.lower
             lo[L.qt], hi[L.qt] = -span / self.offset, span / self.offset
@@ -566,6 +583,8 @@ class GraspNLP:
             return pt
         pt.statics = (self._rigid_statics(pt, jac) if self.stage.rigid
                       else self._compliant_statics(pt, jac))
+        if self.loads.count:
+            pt.loaded = loaded_statics(pt, self, jac)
         return pt
 
     def _evaluate(self, y: np.ndarray, jac: bool) -> Evaluation:

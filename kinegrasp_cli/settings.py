@@ -58,6 +58,9 @@ class SolverSettings:
     rigid_abort: float = 1e-2
     """Scaled violation of a squeeze or rigid stage above which the restart stops early: the
     compliant problem practically never becomes feasible from there."""
+    loaded_stage: bool = True
+    """Problems with loads: the compliant stage again with every load's equilibrium as variables
+    (stage 8, kinegrasp_cli.loaded); False leaves the loads to the verifier and robust.py."""
     rigid_optimise: bool = True
     """With stiff contacts, optimise the rigid grasp's joint energy (the compliant optimum lies
     next to it); with soft ones the rigid stage reaches feasibility only either way."""

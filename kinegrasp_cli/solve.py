@@ -53,6 +53,9 @@ from .settings import DEFAULT_SETTINGS, SolverSettings
 from .stages import (StageRun, StopReason, add_iterations, minimize, optimise_and_polish, phase1,
                      run_stage)
 from .verify import Grasp, Verification, verify_grasp
+from . import stability
+from .geometry import so3_log
+from .loaded import load_wrenches
 
 
 class Outcome(enum.Enum):
@@ -505,7 +508,60 @@ def _rigid_and_compliant(ctx: _Context, sq: _Squeezed, p: _Progress) -> _Ending:
         z, _ = phase1(full, run.z, np.arange(n_core), ctx.deadline,
                       max_nfev=s.long_polish_nfev, settings=s)
         p.y = full.y_from_z(z)
+    if (model.spec.loads and s.loaded_stage and stability.supported(model)
+            and full.worst_violation(full.z_from_y(p.y))[1] <= ctx.tol):
+        return loaded(ctx, full, p, signs, run)
     return _Ending(None, run.stop, run.message)
+
+
+def loaded_start(nlp: GraspNLP, y: np.ndarray) -> np.ndarray:
+    """The loaded stage's start (``nlp``: its NLP) from an unloaded compliant point y: each
+    load's equilibrium of the springs' potential by Newton
+    (:func:`kinegrasp_cli.stability.loaded_equilibria`) or, where Newton fails, its first
+    step: the linear prediction u = S⁻¹ w with the joints' response."""
+    lay = nlp.layout
+    out = np.zeros(lay.size)
+    out[:y.size] = y
+    pt = nlp.point(out, False)
+    W = load_wrenches(nlp.model, pt.R, float(pt.statics.fn.mean()))
+    grasp = grasp_from_y(nlp, out)
+    states = stability.loaded_equilibria(nlp.model, grasp, W)
+    first = stability.loaded_equilibria(nlp.model, grasp, W, max_iter=1)
+    for k, (st, lin) in enumerate(zip(states, first)):
+        st = st if st.converged else lin
+        out[lay.loads.q[k]] = st.q
+        rot = so3_log(st.rotation)
+        out[lay.loads.u[k]] = (np.array([st.translation[0], st.translation[1], rot[2]])
+                               if nlp.planar else np.concatenate([st.translation, rot]))
+    return out
+
+
+def loaded(ctx: _Context, full: GraspNLP, p: _Progress, signs, unloaded: StageRun) -> _Ending:
+    """Stage 8 (problems with loads): the compliant problem with every load's equilibrium as
+    variables and constraints (:mod:`kinegrasp_cli.loaded`), from the unloaded grasp ``p.y``
+    and its loaded states.  Its point replaces the unloaded one only when it is feasible."""
+    model, s = ctx.model, ctx.settings
+    nlp = GraspNLP(model, full.R0, full.align_axes, Stage(signs=signs, loads=True))
+    lay = nlp.layout
+    y0 = loaded_start(nlp, p.y)
+    idx = np.arange(lay.size)
+    free = np.concatenate([idx[:lay.n_core], idx[lay.n_core + lay.force_dim * model.n:]])
+    z0 = nlp.z_from_y(y0)
+    if nlp.worst_violation(z0)[1] <= ctx.tol:
+        # the unloaded optimum meets every loaded state: it is the loaded problem's optimum
+        return _Ending(None, unloaded.stop, f"{unloaded.message}; carries its loads")
+    run = run_stage(nlp, z0, free, ctx.method, ctx.max_iter, ctx.tol, ctx.deadline, settings=s)
+    ctx.report("loaded", nlp, z0, run)
+    if run.z is None:
+        return _Ending(Outcome.TIMEOUT, StopReason.TIMEOUT, _OUT_OF_TIME)
+    p.count(run)
+    if nlp.worst_violation(run.z)[1] <= ctx.tol:
+        p.y = nlp.y_from_z(run.z)[:full.layout.size]
+        return _Ending(None, run.stop, f"{unloaded.message}; loaded stage: {run.message}")
+    if run.stop is StopReason.TIMEOUT:
+        return _Ending(Outcome.TIMEOUT, run.stop, run.message)
+    return _Ending(None, unloaded.stop, f"{unloaded.message}; loaded stage infeasible "
+                                        f"({nlp.worst_violation(run.z)[0]})")
 
 
 def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence,

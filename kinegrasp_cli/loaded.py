@@ -1,0 +1,352 @@
+"""Loaded equilibria as variables of the NLP (SPEC §7, docs/robustness.md "Loads").
+
+For each load k (an external wrench w_k on the object: force, moment about the object origin,
+world frame) the loaded stage's decision vector carries the grasping configuration under the
+load, q^g_k (m), and the object's displacement u_k: (δx, δy, δθ) planar, (δp, δφ) spatial, a
+material point p moving to R_o p + δp with R_o = exp(δφ).  q^t, q^r, the palm and γ are the
+unloaded grasp's.  In each loaded state the contact springs [5-8] join the fingertip
+x_c(q^g_k) to the material point touched at q^t, displaced with the object:
+
+    e_c = x_c(q^g_k) − (R_o x^t_c + δp),   n_c = R_o m_c,
+    f_c = k_t e_c + (k_n − k_t)(n_c · e_c) n_c          (PC: k_n (n_c · e_c) n_c)
+
+(the potential of :mod:`kinegrasp_cli.stability`, whose gradient the rows below are), and
+
+    load_controllability  K_q (q^r − q^g_k) − Σ_c J_c(q^g_k)ᵀ f_c = 0            / τ0
+    load_equilibrium      Σ_c f_c + w_F = 0,  Σ_c (x_c − δp) × f_c + w_M = 0  / F0, F0 L
+    load_friction         μ (n_c · f_c) − sqrt(|f_t|² + (ε F0)²) ≥ 0  (the margin's μ)  / F0
+    load_torque_upper     τ^u_j ∓ K_j (q^r_j − q^g_kj) ≥ 0                          / τ0
+
+and q^g_k within the joint limits (variable bounds).  A relative load ({push: β}) scales with
+the unloaded grasp's mean normal force, and a load in the palm frame turns with the palm: both
+depend on the variables, and their derivatives are in the Jacobians.
+
+Every loaded quantity depends on columns spread over the whole decision vector (the palm, q^t,
+γ, the load's own q^g_k and u_k, and for relative loads the unloaded forces' columns), so the
+Jacobians here are dense over y, shape (K, ·, nz): a handful of loads of a few contacts.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from .constraints import CONE_EPS, ConstraintGroup, Point, dots
+from .geometry import rotation_z, skews, so3_exp, so3_right_jacobian
+
+_PLANAR_WRENCH = np.array([0, 1, 5])  # F_x, F_y, M_z of (F, M)
+
+
+class LoadLayout(NamedTuple):
+    """The loaded states' columns, appended after a :class:`~kinegrasp_cli.problem.Layout`:
+    per load k, ``q[k]`` (m columns, q^g_k) then ``u[k]`` (3 planar, 6 spatial)."""
+
+    q: tuple[slice, ...]
+    u: tuple[slice, ...]
+    size: int  # the whole decision vector's size, loaded states included
+
+    @property
+    def count(self) -> int:
+        return len(self.q)
+
+
+def load_layout(start: int, m: int, planar: bool, n_loads: int) -> LoadLayout:
+    """The columns of n_loads loaded states from column ``start`` on."""
+    du = 3 if planar else 6
+    q, u, o = [], [], start
+    for _ in range(n_loads):
+        q.append(slice(o, o + m))
+        u.append(slice(o + m, o + m + du))
+        o += m + du
+    return LoadLayout(tuple(q), tuple(u), o)
+
+
+class LoadSpecArrays(NamedTuple):
+    """The problem's loads as arrays: wrench (K, 6) [N, N·m] (relative ones in units of the
+    mean normal force, moments times L); relative, palm: (K,) bool."""
+
+    wrench: np.ndarray
+    relative: np.ndarray
+    palm: np.ndarray
+
+
+def load_arrays(loads, L: float) -> LoadSpecArrays:
+    """:class:`~kinegrasp_cli.specs.LoadSpec` tuple -> arrays (relative moments times L)."""
+    w = np.array([list(ld.force) + [x * (L if ld.relative else 1.0) for x in ld.moment]
+                  for ld in loads], dtype=float).reshape(-1, 6)
+    return LoadSpecArrays(w, np.array([ld.relative for ld in loads], dtype=bool),
+                          np.array([ld.frame == "palm" for ld in loads], dtype=bool))
+
+
+class LoadedStatics(NamedTuple):
+    """The loaded states at one point, K loads, n contacts (Jacobians over y, None without).
+
+    f: (K, n, 3) [N] the fingers' forces, df (K, n, 3, nz).  fn: (K, n) their normal parts
+    along n_c, dfn (K, n, nz); dFF: (K, n, nz), d(|f|²/2).  h: (K, m) [N·m], K_q (q^r − q^g_k)
+    − Σ J_cᵀ f_c, dh (K, m, nz).  wrench: (K, 6), the object's equilibrium Σ f + w_F and
+    Σ (x − δp) × f + w_M, dwrench (K, 6, nz).  tau: (K, m) [N·m], K_q (q^r − q^g_k).
+    """
+
+    f: np.ndarray
+    df: np.ndarray | None
+    fn: np.ndarray
+    dfn: np.ndarray | None
+    dFF: np.ndarray | None
+    h: np.ndarray
+    dh: np.ndarray | None
+    wrench: np.ndarray
+    dwrench: np.ndarray | None
+    tau: np.ndarray
+
+
+def _unloaded_mean_fn(pt: Point, layout, nz: int, jac: bool):
+    """The unloaded grasp's mean normal force [N], with its gradient over y (nz,) or None."""
+    st = pt.statics
+    n = st.fn.size
+    mean = float(st.fn.mean())
+    if not jac:
+        return mean, None
+    g = np.zeros(nz)
+    g[st.shared] = st.dfn[:, :st.w].sum(axis=0) / n
+    a = st.dfn.shape[1] - st.w
+    for c, gs in enumerate(layout.gamma):
+        if gs.stop > gs.start:
+            g[gs] += st.dfn[c, st.w:st.w + a] / n
+    return mean, g
+
+
+def _wrenches_at(pt: Point, nlp, jac: bool):
+    """The loads' world wrenches at pt, shape (K, 6), with their Jacobians (K, 6, nz) or None:
+    relative loads scale with the unloaded mean normal force, palm ones turn with the palm."""
+    lay, ll, loads = nlp.layout, nlp.loads, nlp.load_arrays
+    nz, R, B = ll.size, pt.R, pt.B
+    mean_fn, dmean = (_unloaded_mean_fn(pt, lay, nz, jac) if loads.relative.any()
+                      else (1.0, None))
+    W0 = loads.wrench * np.where(loads.relative, mean_fn, 1.0)[:, None]
+    W = W0.copy()
+    dW = np.zeros((ll.count, 6, nz)) if jac else None
+    for k in range(ll.count):
+        if loads.palm[k]:
+            W[k, :3], W[k, 3:] = R @ W0[k, :3], R @ W0[k, 3:]
+        if jac:
+            if loads.relative[k]:
+                dW[k] = (W[k] / mean_fn)[:, None] * dmean[None, :]
+            if loads.palm[k]:
+                for part in (slice(0, 3), slice(3, 6)):
+                    dW[k, part, lay.rot] += -(skews(W[k, part]) @ B)
+    return W, dW
+
+
+def _displacement(nlp, uk: np.ndarray, cols: slice):
+    """The object's displacement u_k: δp (3,), R_o (3, 3), J_l (3, n_rot_u) with
+    d(R_o v)/d rot = −[R_o v]× J_l, and the columns of δp and of the rotation."""
+    if nlp.planar:
+        return (np.array([uk[0], uk[1], 0.0]), rotation_z(float(uk[2])),
+                np.array([[0.0], [0.0], [1.0]]), slice(cols.start, cols.start + 2),
+                slice(cols.start + 2, cols.stop))
+    Ro = so3_exp(uk[3:])
+    return (uk[:3], Ro, Ro @ so3_right_jacobian(uk[3:]),  # exp(φ + δ) ≈ exp(J_l δ) exp(φ)
+            slice(cols.start, cols.start + 3), slice(cols.start + 3, cols.stop))
+
+
+def loaded_statics(pt: Point, nlp, jac: bool) -> LoadedStatics:
+    """The loaded states' forces, residuals and Jacobians at pt (module doc).
+
+    nlp: the :class:`~kinegrasp_cli.problem.GraspNLP` (its layout, loads, hand and model)."""
+    model, lay, ll, hand = nlp.model, nlp.layout, nlp.loads, nlp.hand
+    n, m, nz, dpos, K = model.n, model.m, ll.size, nlp.dpos, ll.count
+    y, R, B, t = pt.y, pt.R, pt.B, pt.t
+    k_n, k_t, _ = model.k_contact
+    kt_ = k_t if model.contact_model != "PC" else 0.0
+    K_diag = model.stiffness
+    M, DM = pt.sp.m, pt.sp.dm
+    xt = pt.W[:n] + t
+    rq = slice(lay.rot.start, lay.qt.stop)
+    Wl, dWl = _wrenches_at(pt, nlp, jac)
+
+    f, fn = np.zeros((K, n, 3)), np.zeros((K, n))
+    h, wrench, tau = np.zeros((K, m)), np.zeros((K, 6)), np.zeros((K, m))
+    df = np.zeros((K, n, 3, nz)) if jac else None
+    dfn = np.zeros((K, n, nz)) if jac else None
+    dFF = np.zeros((K, n, nz)) if jac else None
+    dh = np.zeros((K, m, nz)) if jac else None
+    dwr = np.zeros((K, 6, nz)) if jac else None
+    for k in range(K):
+        qk = y[ll.q[k]]
+        dp, Ro, Jl, cols_p, cols_r = _displacement(nlp, y[ll.u[k]], ll.u[k])
+        kk = hand.kinematics_at(qk, chains=False)  # (its J_HC carries the hand's equilibrium)
+        xk = kk.p_HC @ R.T + t
+        a = xt @ Ro.T + dp  # the touched material points, displaced
+        N = M @ Ro.T
+        e = xk - a
+        ne = dots(N, e)
+        fk = kt_ * e
+        if k_n != kt_:
+            fk = fk + ((k_n - kt_) * ne)[:, None] * N
+        f[k], fn[k] = fk, dots(N, fk)
+        tau[k] = K_diag * (y[lay.qr] - qk)
+        fH = fk @ R  # Rᵀ f_c
+        JT = kk.J_HC.transpose(0, 2, 1)
+        h[k] = tau[k] - (JT @ fH[:, :, None])[:, :, 0].sum(axis=0)
+        r = xk - dp
+        wrench[k, :3] = fk.sum(axis=0) + Wl[k, :3]
+        wrench[k, 3:] = np.cross(r, fk).sum(axis=0) + Wl[k, 3:]
+        if not jac:
+            continue
+        # d x_k, d a, d N over y, shape (n, 3, nz)
+        dx = np.zeros((n, 3, nz))
+        dx[:, :dpos, lay.trans] = np.eye(dpos)
+        dx[:, :, lay.rot] = -(skews(xk - t) @ B)
+        dx[:, :, ll.q[k]] = R @ kk.J_HC
+        da = np.zeros((n, 3, nz))
+        da[:, :, lay.trans] = Ro[:, :dpos]
+        da[:, :, rq] = Ro @ pt.dW[:n]
+        da[:, :dpos, cols_p] += np.eye(dpos)
+        da[:, :, cols_r] = -(skews(a - dp) @ Jl)
+        dN = np.zeros((n, 3, nz))
+        dN[:, :, cols_r] = -(skews(N) @ Jl)
+        for c, gs in enumerate(lay.gamma):
+            if gs.stop > gs.start:
+                dN[c, :, gs] = Ro @ DM[c]
+        de = dx - da
+        dfk = kt_ * de
+        if k_n != kt_:
+            dne = (N[:, None, :] @ de)[:, 0] + (e[:, None, :] @ dN)[:, 0]
+            dfk = dfk + (k_n - kt_) * (N[:, :, None] * dne[:, None, :]
+                                       + ne[:, None, None] * dN)
+        df[k] = dfk
+        dfn[k] = (N[:, None, :] @ dfk)[:, 0] + (fk[:, None, :] @ dN)[:, 0]
+        dFF[k] = (fk[:, None, :] @ dfk)[:, 0]
+        # hand equilibrium: d(Rᵀ f) = Rᵀ df (+ [Rᵀ f]× Jr on the palm's rotation)
+        dfH = R.T @ dfk
+        dfH[:, :, lay.rot] += skews(fH) @ pt.Jr
+        dh[k] = -(JT @ dfH).sum(axis=0)
+        dh[k][:, lay.qr] += np.diag(K_diag)
+        dh[k][:, ll.q[k]] -= np.diag(K_diag) + hand.contact_hessians_dot(kk, fH)
+        dr = dx.copy()
+        dr[:, :dpos, cols_p] -= np.eye(dpos)
+        dwr[k, :3] = dfk.sum(axis=0) + dWl[k, :3]
+        dwr[k, 3:] = (skews(r) @ dfk - skews(fk) @ dr).sum(axis=0) + dWl[k, 3:]
+    return LoadedStatics(f, df, fn, dfn, dFF, h, dh, wrench, dwr, tau)
+
+
+# --------------------------------------------------------------------------------- the groups
+class LoadControllability(ConstraintGroup):
+    """Each loaded state's hand equilibrium: (K_q (q^r − q^g_k) − Σ_c J_c(q^g_k)ᵀ f_c) / τ0."""
+
+    name, kind, unit = "load_controllability", "eq", "τ0"
+
+    def __init__(self, n_loads: int, m: int, tau0: float, nz: int):
+        super().__init__(n_loads * m, nz)
+        self.tau0 = float(tau0)
+
+    def compute(self, pt, value, jacobian):
+        ls = pt.loaded
+        value[self.rows] = ls.h.reshape(-1) / self.tau0
+        if jacobian is not None:
+            jacobian[self.rows] = ls.dh.reshape(self.size, -1) / self.tau0
+
+
+class LoadEquilibrium(ConstraintGroup):
+    """Each loaded state's object equilibrium with its load: (Σ f + w_F) / F0 and
+    (Σ (x_c − δp) × f_c + w_M) / (F0 L) (planar: F_x, F_y, M_z)."""
+
+    name, kind, unit = "load_equilibrium", "eq", "F0, F0·L"
+
+    def __init__(self, n_loads: int, planar: bool, F0: float, L: float, nz: int):
+        self.sel = _PLANAR_WRENCH if planar else np.arange(6)
+        self.eq_unit = np.array([F0] * 3 + [F0 * L] * 3)[self.sel]
+        super().__init__(n_loads * self.sel.size, nz)
+
+    def compute(self, pt, value, jacobian):
+        ls = pt.loaded
+        value[self.rows] = (ls.wrench[:, self.sel] / self.eq_unit).reshape(-1)
+        if jacobian is not None:
+            jacobian[self.rows] = (ls.dwrench[:, self.sel] / self.eq_unit[:, None]
+                                   ).reshape(self.size, -1)
+
+
+class LoadFriction(ConstraintGroup):
+    """Each loaded state's friction cones, smoothed and conservative as :class:`Friction`'s:
+    PCWF (μ f_n − sqrt(|f_t|² + (ε F0)²)) / F0 ≥ 0, PC f_n / F0 ≥ 0 (μ with the margin)."""
+
+    name, kind, unit = "load_friction", "ineq", "F0"
+
+    def __init__(self, n_loads: int, n: int, contact_model: str, mu: float, F0: float, nz: int):
+        if contact_model not in ("PC", "PCWF"):
+            raise ValueError(f"LoadFriction: expected a contact model PC or PCWF, got "
+                             f"{contact_model!r}")
+        super().__init__(n_loads * n, nz)
+        self.pc_only, self.mu, self.F0 = contact_model == "PC", float(mu), float(F0)
+
+    def compute(self, pt, value, jacobian):
+        ls, F0, mu = pt.loaded, self.F0, self.mu
+        fn = ls.fn
+        if self.pc_only:
+            value[self.rows] = fn.reshape(-1) / F0
+            if jacobian is not None:
+                jacobian[self.rows] = ls.dfn.reshape(self.size, -1) / F0
+            return
+        ft2 = np.maximum(np.einsum("kci,kci->kc", ls.f, ls.f) - fn * fn, 0.0)
+        sq = np.sqrt(ft2 + (CONE_EPS * F0) ** 2)
+        value[self.rows] = ((mu * fn - sq) / F0).reshape(-1)
+        if jacobian is not None:
+            dft2_half = ls.dFF - fn[:, :, None] * ls.dfn
+            J = (mu * ls.dfn - dft2_half / sq[:, :, None]) / F0
+            jacobian[self.rows] = J.reshape(self.size, -1)
+
+
+class LoadTorqueUpper(ConstraintGroup):
+    """Each loaded state's upper torque bounds [15]: (τ^u_j ∓ K_j (q^r_j − q^g_kj)) / τ0 ≥ 0
+    for the loaded joints with a finite τ^u_j (``joints``), rows alternating; linear."""
+
+    name, kind, unit = "load_torque_upper", "ineq", "τ0"
+
+    def __init__(self, ll: LoadLayout, qr: slice, joints: np.ndarray, tau_upper: np.ndarray,
+                 stiffness: np.ndarray, tau0: float):
+        self.joints = np.asarray(joints, dtype=int)
+        super().__init__(ll.count * 2 * self.joints.size, ll.size)
+        self.ll, self.qr, self.tau0 = ll, qr, float(tau0)
+        self.K = np.asarray(stiffness, dtype=float)[self.joints]
+        self.b = np.repeat(np.asarray(tau_upper, dtype=float)[self.joints], 2)
+        self.sign = np.tile([-1.0, 1.0], self.joints.size)
+
+    def constant_jacobian(self, J):
+        j, r0 = self.joints, self.rows.start
+        for k, qs in enumerate(self.ll.q):
+            for i, jj in enumerate(j):
+                for s, sg in enumerate((-1.0, 1.0)):
+                    row = r0 + (k * j.size + i) * 2 + s
+                    J[row, self.qr.start + jj] = sg * self.K[i] / self.tau0
+                    J[row, qs.start + jj] = -sg * self.K[i] / self.tau0
+
+    def compute(self, pt, value, jacobian):
+        if not self.size:
+            return
+        tau = pt.loaded.tau[:, self.joints]  # (K, j)
+        value[self.rows] = ((self.b + self.sign * np.repeat(tau, 2, axis=1)) / self.tau0
+                            ).reshape(-1)
+
+
+def loaded_groups(nlp) -> list[ConstraintGroup]:
+    """The loaded stage's groups (module doc), for :meth:`GraspNLP._make_groups`."""
+    model, ll = nlp.model, nlp.loads
+    K, nz = ll.count, ll.size
+    return [LoadControllability(K, model.m, model.tau0, nz),
+            LoadEquilibrium(K, nlp.planar, model.F0, model.L, nz),
+            LoadFriction(K, model.n, model.contact_model, model.mu, model.F0, nz),
+            LoadTorqueUpper(ll, nlp.layout.qr, nlp.upper_idx, model.tau_upper, model.stiffness,
+                            model.tau0)]
+
+
+# ------------------------------------------------------------------------- the loaded stage
+def load_wrenches(model, R: np.ndarray, mean_fn: float) -> np.ndarray:
+    """The problem's loads as world wrenches for a grasp whose palm turns by R and whose mean
+    normal force is mean_fn [N]: shape (K, 6) (force [N], moment [N·m])."""
+    la = load_arrays(model.spec.loads, model.L)
+    W = la.wrench * np.where(la.relative, mean_fn, 1.0)[:, None]
+    W[la.palm, :3] = W[la.palm, :3] @ R.T
+    W[la.palm, 3:] = W[la.palm, 3:] @ R.T
+    return W
+
