@@ -77,7 +77,10 @@ contacts.regions                    no        null; or a list with one entry per
                                               {gamma_bounds: [[lo, hi], ...]} or {point: [γ...]}
                                               (one entry per surface parameter: 1 for an
                                               ellipse, 2 otherwise)
-objective                           no        joint_energy | stiffness_match
+objective                           no        joint_energy | stiffness_match | robust (joint
+                                              energy + robust_weight × the mean squared
+                                              friction usage, docs/robustness.md)
+robust_weight                       no        1.0 (≥ 0): objective robust's friction weight
 solver.method                       no        slsqp | trust-constr
 solver.restarts / workers / seed    no        64 (≥ 1) / 0 = all cores (≥ 0) / 0 (≥ 0)
 solver.max_iter / tolerance         no        500 (≥ 1) / 1e-6 (1e-14 .. 1e-2)
@@ -189,7 +192,7 @@ SWEEP_KEYS = (
 )
 
 _TOP_KEYS = ("schema", "name", "planar", "hand", "object", "contacts", "objective", "solver",
-             "output", "robust", "loads")
+             "output", "robust", "loads", "robust_weight")
 _HAND_KEYS = ("urdf", "palm_link", "stiffness", "torque_limits", "fingers", "geometry")
 _GEOMETRY_KEYS = ("urdf", "chains", "links", "margin")
 _FINGER_KEYS = ("name", "link", "contact_point", "contact_normal")
@@ -586,14 +589,16 @@ def _parse_into(ck: _Checker, data: Any, source: str, base_dir: Path, check_file
                                       else None), planar)
     objective = data.get("objective", "joint_energy")
     objective = ck.choice(objective, "objective", OBJECTIVES)
+    robust_weight = ck.number(data.get("robust_weight", 1.0), "robust_weight", lower=0.0)
     solver = _parse_solver(ck, _or_empty(data.get("solver")))
     output = _parse_output(ck, data, base_dir, name)
 
-    parts = (name, planar, hand, obj, contacts, objective, solver, output, loads)
+    parts = (name, planar, hand, obj, contacts, objective, solver, output, loads, robust_weight)
     if ck.problems or any(x is BAD for x in parts):
         return None
     return ProblemSpec(name=name, planar=planar, hand=hand, object=obj, contacts=contacts,
                        objective=objective, solver=solver, output=output, loads=loads,
+                       robust_weight=robust_weight,
                        schema=SCHEMA_VERSION, source=source)
 
 
@@ -1309,6 +1314,7 @@ def problem_to_dict(spec: ProblemSpec) -> dict[str, Any]:
                    "frame": ld.frame, **({"relative": True} if ld.relative else {})}
                   for ld in spec.loads],
         "objective": spec.objective,
+        "robust_weight": float(spec.robust_weight),
         "solver": {"method": s.method, "restarts": int(s.restarts), "workers": int(s.workers),
                    "seed": int(s.seed), "max_iter": int(s.max_iter),
                    "tolerance": float(s.tolerance), "time_limit": float(s.time_limit)},

@@ -79,6 +79,7 @@ from .geometry import (
 )
 from .loaded import load_arrays, load_layout, loaded_groups, loaded_statics
 from .model import Kinestatic
+from .objectives import friction_usage
 from .shapes import SurfacePoint
 
 _Z = np.array([0.0, 0.0, 1.0])
@@ -621,12 +622,17 @@ class GraspNLP:
             if jac:
                 df = (st.tau / K) @ st.dtau / self._energy_unit
             return E / self._energy_unit, df
-        if model.spec.objective == "joint_energy":
-            E = 0.5 * float(st.dq @ st.tau)
+        if model.spec.objective in ("joint_energy", "robust"):
+            E = 0.5 * float(st.dq @ st.tau) / self._energy_unit
             if jac:
                 df[lay.qr] = st.tau / self._energy_unit
                 df[lay.qg] = -df[lay.qr]
-            return E / self._energy_unit, df
+            if model.spec.objective == "robust":  # plus the weighted friction usage
+                U, dU = friction_usage(st, lay, model.mu_stated, model.F0, jac)
+                E += model.spec.robust_weight * U
+                if jac:
+                    df += model.spec.robust_weight * dU
+            return E, df
         return self._stiffness_match(pt.R, pt.Jr, st.kin, pt.sp.m, pt.sp.dm, jac)
 
     def _friction_demand(self, st: Statics, df: np.ndarray | None):

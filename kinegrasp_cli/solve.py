@@ -633,10 +633,13 @@ def grasp_from_y(nlp: GraspNLP, y: np.ndarray) -> Grasp:
 
 
 def physical_objective(model: Kinestatic, grasp: Grasp, scaled: float) -> float:
-    """The objective in physical units: joint energy [J], or ||K_q − JᵀK'J||_F [N·m/rad]."""
+    """The objective in physical units: joint energy [J], ||K_q − JᵀK'J||_F [N·m/rad], or
+    (robust) the joint energy plus the weighted friction usage in its unit τ0²/min K_q [J]."""
     if model.spec.objective == "joint_energy":
         dq = grasp.q_ref - grasp.q_grasp
         return 0.5 * float(dq @ (model.stiffness * dq))
+    if model.spec.objective == "robust":
+        return scaled * model.tau0**2 / float(np.min(model.stiffness))
     return scaled * float(np.min(model.stiffness))
 
 

@@ -18,7 +18,7 @@ GRAVITY = 9.81  # [m/s²]: a gravity load's default g, and the replay's (--gravi
 
 CONTACT_MODELS = ("PC", "PCWF", "SF")
 OBJECT_TYPES = ("ellipse", "ellipsoid", "sphere", "superquadric", "cylinder")
-OBJECTIVES = ("joint_energy", "stiffness_match")
+OBJECTIVES = ("joint_energy", "stiffness_match", "robust")
 METHODS = ("slsqp", "trust-constr")
 
 # A per-joint value as written: a scalar, a tuple in joint order, or a tuple of
@@ -202,6 +202,7 @@ class ProblemSpec:
     solver: SolverSpec = SolverSpec()
     output: OutputSpec | None = None
     loads: tuple[LoadSpec, ...] = ()
+    robust_weight: float = 1.0  # objective robust: the friction usage's weight (objectives.py)
     schema: int = SCHEMA_VERSION
     source: str = field(default="", compare=False)
 

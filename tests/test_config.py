@@ -586,6 +586,17 @@ def test_a_stability_margin_with_soft_fingers_is_refused(tmp_path):
     assert parse(data, tmp_path).contacts.stability_margin is None
 
 
+def test_the_robust_objective_and_its_weight(tmp_path):
+    data = planar_problem(PLANAR_URDF)
+    assert parse(data, tmp_path).robust_weight == 1.0
+    data.update(objective="robust", robust_weight=0.25)
+    spec = parse(data, tmp_path)
+    assert (spec.objective, spec.robust_weight) == ("robust", 0.25)
+    data["robust_weight"] = -1
+    (line,) = errors(data, tmp_path)
+    assert "robust_weight: expected a number >= 0.0, got -1" in line
+
+
 def test_robust_must_be_a_boolean(tmp_path):
     data = planar_problem(PLANAR_URDF)
     data["robust"] = "yes"

@@ -58,6 +58,8 @@ CASES = [
     ("ex2-SF", lambda: example2(model="SF")),
     ("ex2-noalign", lambda: example2(alignment=False)),
     ("ex2-stiffness", lambda: example2(objective="stiffness_match")),
+    ("ex1-robust", lambda: replace(example1(objective="robust"), robust_weight=2.5)),
+    ("ex2-robust", lambda: replace(example2(objective="robust"), robust_weight=2.5)),
     ("ex2-separation", lambda: example2(min_separation=0.05)),
     ("ex1-volumes", lambda: with_geometry(example1(), chains=0.002, margin=0.001)),
     ("ex2-volumes", lambda: with_geometry(example2(), chains=0.006)),
