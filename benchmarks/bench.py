@@ -97,11 +97,16 @@ def problems(quick: bool):
     return out
 
 
-def evaluation_time(model, n: int = 300) -> float:
-    """Mean seconds of one full NLP evaluation (f, c, all Jacobians) at nearby points."""
+def evaluation_time(model, n: int = 300, stage: Stage | None = None) -> float:
+    """Mean seconds of one full NLP evaluation (f, c, all Jacobians) at nearby points.  With
+    ``Stage(loads=True)``: the loaded stage's NLP, every loaded state at the unloaded one."""
     place = initial_placement(model, np.random.default_rng(1))
-    nlp = GraspNLP(model, place.R0, place.align_axes, Stage())
-    z = nlp.z_from_y(place.y0)
+    nlp = GraspNLP(model, place.R0, place.align_axes, stage or Stage())
+    y = np.zeros(nlp.layout.size)
+    y[:place.y0.size] = place.y0
+    for q in nlp.layout.loads.q:
+        y[q] = y[nlp.layout.qg]
+    z = nlp.z_from_y(y)
     rng = np.random.default_rng(2)
     dz = rng.normal(scale=1e-6, size=(n, z.size))
     t = time.perf_counter()
@@ -213,6 +218,7 @@ def main() -> None:
     ap.add_argument("--out", default=str(REPO / "benchmarks" / "out" / "bench.json"))
     ap.add_argument("--quick", action="store_true", help="few restarts (smoke test of the script)")
     ap.add_argument("--naive", type=int, default=16, help="restarts of the naive FD reference")
+    ap.add_argument("--only", default="", help="only the problems whose name contains this")
     ap.add_argument("--repeat", type=int, default=1,
                     help="runs of every measurement; timings reported as their medians")
     args = ap.parse_args()
@@ -241,6 +247,8 @@ def main() -> None:
     print(header)
     with threadpool_limits(1):
         for name, spec, n in problems(args.quick):
+            if args.only not in name:
+                continue
             model = build_kinestatic(spec)
             timings, outcomes = [], []
             for _ in range(args.repeat):
@@ -274,6 +282,14 @@ def main() -> None:
                    "two_workers_grasps_per_s": rate2,
                    "scaling": rate2 / rate1 if rate1 > 0 else None,
                    "runs_agree": all(o == outcomes[0] for o in outcomes), "runs": timings}
+            if spec.loads:  # the loaded stage's NLP: every load's equilibrium as variables
+                row["loaded_evaluation_s"] = evaluation_time(model, stage=Stage(loads=True))
+                nlp = GraspNLP(model, np.eye(3), np.eye(3)[[0] * model.n], Stage(loads=True))
+                row["loaded_nlp"] = {"variables": nlp.layout.size, "eq": nlp.n_eq,
+                                     "ineq": nlp.n_in}
+                print(f"  ({name}: loaded stage NLP {nlp.layout.size} variables, {nlp.n_eq} eq, "
+                      f"{nlp.n_in} ineq rows, {1e6 * row['loaded_evaluation_s']:.0f} µs per "
+                      f"evaluation)")
             rows.append(row)
             scale = f"{row['scaling']:.2f}" if row["scaling"] else "-"
             if args.repeat > 1:
@@ -286,7 +302,7 @@ def main() -> None:
                   f"{1e6 * t_eval:>8.0f} {rate2:>11.2f} {scale:>6} {distinct:>8} "
                   f"{_g(row['median_objective']):>9} {_g(row['best_objective']):>9}", flush=True)
         naive = {}
-        if args.naive > 0:
+        if args.naive > 0 and not args.only:
             spec = problems(True)[1][1]  # example1, τl 0.005
             model = build_kinestatic(spec)
             naive_runs = [naive_reference(model, args.naive) for _ in range(args.repeat)]

@@ -23,6 +23,10 @@ unit L: (D − margin) / L ≥ 0 at q^t and q^g.  These groups (hand.geometry, d
 read ``Point.shapes``: per configuration the world positions of the shapes' segment ends and their Jacobians, and
 measure signed distances with :mod:`kinegrasp_cli.clearance`.
 
+The loaded stage's groups (``load_controllability``, ``load_equilibrium``, eq;
+``load_friction``, ``load_torque_upper``, ineq) live in :mod:`kinegrasp_cli.loaded` and read
+``Point.loaded``.
+
 Adding a group: write a subclass (its constructor checks its inputs and computes everything
 that does not depend on the point; ``compute`` only reads the point) and list it in
 :meth:`GraspNLP._make_groups`; its test goes in ``tests/test_constraints.py``.

@@ -24,6 +24,11 @@ stacked per kind in this order (each only where it applies)::
     eq:    reach [1], align [2], equilibrium [9], controllability [13]
     ineq:  align_cos [2], nonpenetration [3], separation, squeeze_c | squeeze, friction [10],
            torque_upper [15], torque_lower [16], touch_limits [4]
+    (the loaded stage, Stage.loads: then load_controllability, load_equilibrium (eq) and
+     load_friction, load_torque_upper (ineq), kinegrasp_cli.loaded)
+
+With Stage.loads the decision vector ends with each load's loaded state (q^g_k, u_k),
+``Layout.loads``.
 
 This module computes what the groups read (:class:`~kinegrasp_cli.constraints.Point`): the
 touching configuration, each stage's contact forces (springs [5-8], or the rigid stage's
@@ -165,6 +170,8 @@ class Stage:
     demand_power: rigid stage only: when p > 0 the objective is the friction demand
         ``Σ_c (|f_t| / f_n)^(2p)`` instead of the joint energy (how much friction the contact
         geometry needs to balance a squeeze).
+    loads: compliant stage only: every load's equilibrium as variables and constraints
+        (:mod:`kinegrasp_cli.loaded`, the loaded stage); no effect without loads.
     touch_offset: compliant stage only: when s > 0, the optimizer's variables for q^t are the
         offsets ``x_t = (q^t − q^g) / s`` from the grasping configuration (in units of s rad
         or m), so that a step in q^g carries q^t along and holds the contact deflections,
