@@ -21,9 +21,10 @@ and q^g_k within the joint limits (variable bounds).  A relative load ({push: β
 the unloaded grasp's mean normal force, and a load in the palm frame turns with the palm: both
 depend on the variables, and their derivatives are in the Jacobians.
 
-Every loaded quantity depends on columns spread over the whole decision vector (the palm, q^t,
-γ, the load's own q^g_k and u_k, and for relative loads the unloaded forces' columns), so the
-Jacobians here are dense over y, shape (K, ·, nz): a handful of loads of a few contacts.
+Every loaded quantity depends on columns spread over the unloaded problem's (the palm, q^t,
+γ, and for relative loads the unloaded forces' columns) and on the load's own q^g_k and u_k, so
+each load's Jacobians are dense over those, its ``w = n_core + m + du`` local columns
+(:func:`load_columns`): a handful of loads of a few contacts.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .constraints import CONE_EPS, ConstraintGroup, Point, dots
-from .geometry import rotation_z, skews, so3_exp, so3_right_jacobian
+from .geometry import cross3, rotation_z, skews, so3_exp, so3_right_jacobian
 
 _PLANAR_WRENCH = np.array([0, 1, 5])  # F_x, F_y, M_z of (F, M)
 
@@ -62,6 +63,14 @@ def load_layout(start: int, m: int, planar: bool, n_loads: int) -> LoadLayout:
     return LoadLayout(tuple(q), tuple(u), o)
 
 
+def load_columns(ll: LoadLayout, n_core: int) -> np.ndarray:
+    """Each load's local columns: the unloaded problem's n_core, then its own q^g_k and u_k,
+    as global column indices, shape (K, n_core + m + du)."""
+    return np.array([np.concatenate([np.arange(n_core), np.arange(q.start, u.stop)])
+                     for q, u in zip(ll.q, ll.u)], dtype=int).reshape(ll.count, -1 if ll.count
+                                                                       else n_core)
+
+
 class LoadSpecArrays(NamedTuple):
     """The problem's loads as arrays: wrench (K, 6) [N, N·m] (relative ones in units of the
     mean normal force, moments times L); relative, palm: (K,) bool."""
@@ -82,10 +91,11 @@ def load_arrays(loads, L: float) -> LoadSpecArrays:
 class LoadedStatics(NamedTuple):
     """The loaded states at one point, K loads, n contacts (Jacobians over y, None without).
 
-    f: (K, n, 3) [N] the fingers' forces, df (K, n, 3, nz).  fn: (K, n) their normal parts
-    along n_c, dfn (K, n, nz); dFF: (K, n, nz), d(|f|²/2).  h: (K, m) [N·m], K_q (q^r − q^g_k)
-    − Σ J_cᵀ f_c, dh (K, m, nz).  wrench: (K, 6), the object's equilibrium Σ f + w_F and
-    Σ (x − δp) × f + w_M, dwrench (K, 6, nz).  tau: (K, m) [N·m], K_q (q^r − q^g_k).
+    Jacobians are over each load's local columns (:func:`load_columns`), w of them.
+    f: (K, n, 3) [N] the fingers' forces, df (K, n, 3, w).  fn: (K, n) their normal parts
+    along n_c, dfn (K, n, w); dFF: (K, n, w), d(|f|²/2).  h: (K, m) [N·m], K_q (q^r − q^g_k)
+    − Σ J_cᵀ f_c, dh (K, m, w).  wrench: (K, 6), the object's equilibrium Σ f + w_F and
+    Σ (x − δp) × f + w_M, dwrench (K, 6, w).  tau: (K, m) [N·m], K_q (q^r − q^g_k).
     """
 
     f: np.ndarray
@@ -101,7 +111,8 @@ class LoadedStatics(NamedTuple):
 
 
 def _unloaded_mean_fn(pt: Point, layout, nz: int, jac: bool):
-    """The unloaded grasp's mean normal force [N], with its gradient over y (nz,) or None."""
+    """The unloaded grasp's mean normal force [N], with its gradient over y's first nz
+    columns (nz,) or None."""
     st = pt.statics
     n = st.fn.size
     mean = float(st.fn.mean())
@@ -117,10 +128,11 @@ def _unloaded_mean_fn(pt: Point, layout, nz: int, jac: bool):
 
 
 def _wrenches_at(pt: Point, nlp, jac: bool):
-    """The loads' world wrenches at pt, shape (K, 6), with their Jacobians (K, 6, nz) or None:
-    relative loads scale with the unloaded mean normal force, palm ones turn with the palm."""
+    """The loads' world wrenches at pt, shape (K, 6), with their Jacobians over the local
+    columns (K, 6, w) or None: relative loads scale with the unloaded mean normal force, palm
+    ones turn with the palm."""
     lay, ll, loads = nlp.layout, nlp.loads, nlp.load_arrays
-    nz, R, B = ll.size, pt.R, pt.B
+    nz, R, B = nlp.load_cols.shape[1], pt.R, pt.B
     mean_fn, dmean = (_unloaded_mean_fn(pt, lay, nz, jac) if loads.relative.any()
                       else (1.0, None))
     W0 = loads.wrench * np.where(loads.relative, mean_fn, 1.0)[:, None]
@@ -138,7 +150,7 @@ def _wrenches_at(pt: Point, nlp, jac: bool):
     return W, dW
 
 
-def _displacement(nlp, uk: np.ndarray, cols: slice):
+def _displacement(nlp, uk: np.ndarray, cols: slice):  # (cols: u_k's local columns)
     """The object's displacement u_k: δp (3,), R_o (3, 3), J_l (3, n_rot_u) with
     d(R_o v)/d rot = −[R_o v]× J_l, and the columns of δp and of the rotation."""
     if nlp.planar:
@@ -155,7 +167,10 @@ def loaded_statics(pt: Point, nlp, jac: bool) -> LoadedStatics:
 
     nlp: the :class:`~kinegrasp_cli.problem.GraspNLP` (its layout, loads, hand and model)."""
     model, lay, ll, hand = nlp.model, nlp.layout, nlp.loads, nlp.hand
-    n, m, nz, dpos, K = model.n, model.m, ll.size, nlp.dpos, ll.count
+    n, m, dpos, K = model.n, model.m, nlp.dpos, ll.count
+    nz = nlp.load_cols.shape[1]  # each load's local columns: n_core, then q^g_k and u_k
+    ql = slice(lay.n_core, lay.n_core + m)
+    ul = slice(lay.n_core + m, nz)
     y, R, B, t = pt.y, pt.R, pt.B, pt.t
     k_n, k_t, _ = model.k_contact
     kt_ = k_t if model.contact_model != "PC" else 0.0
@@ -174,7 +189,7 @@ def loaded_statics(pt: Point, nlp, jac: bool) -> LoadedStatics:
     dwr = np.zeros((K, 6, nz)) if jac else None
     for k in range(K):
         qk = y[ll.q[k]]
-        dp, Ro, Jl, cols_p, cols_r = _displacement(nlp, y[ll.u[k]], ll.u[k])
+        dp, Ro, Jl, cols_p, cols_r = _displacement(nlp, y[ll.u[k]], ul)
         kk = hand.kinematics_at(qk, chains=False)  # (its J_HC carries the hand's equilibrium)
         xk = kk.p_HC @ R.T + t
         a = xt @ Ro.T + dp  # the touched material points, displaced
@@ -191,14 +206,14 @@ def loaded_statics(pt: Point, nlp, jac: bool) -> LoadedStatics:
         h[k] = tau[k] - (JT @ fH[:, :, None])[:, :, 0].sum(axis=0)
         r = xk - dp
         wrench[k, :3] = fk.sum(axis=0) + Wl[k, :3]
-        wrench[k, 3:] = np.cross(r, fk).sum(axis=0) + Wl[k, 3:]
+        wrench[k, 3:] = cross3(r, fk).sum(axis=0) + Wl[k, 3:]
         if not jac:
             continue
-        # d x_k, d a, d N over y, shape (n, 3, nz)
+        # d x_k, d a, d N over the local columns, shape (n, 3, w)
         dx = np.zeros((n, 3, nz))
         dx[:, :dpos, lay.trans] = np.eye(dpos)
         dx[:, :, lay.rot] = -(skews(xk - t) @ B)
-        dx[:, :, ll.q[k]] = R @ kk.J_HC
+        dx[:, :, ql] = R @ kk.J_HC
         da = np.zeros((n, 3, nz))
         da[:, :, lay.trans] = Ro[:, :dpos]
         da[:, :, rq] = Ro @ pt.dW[:n]
@@ -223,7 +238,7 @@ def loaded_statics(pt: Point, nlp, jac: bool) -> LoadedStatics:
         dfH[:, :, lay.rot] += skews(fH) @ pt.Jr
         dh[k] = -(JT @ dfH).sum(axis=0)
         dh[k][:, lay.qr] += np.diag(K_diag)
-        dh[k][:, ll.q[k]] -= np.diag(K_diag) + hand.contact_hessians_dot(kk, fH)
+        dh[k][:, ql] -= np.diag(K_diag) + hand.contact_hessians_dot(kk, fH)
         dr = dx.copy()
         dr[:, :dpos, cols_p] -= np.eye(dpos)
         dwr[k, :3] = dfk.sum(axis=0) + dWl[k, :3]
@@ -232,52 +247,67 @@ def loaded_statics(pt: Point, nlp, jac: bool) -> LoadedStatics:
 
 
 # --------------------------------------------------------------------------------- the groups
-class LoadControllability(ConstraintGroup):
+class _LoadGroup(ConstraintGroup):
+    """A group with ``per`` rows per load, load after load, whose Jacobian rows are written
+    through each load's local columns (``cols``, :func:`load_columns`)."""
+
+    def __init__(self, cols: np.ndarray, per: int, nz: int):
+        super().__init__(cols.shape[0] * per, nz)
+        self.cols, self.per = cols, per
+
+    def put(self, jacobian: np.ndarray, J: np.ndarray) -> None:
+        """J: shape (K, per, w), each load's rows over its local columns."""
+        r0, per = self.rows.start, self.per
+        for k, cols in enumerate(self.cols):
+            jacobian[r0 + k * per:r0 + (k + 1) * per, cols] = J[k]
+
+
+class LoadControllability(_LoadGroup):
     """Each loaded state's hand equilibrium: (K_q (q^r − q^g_k) − Σ_c J_c(q^g_k)ᵀ f_c) / τ0."""
 
     name, kind, unit = "load_controllability", "eq", "τ0"
 
-    def __init__(self, n_loads: int, m: int, tau0: float, nz: int):
-        super().__init__(n_loads * m, nz)
+    def __init__(self, cols: np.ndarray, m: int, tau0: float, nz: int):
+        super().__init__(cols, m, nz)
         self.tau0 = float(tau0)
 
     def compute(self, pt, value, jacobian):
         ls = pt.loaded
         value[self.rows] = ls.h.reshape(-1) / self.tau0
         if jacobian is not None:
-            jacobian[self.rows] = ls.dh.reshape(self.size, -1) / self.tau0
+            self.put(jacobian, ls.dh / self.tau0)
 
 
-class LoadEquilibrium(ConstraintGroup):
+class LoadEquilibrium(_LoadGroup):
     """Each loaded state's object equilibrium with its load: (Σ f + w_F) / F0 and
     (Σ (x_c − δp) × f_c + w_M) / (F0 L) (planar: F_x, F_y, M_z)."""
 
     name, kind, unit = "load_equilibrium", "eq", "F0, F0·L"
 
-    def __init__(self, n_loads: int, planar: bool, F0: float, L: float, nz: int):
+    def __init__(self, cols: np.ndarray, planar: bool, F0: float, L: float, nz: int):
         self.sel = _PLANAR_WRENCH if planar else np.arange(6)
         self.eq_unit = np.array([F0] * 3 + [F0 * L] * 3)[self.sel]
-        super().__init__(n_loads * self.sel.size, nz)
+        super().__init__(cols, self.sel.size, nz)
 
     def compute(self, pt, value, jacobian):
         ls = pt.loaded
         value[self.rows] = (ls.wrench[:, self.sel] / self.eq_unit).reshape(-1)
         if jacobian is not None:
-            jacobian[self.rows] = (ls.dwrench[:, self.sel] / self.eq_unit[:, None]
-                                   ).reshape(self.size, -1)
+            self.put(jacobian, ls.dwrench[:, self.sel] / self.eq_unit[:, None])
 
 
-class LoadFriction(ConstraintGroup):
+class LoadFriction(_LoadGroup):
     """Each loaded state's friction cones, smoothed and conservative as :class:`Friction`'s:
     PCWF (μ f_n − sqrt(|f_t|² + (ε F0)²)) / F0 ≥ 0, PC f_n / F0 ≥ 0 (μ with the margin)."""
 
     name, kind, unit = "load_friction", "ineq", "F0"
 
-    def __init__(self, n_loads: int, n: int, contact_model: str, mu: float, F0: float, nz: int):
+    def __init__(self, cols: np.ndarray, n: int, contact_model: str, mu: float, F0: float,
+                 nz: int):
         if contact_model not in ("PC", "PCWF"):
             raise ValueError(f"LoadFriction: expected a contact model PC or PCWF, got "
                              f"{contact_model!r}")
-        super().__init__(n_loads * n, nz)
+        super().__init__(cols, n, nz)
         self.pc_only, self.mu, self.F0 = contact_model == "PC", float(mu), float(F0)
 
     def compute(self, pt, value, jacobian):
@@ -286,15 +316,14 @@ class LoadFriction(ConstraintGroup):
         if self.pc_only:
             value[self.rows] = fn.reshape(-1) / F0
             if jacobian is not None:
-                jacobian[self.rows] = ls.dfn.reshape(self.size, -1) / F0
+                self.put(jacobian, ls.dfn / F0)
             return
         ft2 = np.maximum(np.einsum("kci,kci->kc", ls.f, ls.f) - fn * fn, 0.0)
         sq = np.sqrt(ft2 + (CONE_EPS * F0) ** 2)
         value[self.rows] = ((mu * fn - sq) / F0).reshape(-1)
         if jacobian is not None:
             dft2_half = ls.dFF - fn[:, :, None] * ls.dfn
-            J = (mu * ls.dfn - dft2_half / sq[:, :, None]) / F0
-            jacobian[self.rows] = J.reshape(self.size, -1)
+            self.put(jacobian, (mu * ls.dfn - dft2_half / sq[:, :, None]) / F0)
 
 
 class LoadTorqueUpper(ConstraintGroup):
@@ -332,10 +361,10 @@ class LoadTorqueUpper(ConstraintGroup):
 def loaded_groups(nlp) -> list[ConstraintGroup]:
     """The loaded stage's groups (module doc), for :meth:`GraspNLP._make_groups`."""
     model, ll = nlp.model, nlp.loads
-    K, nz = ll.count, ll.size
-    return [LoadControllability(K, model.m, model.tau0, nz),
-            LoadEquilibrium(K, nlp.planar, model.F0, model.L, nz),
-            LoadFriction(K, model.n, model.contact_model, model.mu, model.F0, nz),
+    cols, nz = nlp.load_cols, ll.size
+    return [LoadControllability(cols, model.m, model.tau0, nz),
+            LoadEquilibrium(cols, nlp.planar, model.F0, model.L, nz),
+            LoadFriction(cols, model.n, model.contact_model, model.mu, model.F0, nz),
             LoadTorqueUpper(ll, nlp.layout.qr, nlp.upper_idx, model.tau_upper, model.stiffness,
                             model.tau0)]
 

@@ -82,7 +82,7 @@ from .geometry import (
     so3_log,
     so3_right_jacobian,
 )
-from .loaded import load_arrays, load_layout, loaded_groups, loaded_statics
+from .loaded import load_arrays, load_columns, load_layout, loaded_groups, loaded_statics
 from .model import Kinestatic
 from .objectives import friction_usage
 from .shapes import SurfacePoint
@@ -274,6 +274,7 @@ class GraspNLP:
         self.layout = lay = Layout(self.planar, model.m, dims, model.torsion, n_loads)
         self.loads = lay.loads
         self.load_arrays = load_arrays(model.spec.loads, model.L) if n_loads else None
+        self.load_cols = load_columns(lay.loads, lay.n_core)
         self.scale = np.ones(lay.size)
         self.scale[lay.trans] = model.L
         for u in lay.loads.u:  # the object's displacements δp, in units of L

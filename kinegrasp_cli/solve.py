@@ -541,6 +541,12 @@ def loaded(ctx: _Context, full: GraspNLP, p: _Progress, signs, unloaded: StageRu
     variables and constraints (:mod:`kinegrasp_cli.loaded`), from the unloaded grasp ``p.y``
     and its loaded states.  Its point replaces the unloaded one only when it is feasible."""
     model, s = ctx.model, ctx.settings
+    if (model.stability_margin is not None and stability.grasp_stiffness(
+            model, grasp_from_y(full, p.y)).smallest_eigenvalue < model.stability_margin - ctx.tol):
+        # the verifier throws an unstable grasp out whatever its loaded states (and an
+        # unstable grasp's loaded states are mostly lost): not worth the loaded stage
+        return _Ending(None, unloaded.stop, f"{unloaded.message}; unstable, loaded stage "
+                                            f"skipped")
     nlp = GraspNLP(model, full.R0, full.align_axes, Stage(signs=signs, loads=True))
     lay = nlp.layout
     y0 = loaded_start(nlp, p.y)
