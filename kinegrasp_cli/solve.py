@@ -163,8 +163,9 @@ class StageEvent(NamedTuple):
     """What one stage of a restart did, for an ``observe`` callback of :func:`solve_restart`.
 
     name: "touch" (one per placement), "squeeze", "least_energy_forces", "rigid", "pilot"
-    (the few iterations that choose the compliant stage's formulation) or "compliant" (its NLP
-    has a ``touch_offset`` in the relative formulation).  nlp: the NLP the stage solved
+    (the few iterations that choose the compliant stage's formulation), "compliant" (its NLP
+    has a ``touch_offset`` in the relative formulation) or "loaded" (problems with loads: the
+    loaded stage, :func:`loaded`).  nlp: the NLP the stage solved
     (least_energy_forces: the squeeze's); z_start: the point it started from, shape (nz,)
     (None for least_energy_forces, which solves no NLP); run: how it ended (None for
     least_energy_forces).  info: stage-specific values (squeeze: "demand", "failure";

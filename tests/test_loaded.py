@@ -7,13 +7,14 @@ import dataclasses
 
 import numpy as np
 import pytest
-from helpers import example1, example2
+from helpers import ALLEGRO, allegro_sphere, example1, example2
 
 from kinegrasp_cli.batch import restart_seeds
-from kinegrasp_cli.config import push_loads
+from kinegrasp_cli.config import ROBUST_PUSH, push_loads
 from kinegrasp_cli.model import build_kinestatic
 from kinegrasp_cli.problem import GraspNLP, Stage
 from kinegrasp_cli.solve import grasp_from_y, initial_placement, loaded_start, seed_forces
+from kinegrasp_cli.settings import SolverSettings
 from kinegrasp_cli.solve import solve_restart
 from kinegrasp_cli.specs import LoadSpec
 
@@ -125,3 +126,28 @@ def test_the_loaded_rows_vanish_at_the_verifiers_loaded_states():
             assert np.max(np.abs(ev.ceq[grp.rows])) < 1e-6, name
         checked += 1
     assert checked >= 1
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not ALLEGRO.exists(), reason="../shared/hands not available")
+def test_the_loaded_stage_finds_grasps_that_carry_a_push():
+    """The Allegro hand's four fingertips on a sphere, robust preset: the compliant stage's
+    least-energy grasps slip under the push (verification fails on `loads`); with the loaded
+    stage the same restarts verify, loads included, without the cone continuation."""
+    spec = allegro_sphere()
+    spec = dataclasses.replace(spec, loads=tuple(push_loads(ROBUST_PUSH, False)),
+                               contacts=dataclasses.replace(spec.contacts, friction_margin=0.2,
+                                                            stability_margin=0.0))
+    model = build_kinestatic(spec)
+    seeds = restart_seeds(0, 2)
+    carried = 0
+    for k in range(2):
+        stages = []
+        r = solve_restart(model, k, seeds[k], observe=lambda ev: stages.append(ev.name))
+        assert "loaded" in stages or "carries its loads" in r.message
+        if not r.feasible:
+            continue
+        assert r.verification.violations["loads"] <= 1e-6
+        plain = solve_restart(model, k, seeds[k], settings=SolverSettings(loaded_stage=False))
+        carried += int(not plain.feasible)
+    assert carried >= 1
