@@ -142,8 +142,8 @@ def test_the_loaded_stage_finds_grasps_that_carry_a_push():
     seeds = restart_seeds(0, 2)
     carried = 0
     for k in range(2):
-        stages = []
-        r = solve_restart(model, k, seeds[k], observe=lambda ev: stages.append(ev.name))
+        stages: list[str] = []
+        r = solve_restart(model, k, seeds[k], observe=lambda ev, out=stages: out.append(ev.name))
         assert "loaded" in stages or "carries its loads" in r.message
         if not r.feasible:
             continue
