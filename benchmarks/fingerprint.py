@@ -30,8 +30,8 @@ from kinegrasp_cli.config import load_problem  # noqa: E402
 def problems():
     from helpers import ALLEGRO, allegro_sphere
 
-    out = [("example1", load_problem(REPO / "configs" / "example1_paper.yaml"), 64),
-           ("example2", load_problem(REPO / "configs" / "example2_paper.yaml"), 16)]
+    out = [("example1", load_problem(REPO / "configs" / "example1.yaml"), 64),
+           ("example2", load_problem(REPO / "configs" / "example2.yaml"), 16)]
     if ALLEGRO.exists():
         out.append(("allegro", allegro_sphere(), 4))
     return out
