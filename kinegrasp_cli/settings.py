@@ -61,6 +61,9 @@ class SolverSettings:
     loaded_stage: bool = True
     """Problems with loads: the compliant stage again with every load's equilibrium as variables
     (stage 8, kinegrasp_cli.loaded); False leaves the loads to the verifier and robust.py."""
+    loaded_max_iter: int = 100
+    """The loaded stage's optimizer iterations at most: it starts next to the unloaded optimum,
+    and its NLP (every loaded state) costs several times the compliant one per iteration."""
     rigid_optimise: bool = True
     """With stiff contacts, optimise the rigid grasp's joint energy (the compliant optimum lies
     next to it); with soft ones the rigid stage reaches feasibility only either way."""

@@ -557,7 +557,8 @@ def loaded(ctx: _Context, full: GraspNLP, p: _Progress, signs, unloaded: StageRu
     if nlp.worst_violation(z0)[1] <= ctx.tol:
         # the unloaded optimum meets every loaded state: it is the loaded problem's optimum
         return _Ending(None, unloaded.stop, f"{unloaded.message}; carries its loads")
-    run = run_stage(nlp, z0, free, ctx.method, ctx.max_iter, ctx.tol, ctx.deadline, settings=s)
+    run = run_stage(nlp, z0, free, ctx.method, min(ctx.max_iter, s.loaded_max_iter), ctx.tol,
+                    ctx.deadline, settings=s)
     ctx.report("loaded", nlp, z0, run)
     if run.z is None:
         return _Ending(Outcome.TIMEOUT, StopReason.TIMEOUT, _OUT_OF_TIME)

@@ -45,8 +45,8 @@ def test_the_defaults_are_the_tuned_values():
     assert (s.phase1_atol, s.phase1_ftol, s.handover, s.newton_start) == (1e-11, 1e-4, 1e-3, 1e-2)
     assert (s.stiff_contacts, s.pilot_iterations, s.pilot_drop, s.touch_offset) == (
         0.1, 5, 0.3, 0.01)
-    assert s.loaded_stage
-    assert len(dataclasses.fields(SolverSettings)) == 40
+    assert s.loaded_stage and s.loaded_max_iter == 100
+    assert len(dataclasses.fields(SolverSettings)) == 41
 
 
 @pytest.mark.parametrize("field, value", [("squeeze_attempts", 0), ("touch_attempts", 0),
