@@ -342,7 +342,7 @@ def format_solve_summary(outcome, top: int = 10) -> str:
     if n_ok:
         lines.append("friction: the largest share of the stated μ a contact uses; stability: "
                      "the grasp stiffness's smallest eigenvalue (natural units, > 0 stable)")
-        unit = "J" if model.spec.objective == "joint_energy" else "N·m/rad"
+        unit = "N·m/rad" if model.spec.objective == "stiffness_match" else "J"
         prismatic = model.hand.prismatic[model.loaded]  # their |τ| are forces [N]
         tu = "N" if prismatic.all() else "N·m, N" if prismatic.any() else "N·m"
         label = f"objective [{unit}]"

@@ -1539,7 +1539,7 @@ def _levels(values: np.ndarray) -> tuple[list, np.ndarray, list[str]]:
 
 def _objective_label(index: Index) -> str:
     obj = index.attrs.get("objective")
-    unit = {"joint_energy": " [J]", "stiffness_match": " [N·m/rad]"}.get(str(obj), "")
+    unit = {"joint_energy": " [J]", "robust": " [J]", "stiffness_match": " [N·m/rad]"}.get(str(obj), "")
     return f"best objective{unit}"
 
 
