@@ -262,7 +262,7 @@ def test_unknown_method(tmp_path):
 def test_unknown_objective(tmp_path):
     path = write_problem(tmp_path, edited(lambda d: d.update(objective="min_effort")))
     assert_bad_input(invoke("validate", path),
-                     "objective: expected one of joint_energy, stiffness_match, got "
+                     "objective: expected one of joint_energy, stiffness_match, robust, got "
                      "'min_effort'")
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import pytest
 from helpers import ALLEGRO, allegro_sphere, example1
@@ -11,6 +12,7 @@ from kinegrasp_cli.batch import restart_seeds
 from kinegrasp_cli.config import ROBUST_PUSH, push_loads
 from kinegrasp_cli.model import build_kinestatic
 from kinegrasp_cli.robust import solve_carrying_loads, tightened
+from kinegrasp_cli.settings import SolverSettings
 from kinegrasp_cli.solve import solve_restart
 from kinegrasp_cli.verify import verify_grasp
 
@@ -46,15 +48,17 @@ def test_tighter_cones_find_grasps_that_carry_a_push():
     model = build_kinestatic(spec)
     seeds = restart_seeds(0, 3)
     continued = 0
+    # (without the loaded stage, which carries most of these loads itself: test_loaded.py)
+    solve = functools.partial(solve_restart, settings=SolverSettings(loaded_stage=False))
     for k in range(3):
-        r = solve_carrying_loads(model, k, seeds[k])
+        r = solve_carrying_loads(model, k, seeds[k], solve=solve)
         if not r.feasible:
             continue
         v = verify_grasp(model, r.grasp)  # the problem as stated, loads included
         assert v.max_violation <= 1e-6 and v.violations["loads"] <= 1e-6
         if "to carry the loads" in r.message:
             continued += 1
-            plain = solve_restart(model, k, seeds[k])
+            plain = solve(model, k, seeds[k])
             assert not plain.feasible and max(plain.verification.violations,
                                               key=plain.verification.violations.get) == "loads"
     assert continued >= 1
