@@ -11,12 +11,14 @@ from helpers import ALLEGRO, allegro_sphere, example1, example2
 
 from kinegrasp_cli.batch import restart_seeds
 from kinegrasp_cli.config import ROBUST_PUSH, push_loads
+from kinegrasp_cli.loaded import load_wrenches
 from kinegrasp_cli.model import build_kinestatic
 from kinegrasp_cli.problem import GraspNLP, Stage
 from kinegrasp_cli.solve import grasp_from_y, initial_placement, loaded_start, seed_forces
 from kinegrasp_cli.settings import SolverSettings
 from kinegrasp_cli.solve import solve_restart
 from kinegrasp_cli.specs import LoadSpec
+from kinegrasp_cli.stability import loaded_equilibria
 
 LOADED = {"load_controllability": ("eq", "τ0"), "load_equilibrium": ("eq", "F0, F0·L"),
           "load_friction": ("ineq", "F0"), "load_torque_upper": ("ineq", "τ0")}
@@ -121,10 +123,16 @@ def test_the_loaded_rows_vanish_at_the_verifiers_loaded_states():
         assert np.allclose(grasp_from_y(base, y).palm_pose, g.palm_pose)
         yl = loaded_start(nlp, y)
         ev = nlp.values(nlp.z_from_y(yl))
+        pt = nlp.point(yl, False)
+        W = load_wrenches(model, pt.R, float(pt.statics.fn.mean()))
+        states = loaded_equilibria(model, grasp_from_y(nlp, yl), W)
+        K = len(states)
         for name in ("load_controllability", "load_equilibrium"):
-            grp = nlp.group(name)
-            assert np.max(np.abs(ev.ceq[grp.rows])) < 1e-6, name
-        checked += 1
+            rows = ev.ceq[nlp.group(name).rows].reshape(K, -1)
+            for k, st in enumerate(states):  # (an unstable grasp may lose a load: not checked)
+                if st.converged:
+                    assert np.max(np.abs(rows[k])) < 1e-6, (name, k)
+                    checked += 1
     assert checked >= 1
 
 
