@@ -23,6 +23,10 @@ unit L: (D − margin) / L ≥ 0 at q^t and q^g.  These groups (hand.geometry, d
 read ``Point.shapes``: per configuration the world positions of the shapes' segment ends and their Jacobians, and
 measure signed distances with :mod:`kinegrasp_cli.clearance`.
 
+The loaded stage's groups (``load_controllability``, ``load_equilibrium``, eq;
+``load_friction``, ``load_torque_upper``, ineq) live in :mod:`kinegrasp_cli.loaded` and read
+``Point.loaded``.
+
 Adding a group: write a subclass (its constructor checks its inputs and computes everything
 that does not depend on the point; ``compute`` only reads the point) and list it in
 :meth:`GraspNLP._make_groups`; its test goes in ``tests/test_constraints.py``.
@@ -112,7 +116,7 @@ class Point:
 
     # (a slotted class: built once per evaluation, its statics set after the forces)
     __slots__ = ("y", "R", "Jr", "B", "t", "kt", "W", "dW", "sp", "U", "dU", "align_skews",
-                 "statics", "shapes")
+                 "statics", "shapes", "loaded")
 
     def __init__(self, y: np.ndarray, R: np.ndarray, Jr: np.ndarray, B: np.ndarray,
                  t: np.ndarray, kt: HandKinematics, W: np.ndarray, dW: np.ndarray | None,
@@ -123,6 +127,7 @@ class Point:
         self.align_skews = align_skews
         self.statics: Statics | None = None
         self.shapes: tuple[ShapePoints, ...] = ()  # hand.geometry: at q^t (and q^g)
+        self.loaded = None  # the loaded stage's states (kinegrasp_cli.loaded.LoadedStatics)
 
 
 class ShapePoints(NamedTuple):

@@ -24,6 +24,11 @@ stacked per kind in this order (each only where it applies)::
     eq:    reach [1], align [2], equilibrium [9], controllability [13]
     ineq:  align_cos [2], nonpenetration [3], separation, squeeze_c | squeeze, friction [10],
            torque_upper [15], torque_lower [16], touch_limits [4]
+    (the loaded stage, Stage.loads: then load_controllability, load_equilibrium (eq) and
+     load_friction, load_torque_upper (ineq), kinegrasp_cli.loaded)
+
+With Stage.loads the decision vector ends with each load's loaded state (q^g_k, u_k),
+``Layout.loads``.
 
 This module computes what the groups read (:class:`~kinegrasp_cli.constraints.Point`): the
 touching configuration, each stage's contact forces (springs [5-8], or the rigid stage's
@@ -77,7 +82,9 @@ from .geometry import (
     so3_log,
     so3_right_jacobian,
 )
+from .loaded import load_arrays, load_columns, load_layout, loaded_groups, loaded_statics
 from .model import Kinestatic
+from .objectives import friction_usage
 from .shapes import SurfacePoint
 
 _Z = np.array([0.0, 0.0, 1.0])
@@ -90,7 +97,8 @@ NLP_CONSTANTS_KEPT = 64
 class Layout:
     """Named slices of the decision vector (never raw offsets)."""
 
-    def __init__(self, planar: bool, m: int, gamma_dims: tuple[int, ...], torsion: bool = False):
+    def __init__(self, planar: bool, m: int, gamma_dims: tuple[int, ...], torsion: bool = False,
+                 n_loads: int = 0):
         self.planar = planar
         self.m = m
         n_pose = 3 if planar else 6
@@ -115,7 +123,9 @@ class Layout:
         o += self.force_dim * len(gamma_dims)
         # SF: each contact's torsional moment f_τ, the last of its force variables
         self.moment = tuple(slice(f.stop - 1, f.stop) for f in self.force) if torsion else ()
-        self.size = o
+        # the loaded stage's states (q^g_k, u_k) per load, last (kinegrasp_cli.loaded)
+        self.loads = load_layout(o, m, planar, n_loads)
+        self.size = self.loads.size
 
     @property
     def n_rot(self) -> int:
@@ -160,6 +170,8 @@ class Stage:
     demand_power: rigid stage only: when p > 0 the objective is the friction demand
         ``Σ_c (|f_t| / f_n)^(2p)`` instead of the joint energy (how much friction the contact
         geometry needs to balance a squeeze).
+    loads: compliant stage only: every load's equilibrium as variables and constraints
+        (:mod:`kinegrasp_cli.loaded`, the loaded stage); no effect without loads.
     touch_offset: compliant stage only: when s > 0, the optimizer's variables for q^t are the
         offsets ``x_t = (q^t − q^g) / s`` from the grasping configuration (in units of s rad
         or m), so that a step in q^g carries q^t along and holds the contact deflections,
@@ -175,6 +187,7 @@ class Stage:
     squeeze: float = 0.0
     demand_power: int = 0
     touch_offset: float = 0.0
+    loads: bool = False
 
 
 def _rotate(R: np.ndarray, V: np.ndarray) -> np.ndarray:
@@ -257,9 +270,15 @@ class GraspNLP:
         self.stage = stage
         self.planar = model.planar
         dims = tuple(0 if g is not None else model.surface.dim for g in model.gamma_fixed)
-        self.layout = lay = Layout(self.planar, model.m, dims, model.torsion)
+        n_loads = len(model.spec.loads) if stage.loads and not (stage.touch or stage.rigid) else 0
+        self.layout = lay = Layout(self.planar, model.m, dims, model.torsion, n_loads)
+        self.loads = lay.loads
+        self.load_arrays = load_arrays(model.spec.loads, model.L) if n_loads else None
+        self.load_cols = load_columns(lay.loads, lay.n_core)
         self.scale = np.ones(lay.size)
         self.scale[lay.trans] = model.L
+        for u in lay.loads.u:  # the object's displacements δp, in units of L
+            self.scale[u.start:u.start + (2 if self.planar else 3)] = model.L
         for sl in lay.force:
             self.scale[sl] = model.F0
         for sl in lay.moment:
@@ -324,6 +343,8 @@ class GraspNLP:
             groups.append(TorqueLower(self.lower_idx, self.tau_lower, tau0, nz, dtau))
         if self.offset:
             groups.append(TouchLimits(lay, self.hand.lower, self.hand.upper))
+        if lay.loads.count:
+            groups += loaded_groups(self)
         return groups + self._clearance_groups()
 
     # ---------------------------------------------------------------- hand.geometry (volumes)
@@ -492,6 +513,11 @@ class GraspNLP:
             if sl.stop > sl.start:
                 b = self.model.gamma_bounds[c]
                 lo[sl], hi[sl] = b[:, 0], b[:, 1]
+        for q, u in zip(L.loads.q, L.loads.u):  # loaded states: joint limits; the object
+            lo[q], hi[q] = self.hand.lower, self.hand.upper  # within L and a quarter turn
+            lo[u], hi[u] = -0.5 * np.pi, 0.5 * np.pi
+            p = slice(u.start, u.start + self.dpos)
+            lo[p], hi[p] = -self.model.L, self.model.L
         if self.offset:  # x_t: the offsets the joint ranges allow (the limits are rows)
             span = self.hand.upper - self.hand.lower
             lo[L.qt], hi[L.qt] = -span / self.offset, span / self.offset
@@ -572,6 +598,8 @@ class GraspNLP:
             return pt
         pt.statics = (self._rigid_statics(pt, jac) if self.stage.rigid
                       else self._compliant_statics(pt, jac))
+        if self.loads.count:
+            pt.loaded = loaded_statics(pt, self, jac)
         return pt
 
     def _evaluate(self, y: np.ndarray, jac: bool) -> Evaluation:
@@ -608,12 +636,17 @@ class GraspNLP:
             if jac:
                 df = (st.tau / K) @ st.dtau / self._energy_unit
             return E / self._energy_unit, df
-        if model.spec.objective == "joint_energy":
-            E = 0.5 * float(st.dq @ st.tau)
+        if model.spec.objective in ("joint_energy", "robust"):
+            E = 0.5 * float(st.dq @ st.tau) / self._energy_unit
             if jac:
                 df[lay.qr] = st.tau / self._energy_unit
                 df[lay.qg] = -df[lay.qr]
-            return E / self._energy_unit, df
+            if model.spec.objective == "robust":  # plus the weighted friction usage
+                U, dU = friction_usage(st, lay, model.mu_stated, model.F0, jac)
+                E += model.spec.robust_weight * U
+                if jac:
+                    df += model.spec.robust_weight * dU
+            return E, df
         return self._stiffness_match(pt.R, pt.Jr, st.kin, pt.sp.m, pt.sp.dm, jac)
 
     def _friction_demand(self, st: Statics, df: np.ndarray | None):

@@ -110,6 +110,7 @@ def problem_to_dict(spec: ProblemSpec) -> dict[str, Any]:
                    "frame": ld.frame, **({"relative": True} if ld.relative else {})}
                   for ld in spec.loads],
         "objective": spec.objective,
+        "robust_weight": float(spec.robust_weight),
         "solver": {"method": s.method, "restarts": int(s.restarts), "workers": int(s.workers),
                    "seed": int(s.seed), "max_iter": int(s.max_iter),
                    "tolerance": float(s.tolerance), "time_limit": float(s.time_limit)},
