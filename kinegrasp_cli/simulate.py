@@ -430,6 +430,9 @@ def simulate_results(results: Results, spec: ProblemSpec, *, grasps: int | None 
               "contact_wrenches")
     results.require(needed)
     N = results.n_solutions
+    if N == 0:
+        raise SimulationError(f"{results.path}: /solutions: expected at least one stored grasp "
+                              f"to replay, got none (the solve verified no grasp)")
     K = N if grasps is None else min(grasps, N)
     for k in range(K):
         results.require(needed, finite_at=k)

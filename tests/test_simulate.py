@@ -357,3 +357,14 @@ def test_cli_simulate_refuses_a_row_that_does_not_match_its_problem(ex1, tmp_pat
     before = copy.read_bytes()
     assert_bad_input(invoke("simulate", copy), "does not match the stored problem")
     assert copy.read_bytes() == before
+
+
+def test_cli_simulate_a_file_without_grasps_is_one_line(tmp_path):
+    # μ = 0.01: no restart verifies, so the file stores no solution to replay
+    spec = example1(tau_lower=0.006, restarts=1)
+    spec = dataclasses.replace(spec, contacts=dataclasses.replace(spec.contacts, friction=0.01))
+    solve_problem(dataclasses.replace(spec, output=OutputSpec(path=str(tmp_path / "none.h5"))))
+    res = read_results(tmp_path / "none.h5")
+    assert res.n_solutions == 0
+    assert_bad_input(invoke("simulate", res.path, "-o", tmp_path / "sim.h5"), "/solutions")
+    assert not (tmp_path / "sim.h5").exists()
