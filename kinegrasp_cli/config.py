@@ -17,8 +17,12 @@ hand.stiffness                      yes       K_q > 0 [N·m/rad]: scalar, list i
 hand.torque_limits.lower            no        0.0 [N·m], ≥ 0; same three forms
 hand.torque_limits.upper            no        .inf [N·m], > lower per joint
 hand.fingers[i].name / .link        yes       names unique
-hand.fingers[i].contact_point       yes       [x, y, z] in the link frame [m] (planar: [x, y]
-                                              or z = 0)
+hand.fingers[i].contact_point       yes*      [x, y, z] in the link frame [m] (planar: [x, y]
+                                              or z = 0); *or contact_sphere, not both
+hand.fingers[i].contact_sphere      no        {centre: [x, y, z], radius: r > 0} in the link
+                                              frame [m]: the contact rolls on this fingertip
+                                              sphere (docs/volumes.md); not with objective
+                                              stiffness_match or contacts.stability_margin
 hand.fingers[i].contact_normal      no*       [1, 0, 0]; *required with normal alignment;
                                               normalised; must not be zero
 hand.geometry                       no        none (the paper's line model) | urdf | a mapping
@@ -118,7 +122,7 @@ import itertools
 import math
 import re
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -192,7 +196,7 @@ _TOP_KEYS = ("schema", "name", "planar", "hand", "object", "contacts", "objectiv
              "output", "robust", "loads")
 _HAND_KEYS = ("urdf", "palm_link", "stiffness", "torque_limits", "fingers", "geometry")
 _GEOMETRY_KEYS = ("urdf", "chains", "links", "margin")
-_FINGER_KEYS = ("name", "link", "contact_point", "contact_normal")
+_FINGER_KEYS = ("name", "link", "contact_point", "contact_normal", "contact_sphere")
 _CONTACT_KEYS = ("model", "friction", "torsional_friction", "stiffness", "normal_alignment",
                  "regions", "min_separation", "friction_margin", "stability_margin")
 # The robust preset (``robust: true``): what a grasp must have beyond the paper's model to hold
@@ -582,6 +586,10 @@ def _parse_into(ck: _Checker, data: Any, source: str, base_dir: Path, check_file
                        "expected the outward pad normal [x, y, z] (required when "
                        "contacts.normal_alignment is true), got nothing")
 
+    objective = data.get("objective", "joint_energy")
+    if hand is not BAD:
+        explicit = isinstance(contacts_data, dict) and "stability_margin" in contacts_data
+        contacts = _sphere_problems(ck, hand, contacts, objective, robust is True, explicit)
     loads = _parse_loads(ck, data.get("loads", [{"push": ROBUST_PUSH}] if robust is True
                                       else None), planar)
     objective = data.get("objective", "joint_energy")
@@ -754,7 +762,7 @@ def _parse_fingers(ck: _Checker, data: Any, planar: bool | _Bad
     for i, item in enumerate(data):
         fp = f"{path}[{i}]"
         explicit.append(isinstance(item, dict) and "contact_normal" in item)
-        if ck.mapping(item, fp, _FINGER_KEYS, required=("name", "link", "contact_point")) is BAD:
+        if ck.mapping(item, fp, _FINGER_KEYS, required=("name", "link")) is BAD:
             fingers.append(BAD)
             continue
         name = ck.string(item["name"], f"{fp}.name", "a finger name") if "name" in item else BAD
@@ -765,8 +773,7 @@ def _parse_fingers(ck: _Checker, data: Any, planar: bool | _Bad
             else:
                 seen[name] = i
         link = ck.string(item["link"], f"{fp}.link", "a link name") if "link" in item else BAD
-        point = _point3(ck, item["contact_point"], f"{fp}.contact_point", lengths, planar) \
-            if "contact_point" in item else BAD
+        point, radius = _contact_point(ck, item, fp, lengths, planar)
         normal: Any = (1.0, 0.0, 0.0)
         if "contact_normal" in item:
             normal = _point3(ck, item["contact_normal"], f"{fp}.contact_normal", lengths, planar)
@@ -781,10 +788,53 @@ def _parse_fingers(ck: _Checker, data: Any, planar: bool | _Bad
             fingers.append(BAD)
         else:
             fingers.append(FingerSpec(name=name, link=link, contact_point=point,
-                                      contact_normal=normal))
+                                      contact_normal=normal, contact_radius=radius))
     if any(f is BAD for f in fingers):
         return BAD, tuple(explicit)
     return tuple(fingers), tuple(explicit)
+
+
+def _contact_point(ck: _Checker, item: dict, fp: str, lengths: Sequence[int],
+                   planar: bool | _Bad) -> tuple[Any, float]:
+    """A finger's contact_point, or its contact_sphere's centre and radius: (point, radius),
+    radius 0 for a fixed contact point (point BAD on a problem)."""
+    if ("contact_point" in item) == ("contact_sphere" in item):
+        got = "both" if "contact_point" in item else "neither"
+        return ck.add(fp, f"expected contact_point [x, y, z] or contact_sphere {{centre, "
+                          f"radius}}, got {got}"), 0.0
+    if "contact_point" in item:
+        return _point3(ck, item["contact_point"], f"{fp}.contact_point", lengths, planar), 0.0
+    sp, body = f"{fp}.contact_sphere", item["contact_sphere"]
+    if ck.mapping(body, sp, ("centre", "radius"), required=("centre", "radius")) is BAD \
+            or "centre" not in body or "radius" not in body:
+        return BAD, 0.0
+    centre = _point3(ck, body["centre"], f"{sp}.centre", lengths, planar)
+    radius = ck.positive(body["radius"], f"{sp}.radius")
+    return (BAD, 0.0) if radius is BAD else (centre, float(radius))
+
+
+def _sphere_problems(ck: _Checker, hand: HandSpec, contacts: ContactSpec | _Bad,
+                     objective: Any, robust: bool, explicit_stability: bool
+                     ) -> ContactSpec | _Bad:
+    """What a contact sphere rules out (docs/volumes.md): the stiffness-match objective and
+    the grasp-stiffness margin (neither models a rolling contact).  Returns contacts, the
+    robust preset's stability margin dropped for such a hand (as for SF contacts)."""
+    spheres = [i for i, f in enumerate(hand.fingers) if f.contact_radius > 0]
+    if not spheres:
+        return contacts
+    first = f"hand.fingers[{spheres[0]}].contact_sphere"
+    if objective == "stiffness_match":
+        ck.add("objective", f"expected joint_energy with a contact sphere ({first}): the "
+                            f"stiffness match does not model a rolling contact, got "
+                            f"stiffness_match")
+    if contacts is BAD or contacts.stability_margin is None:
+        return contacts
+    if robust and not explicit_stability:
+        return replace(contacts, stability_margin=None)
+    return ck.add("contacts.stability_margin", f"expected null with a contact sphere ({first}): "
+                                               f"the grasp stiffness of a rolling contact is "
+                                               f"not modelled, got "
+                                               f"{_fmt_num(contacts.stability_margin)}")
 
 
 def _point3(ck: _Checker, value: Any, path: str, lengths: Sequence[int], planar: bool | _Bad
@@ -1286,7 +1336,10 @@ def problem_to_dict(spec: ProblemSpec) -> dict[str, Any]:
                               "upper": _joint_values_out(hand.torque_upper)},
             "fingers": [
                 {"name": f.name, "link": f.link,
-                 "contact_point": [float(x) for x in f.contact_point],
+                 **({"contact_sphere": {"centre": [float(x) for x in f.contact_point],
+                                        "radius": float(f.contact_radius)}}
+                    if f.contact_radius > 0 else
+                    {"contact_point": [float(x) for x in f.contact_point]}),
                  "contact_normal": [float(x) for x in f.contact_normal]}
                 for f in hand.fingers
             ],

@@ -276,43 +276,73 @@ class _TouchGroup(ConstraintGroup):
 
 
 class Reach(_TouchGroup):
-    """Reachability [1]: x^t_c − s(γ_c) = 0, D_pos rows per contact, in units of L."""
+    """Reachability [1]: x^t_c − s(γ_c) = 0, D_pos rows per contact, in units of L.
+
+    radius: shape (n,) [m], the contact spheres' radii ρ_c (0: a fixed contact point), or
+    None for none: a contact sphere touches at x^t_c = c^t_c + ρ_c m_c (its centre c^t_c is
+    the hand's contact point ``pt.W``), so its rows are c^t_c − (s_c − ρ_c m_c): the centre on
+    the offset surface (SPEC §7).
+    """
 
     name, kind, unit = "reach", "eq", "L"
 
-    def __init__(self, layout, cols: OwnColumns, n: int, L: float):
+    def __init__(self, layout, cols: OwnColumns, n: int, L: float,
+                 radius: np.ndarray | None = None):
         self.dpos = 2 if layout.planar else 3
         super().__init__(n * self.dpos, layout, cols.per_contact(self.dpos))
         self.n, self.L, self.trans = n, float(L), layout.trans
+        rho = None if radius is None else np.asarray(radius, dtype=float)
+        if rho is not None and (rho.shape != (n,) or not np.all(rho >= 0)):
+            raise ValueError(f"Reach: expected radii of shape ({n},), >= 0, got "
+                             f"{np.asarray(radius).tolist()}")
+        self.rho = None if rho is None or not rho.any() else rho[:, None]
 
     def constant_jacobian(self, J):
         J[self.rows, self.trans] = np.tile(np.eye(self.dpos), (self.n, 1)) / self.L
 
     def compute(self, pt, value, jacobian):
-        n, dpos, L = self.n, self.dpos, self.L
-        value[self.rows] = ((pt.W[:n] + pt.t - pt.sp.s)[:, :dpos] / L).reshape(-1)
+        n, dpos, L, rho = self.n, self.dpos, self.L, self.rho
+        if rho is None:
+            value[self.rows] = ((pt.W[:n] + pt.t - pt.sp.s)[:, :dpos] / L).reshape(-1)
+        else:
+            value[self.rows] = ((pt.W[:n] + pt.t + rho * pt.sp.m - pt.sp.s)[:, :dpos]
+                                / L).reshape(-1)
         if jacobian is not None:
             jacobian[self.rows, self.rq] = (pt.dW[:n, :dpos] / L).reshape(n * dpos, -1)
-            self.own.put(jacobian, -pt.sp.ds[:, :dpos] / L)
+            ds = pt.sp.ds if rho is None else pt.sp.ds - rho[:, :, None] * pt.sp.dm
+            self.own.put(jacobian, -ds[:, :dpos] / L)
 
 
 class Align(_TouchGroup):
     """Normal alignment [2], tangent part: u^t_c · t_i(γ_c) = 0 (planar: t = z × m; spatial:
-    t1 = normalize(e × m), t2 = m × t1 with the NLP's per-contact axes e)."""
+    t1 = normalize(e × m), t2 = m × t1 with the NLP's per-contact axes e).
+
+    contacts: shape (k,), the contacts that have these rows (None: all n).  A contact on a
+    fingertip sphere has none: its normal is aligned by construction (SPEC §7).
+    """
 
     name, kind, unit = "align", "eq", "1"
 
-    def __init__(self, layout, cols: OwnColumns, n: int):
+    def __init__(self, layout, cols: OwnColumns, n: int, contacts: np.ndarray | None = None):
         r = 1 if layout.planar else 2
-        super().__init__(n * r, layout, cols.per_contact(r))
+        self.sel = None if contacts is None else np.asarray(contacts, dtype=int)
+        if self.sel is None:
+            super().__init__(n * r, layout, cols.per_contact(r))
+        else:
+            k = self.sel.size
+            super().__init__(k * r, layout,
+                             cols.entries(np.arange(k * r).reshape(k, r), self.sel, False))
         self.planar = layout.planar
 
     def compute(self, pt, value, jacobian):
-        U, M, DM = pt.U, pt.sp.m, pt.sp.dm
+        U, M, DM, sel = pt.U, pt.sp.m, pt.sp.dm, self.sel
+        SkE = pt.align_skews
+        if sel is not None:
+            U, M, DM, SkE = U[sel], M[sel], DM[sel], SkE[sel]
         if self.planar:  # t = z × m
             T = (M @ _Z_CROSS.T)[:, None, :]
         else:  # t1 = normalize(e × m), t2 = m × t1
-            SkE, SkM = pt.align_skews, skews(M)
+            SkM = skews(M)
             V = (SkE @ M[:, :, None])[:, :, 0]
             nv = np.sqrt(dots(V, V))[:, None]
             T1 = V / nv
@@ -321,7 +351,7 @@ class Align(_TouchGroup):
         value[self.rows] = (T @ U[:, :, None]).reshape(-1)
         if jacobian is None:
             return
-        dU = pt.dU
+        dU = pt.dU if sel is None else pt.dU[sel]
         if self.planar:
             dT = (_Z_CROSS @ DM)[:, None]
         else:
@@ -334,7 +364,8 @@ class Align(_TouchGroup):
 
 
 class AlignCos(_TouchGroup):
-    """Normal alignment [2], the side: u^t_c · m_c ≥ 0."""
+    """Normal alignment [2], the side: u^t_c · m_c ≥ 0.  (On a fingertip sphere: the contact
+    lies on the hemisphere about the pad normal u, since the contact point is c + ρ m.)"""
 
     name, kind, unit = "align_cos", "ineq", "1"
 

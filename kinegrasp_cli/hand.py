@@ -314,7 +314,8 @@ class HandModel:
         chain_links: per finger, the names of the links on the chain after the palm, palm ->
             tip (links rigidly attached to the palm are left out; the contact link is last).
         chain_finger: shape (k,) int, finger index of each chain point.
-        contact_points_local: shape (n, 3) [m], ``p_LC``.
+        contact_points_local: shape (n, 3) [m], ``p_LC`` (a contact sphere's centre).
+        contact_radius: shape (n,) [m], each finger's contact sphere radius (0: a fixed point).
         contact_normals_local: shape (n, 3), unit ``u_L``.
         mimic: tuple of (follower_name, leader_index, multiplier, offset), every URDF joint
             other than the m joints themselves that one of them drives.
@@ -418,6 +419,8 @@ class HandModel:
         self.k = int(self.chain_finger.size)
         self.contact_points_local = p_local
         self.contact_normals_local = u_local
+        # contact spheres (SPEC §7): p_local is the centre; 0 for a fixed contact point
+        self.contact_radius = np.array([f.contact_radius for f in spec.fingers], dtype=float)
 
         # ---- Pinocchio frames: one operational frame per contact point, then the chain links
         contact_ids = []
@@ -489,6 +492,17 @@ class HandModel:
                     jm = model.joints[jid]
                     support[i, jm.idx_v:jm.idx_v + jm.nv] = 1.0
         self._shape_support = support[:, None, self._iv_act]
+
+    @property
+    def contact_sphere_shapes(self) -> np.ndarray:
+        """shape (s,) bool: the shapes that are a finger's contact sphere (SPEC §7)."""
+        out = np.zeros(len(self.shapes), dtype=bool)
+        for i, sh in enumerate(self.shapes):
+            c = sh.finger
+            out[i] = (c >= 0 and sh.fingertip and self.contact_radius[c] > 0
+                      and sh.kind == "sphere" and sh.radius == self.contact_radius[c]
+                      and np.array_equal(sh.a, self.contact_points_local[c]))
+        return out
 
     def shape_pairs(self, margin: float = 0.0) -> np.ndarray:
         """Pairs (i, j), i < j, of shapes on different fingers (palm shapes excluded) that
@@ -967,6 +981,10 @@ def _geometry_shapes(hand: HandModel, geo, links: list[str], owner: dict[str, in
             for i, link in enumerate(chain):
                 if i + 1 < len(chain):
                     b = (X[i].inverse() * X[i + 1]).translation.copy()
+                elif hand.contact_radius[c] > 0:  # to the contact sphere's centre (none there)
+                    b = hand.contact_points_local[c]
+                    if not b.any():
+                        continue
                 else:  # behind the contact point: its tip sphere touches there along u_L
                     b = hand.contact_points_local[c] - r * hand.contact_normals_local[c]
                 per_link[link].append(("capsule", np.zeros(3), b, r, "chains"))
@@ -976,6 +994,11 @@ def _geometry_shapes(hand: HandModel, geo, links: list[str], owner: dict[str, in
                                float(sh.radius), "problem") for sh in items]
     if problems:
         raise HandModelError(problems)
+    for c, link in enumerate(hand.finger_links):  # a contact sphere is its link's shape
+        p, rho = hand.contact_points_local[c], hand.contact_radius[c]
+        if rho > 0 and not any(np.array_equal(a, p) and np.array_equal(b, p) and r == rho
+                               for _, a, b, r, _ in per_link[link]):
+            per_link[link].append(("sphere", p.copy(), p.copy(), float(rho), "contact_sphere"))
     tips = {x: c for c, x in enumerate(hand.finger_links)}
     shapes = []
     for link in dict.fromkeys(links):
@@ -987,6 +1010,8 @@ def _geometry_shapes(hand: HandModel, geo, links: list[str], owner: dict[str, in
     # a contact point inside its own link's shape: the link would have to enter the object
     for c, link in enumerate(hand.finger_links):
         p = hand.contact_points_local[c]
+        if hand.contact_radius[c] > 0:  # (it touches on its sphere, which is a shape)
+            continue
         for sh in shapes:
             if sh.link != link:
                 continue

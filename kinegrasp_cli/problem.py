@@ -298,9 +298,13 @@ class GraspNLP:
         model, lay, stage = self.model, self.layout, self.stage
         n, m, nz, L, F0, tau0 = model.n, model.m, lay.size, model.L, model.F0, model.tau0
         cols = OwnColumns(lay, self.surface.dim)
-        groups: list[ConstraintGroup] = [Reach(lay, cols, n, L)]
-        if self.alignment:
-            groups += [Align(lay, cols, n), AlignCos(lay, cols, n)]
+        groups: list[ConstraintGroup] = [Reach(lay, cols, n, L,
+                                               self._rho[:, 0] if self._rolling else None)]
+        if self.alignment:  # (a contact sphere is aligned by construction: no align rows)
+            fixed = np.flatnonzero(self.hand.contact_radius == 0)
+            if fixed.size:
+                groups.append(Align(lay, cols, n, None if fixed.size == n else fixed))
+            groups.append(AlignCos(lay, cols, n))
         groups.append(NonPenetration(lay, cols, n, self.chain_finger, L))
         if model.min_separation > 0:
             groups.append(Separation(lay, cols, n, model.min_separation, L))
@@ -344,8 +348,10 @@ class GraspNLP:
         radius = np.array([sh.radius for sh in shapes])
         tip = np.array([sh.fingertip for sh in shapes])
         k = len(shapes)
-        cfg, idx = [np.zeros(k, dtype=int)], [np.arange(k)]
-        marg = [np.where(tip, -FINGERTIP_ALLOWANCE * radius, margin)]
+        # (a contact sphere touches by construction at q^t: its row would be reach's twin)
+        at_qt = np.flatnonzero(~self.hand.contact_sphere_shapes)
+        cfg, idx = [np.zeros(at_qt.size, dtype=int)], [at_qt]
+        marg = [np.where(tip, -FINGERTIP_ALLOWANCE * radius, margin)[at_qt]]
         configs = (0,) if self.stage.touch else (0, 1)
         if not self.stage.touch:
             rest = np.flatnonzero(~tip)
@@ -386,6 +392,8 @@ class GraspNLP:
         a, fd, nr = self.surface.dim, lay.force_dim, lay.n_rot
         self._nr = nr
         self._blk = slice(lay.rot.start, lay.qg.stop)  # rot | q^t | q^g, contiguous
+        self._rho = np.asarray(self.hand.contact_radius, dtype=float)[:, None]  # (n, 1) [m]
+        self._rolling = bool(self._rho.any())  # contact spheres (SPEC §7)
         self._free = np.array([c for c, g in enumerate(lay.gamma) if g.stop > g.start], dtype=int)
         self._gblock = slice(lay.qr.stop, lay.n_core)  # the free contacts' γ, one after another
         self._fblock = slice(lay.n_core, lay.size)
@@ -644,7 +652,12 @@ class GraspNLP:
         kt_ = k_t if model.contact_model != "PC" else 0.0
 
         # ---- spring law [5-8]: F = k_t Δ + (k_n − k_t)(m·Δ) m  (PC: k_n (m·Δ) m), Δ = x^g − x^t
-        D = _rotate(R, kg.p_HC - kt.p_HC)
+        roll = self._rolling
+        if roll:  # the point of the fingertip that touched: x = c + w, w = Q v at q^g
+            vH, wH, dX, dwH = self._rolling_offsets(pt, kg, w, jac)
+            D = _rotate(R, kg.p_HC - kt.p_HC + wH - vH)
+        else:
+            D = _rotate(R, kg.p_HC - kt.p_HC)
         dn = dots(M, D)
         F = kt_ * D
         if k_n != kt_:  # (equal stiffnesses: the normal terms are exact zeros)
@@ -653,8 +666,10 @@ class GraspNLP:
         if jac:
             dD = np.concatenate([_rot_jacobian(D, B), -pt.dW[:model.n, :, nr:], R @ kg.J_HC,
                                  self._zeros_own], axis=2)
+            if roll:
+                dD += R @ dX
             ddn = (M[:, None, :] @ dD)[:, 0]
-            ddn[:, own] = (D[:, None, :] @ DM)[:, 0]
+            ddn[:, own] += (D[:, None, :] @ DM)[:, 0]  # (+ m · dΔ/dγ: contact spheres)
             dF = kt_ * dD
             if k_n != kt_:
                 dF += (k_n - kt_) * (M[:, :, None] * ddn[:, None, :])
@@ -662,7 +677,11 @@ class GraspNLP:
         ftau = dftau = None
         if model.torsion:
             ftau, dftau = self._torsion_spring(pt, kg, w, jac)
+        if roll:  # the torques of the touched point: J = J_c − [w]× Jw at q^g
+            kg = kg._replace(p_HC=kg.p_HC + wH, J_HC=kg.J_HC - skews(wH) @ kg.Jw_HL)
         Fsum, Msum, dM, tau_c, P, Hq = self._contact_wrenches(pt, kg, F, dF, ftau, dftau, own)
+        if roll and jac:  # ... and d(Jw^T (w × F_H)) through w and Jw
+            P, Hq = self._rolling_torques(pt, kg, F, wH, dwH, P, Hq)
         # friction [10] on the normal force k_n (m·Δ)
         fn = k_n * dn
         dfn = k_n * ddn if jac else None
@@ -703,14 +722,62 @@ class GraspNLP:
             dfn[:, own_g] += (F[:, None, :] @ DM)[:, 0]
             dFF = (F[:, None, :] @ dF)[:, 0]
         ftau, dftau = (Yf[:, -1], self._dftau_rigid) if model.torsion else (None, None)
-        Fsum, Msum, dM, tau, P, Hq = self._contact_wrenches(pt, pt.kt, F, dF, ftau, dftau, own_g)
+        kin = pt.kt
+        if self._rolling:  # the contact point c + v of the sphere, v = ρ m (palm: R^T v)
+            vH = _rotate(pt.R.T, self._rho * M)
+            kin = kin._replace(p_HC=kin.p_HC + vH, J_HC=kin.J_HC - skews(vH) @ kin.Jw_HL)
+        Fsum, Msum, dM, tau, P, Hq = self._contact_wrenches(pt, kin, F, dF, ftau, dftau, own_g)
+        if self._rolling and jac:  # v turns with the palm and moves with γ, not with q^t
+            dvH = np.zeros((n, 3, P.shape[2]))
+            dvH[:, :, :nr] = skews(vH) @ pt.Jr
+            dvH[:, :, own_g] = pt.R.T @ (self._rho[:, :, None] * DM)
+            P, Hq = self._rolling_torques(pt, kin, F, vH, dvH, P, Hq)
         if jac:
             dtau = np.zeros((m, lay.size))
             dtau[:, lay.rot] = P[:, :, :nr].sum(axis=0)
             dtau[:, lay.qt] = Hq
             self._own_torques.put(dtau, P[:, :, nr:])
         return Statics(F, dF, fn, dfn, dFF, ftau, dftau, Fsum, Msum, dM, tau, dtau, None, None,
-                       None, None, nr, slice(nr, None), pt.kt)
+                       None, None, nr, slice(nr, None), kin)
+
+    # ------------------------------------------------------- contact spheres (SPEC §7)
+    def _rolling_offsets(self, pt: Point, kg, w: int, jac: bool):
+        """Where the fingertip spheres touched, as offsets from their centres, palm frame.
+
+        At q^t the contact is v = ρ m (world; vH = Rᵀ v); that point of the link is at
+        wH = Q vH at q^g, Q = R^g_HL R^t_HLᵀ (the link's turn from q^t to q^g).  Returns vH,
+        wH, shape (n, 3) [m], and (jac) d(wH − vH) and d wH, shape (n, 3, w + a), over
+        (rot | q^t | q^g | own γ); None without jac.
+        """
+        nr, m = self._nr, self.model.m
+        kt, DM = pt.kt, pt.sp.dm
+        vH = _rotate(pt.R.T, self._rho * pt.sp.m)
+        Q = kg.R_HL @ kt.R_HL.transpose(0, 2, 1)
+        wH = (Q @ vH[:, :, None])[:, :, 0]
+        if not jac:
+            return vH, wH, None, None
+        Sv = skews(vH)
+        QSv = Q @ Sv
+        dvg = pt.R.T @ (self._rho[:, :, None] * DM)  # d vH / d γ; d vH / d rot = [vH]× Jr
+        dwH = np.empty((len(vH), 3, w + DM.shape[2]))
+        dwH[:, :, :nr] = QSv @ pt.Jr
+        dwH[:, :, nr:nr + m] = QSv @ kt.Jw_HL  # d(R^t_HLᵀ vH)/dq^t = R^tᵀ [vH]× Jw^t
+        dwH[:, :, nr + m:w] = -(skews(wH) @ kg.Jw_HL)
+        dwH[:, :, w:] = Q @ dvg
+        dX = dwH.copy()
+        dX[:, :, :nr] -= Sv @ pt.Jr
+        dX[:, :, w:] -= dvg
+        return vH, wH, dX, dwH
+
+    def _rolling_torques(self, pt: Point, kin, F: np.ndarray, off: np.ndarray,
+                         doff: np.ndarray, P: np.ndarray, Hq: np.ndarray):
+        """P and Hq of :meth:`_contact_wrenches` for contact points c + off on the links
+        (off: shape (n, 3), palm frame, with its Jacobians doff (n, 3, q) over P's columns),
+        whose torques are J_cᵀ F_H + Jwᵀ (off × F_H): adds −Jwᵀ [F_H]× d off to P and
+        d Jwᵀ/dq (off × F_H) to Hq."""
+        FH = _rotate(pt.R.T, F)
+        P = P - (kin.Jw_HL.transpose(0, 2, 1) @ skews(FH)) @ doff
+        return P, Hq + self.hand.contact_angular_hessians_dot(kin, np.cross(off, FH))
 
 
     def _torsion_spring(self, pt: Point, kg, w: int, jac: bool = True):

@@ -28,17 +28,21 @@ JointValues = float | tuple[float, ...] | tuple[tuple[str, float], ...]
 
 @dataclass(frozen=True)
 class FingerSpec:
-    """One finger: its contact point is fixed on ``link``.
+    """One finger: its contact point is fixed on ``link``, or rolls on a fingertip sphere.
 
-    contact_point: shape (3,) [m], the contact point in the link frame (``p_LC``).
+    contact_point: shape (3,) [m], the contact point in the link frame (``p_LC``); with a
+        contact sphere, the sphere's centre.
     contact_normal: shape (3,), unit outward pad normal in the link frame (``u_L``), used by
-        normal alignment.
+        normal alignment (with a contact sphere: the axis of the hemisphere it touches with).
+    contact_radius: 0 for a fixed contact point; > 0 [m]: the radius of the fingertip sphere
+        centred at contact_point that the finger touches with (``contact_sphere``, SPEC §7).
     """
 
     name: str
     link: str
     contact_point: tuple[float, float, float]
     contact_normal: tuple[float, float, float] = (1.0, 0.0, 0.0)
+    contact_radius: float = 0.0
 
 
 @dataclass(frozen=True)

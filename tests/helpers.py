@@ -79,18 +79,30 @@ def example2(tau_lower: float = 0.01, model: str = "PCWF", objective: str = "joi
 ALLEGRO = SHARED_HANDS / "allegro_hand" / "allegro_hand_right_kin.urdf"
 
 
-def allegro_sphere(restarts: int = 8, tau_lower: float = 0.005, **solver) -> ProblemSpec:
+# The Allegro fingertips' spherical ends: radius 12 mm about the *_tip link origins (the
+# fingertip is 24 mm across; allegro_hand_description's fingertip collision sphere).
+ALLEGRO_TIP_RADIUS = 0.012
+
+
+def allegro_sphere(restarts: int = 8, tau_lower: float = 0.005, contact_sphere: bool = False,
+                   fingers: int = 4, **solver) -> ProblemSpec:
     """Allegro right hand (third-party URDF), four fingertips on a 40 mm sphere.
 
     The contact point is the origin of each ``*_tip`` link (the centre of the fingertip's
     distal end); the palm is ``base_link``, the link the fingers are mounted on.
+    contact_sphere: touch on the fingertip hemisphere instead (centre there, radius
+    ALLEGRO_TIP_RADIUS, SPEC §7).  fingers: 4, or 3 (index, middle, thumb).
     """
     tips = [("index", "link_3.0_tip"), ("middle", "link_7.0_tip"), ("ring", "link_11.0_tip"),
             ("thumb", "link_15.0_tip")]
+    if fingers == 3:
+        tips = [tips[0], tips[1], tips[3]]
+    radius = ALLEGRO_TIP_RADIUS if contact_sphere else 0.0
     return ProblemSpec(
         name="allegro-sphere", planar=False,
         hand=HandSpec(urdf=str(ALLEGRO), palm_link="base_link",
-                      fingers=tuple(FingerSpec(n, l, (0.0, 0.0, 0.0), (0.0, 0.0, 1.0)) for n, l in tips),
+                      fingers=tuple(FingerSpec(n, l, (0.0, 0.0, 0.0), (0.0, 0.0, 1.0), radius)
+                                    for n, l in tips),
                       stiffness=0.3, torque_lower=tau_lower, torque_upper=0.7),
         object=ObjectSpec("sphere", (0.04, 0.04, 0.04)),
         contacts=ContactSpec("PCWF", 0.5, (2000.0, 2000.0, 2000.0)),
@@ -113,3 +125,18 @@ def with_geometry(spec: ProblemSpec, chains: float | None = None, urdf: bool = F
     from kinegrasp_cli.specs import GeometrySpec
     geo = GeometrySpec(urdf=urdf, chains=chains, links=tuple(links), margin=margin)
     return replace(spec, hand=replace(spec.hand, geometry=geo))
+
+
+def with_contact_spheres(spec: ProblemSpec, radius: float, fingers=None) -> ProblemSpec:
+    """spec with its fingers (all, or the indices ``fingers``) touching on fingertip spheres
+    of ``radius`` (SPEC §7), centred ``radius`` behind the contact point along the pad normal
+    (so that an aligned touch is where the fixed point touched)."""
+    from dataclasses import replace
+
+    out = []
+    for c, f in enumerate(spec.hand.fingers):
+        if fingers is None or c in fingers:
+            centre = tuple(p - radius * u for p, u in zip(f.contact_point, f.contact_normal))
+            f = replace(f, contact_point=centre, contact_radius=radius)
+        out.append(f)
+    return replace(spec, hand=replace(spec.hand, fingers=tuple(out)))
