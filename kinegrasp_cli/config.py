@@ -22,7 +22,8 @@ hand.fingers[i].contact_point       yes*      [x, y, z] in the link frame [m] (p
 hand.fingers[i].contact_sphere      no        {centre: [x, y, z], radius: r > 0} in the link
                                               frame [m]: the contact rolls on this fingertip
                                               sphere (docs/volumes.md); not with objective
-                                              stiffness_match or contacts.stability_margin
+                                              stiffness_match, contacts.stability_margin,
+                                              loads or robust
 hand.fingers[i].contact_normal      no*       [1, 0, 0]; *required with normal alignment;
                                               normalised; must not be zero
 hand.geometry                       no        none (the paper's line model) | urdf | a mapping
@@ -122,7 +123,7 @@ import itertools
 import math
 import re
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -586,10 +587,8 @@ def _parse_into(ck: _Checker, data: Any, source: str, base_dir: Path, check_file
                        "expected the outward pad normal [x, y, z] (required when "
                        "contacts.normal_alignment is true), got nothing")
 
-    objective = data.get("objective", "joint_energy")
     if hand is not BAD:
-        explicit = isinstance(contacts_data, dict) and "stability_margin" in contacts_data
-        contacts = _sphere_problems(ck, hand, contacts, objective, robust is True, explicit)
+        _sphere_problems(ck, hand, data, data.get("objective"), robust)
     loads = _parse_loads(ck, data.get("loads", [{"push": ROBUST_PUSH}] if robust is True
                                       else None), planar)
     objective = data.get("objective", "joint_energy")
@@ -813,28 +812,30 @@ def _contact_point(ck: _Checker, item: dict, fp: str, lengths: Sequence[int],
     return (BAD, 0.0) if radius is BAD else (centre, float(radius))
 
 
-def _sphere_problems(ck: _Checker, hand: HandSpec, contacts: ContactSpec | _Bad,
-                     objective: Any, robust: bool, explicit_stability: bool
-                     ) -> ContactSpec | _Bad:
-    """What a contact sphere rules out (docs/volumes.md): the stiffness-match objective and
-    the grasp-stiffness margin (neither models a rolling contact).  Returns contacts, the
-    robust preset's stability margin dropped for such a hand (as for SF contacts)."""
+def _sphere_problems(ck: _Checker, hand: HandSpec, data: dict, objective: Any,
+                     robust: Any) -> None:
+    """What a contact sphere rules out (docs/volumes.md): the stiffness-match objective, and
+    what needs the grasp stiffness (stability margin, loads, the robust preset), which is not
+    modelled for a rolling contact."""
     spheres = [i for i, f in enumerate(hand.fingers) if f.contact_radius > 0]
     if not spheres:
-        return contacts
-    first = f"hand.fingers[{spheres[0]}].contact_sphere"
+        return
+    first = f"with a contact sphere (hand.fingers[{spheres[0]}].contact_sphere)"
+    why = "the grasp stiffness of a rolling contact is not modelled"
     if objective == "stiffness_match":
-        ck.add("objective", f"expected joint_energy with a contact sphere ({first}): the "
-                            f"stiffness match does not model a rolling contact, got "
-                            f"stiffness_match")
-    if contacts is BAD or contacts.stability_margin is None:
-        return contacts
-    if robust and not explicit_stability:
-        return replace(contacts, stability_margin=None)
-    return ck.add("contacts.stability_margin", f"expected null with a contact sphere ({first}): "
-                                               f"the grasp stiffness of a rolling contact is "
-                                               f"not modelled, got "
-                                               f"{_fmt_num(contacts.stability_margin)}")
+        ck.add("objective", f"expected joint_energy {first}: the stiffness match does not "
+                            f"model a rolling contact, got stiffness_match")
+    if robust is True:
+        ck.add("robust", f"expected false {first}: its stability margin and loads need the "
+                         f"grasp stiffness, and {why}; got true")
+        return
+    contacts = data.get("contacts")
+    if isinstance(contacts, dict) and contacts.get("stability_margin") is not None:
+        ck.add("contacts.stability_margin", f"expected null {first}: {why}, got "
+                                            f"{_got(contacts['stability_margin'])}")
+    if data.get("loads"):
+        ck.add("loads", f"expected none {first}: a load's equilibrium needs the grasp "
+                        f"stiffness, and {why}; got {len(data['loads'])} load(s)")
 
 
 def _point3(ck: _Checker, value: Any, path: str, lengths: Sequence[int], planar: bool | _Bad

@@ -60,8 +60,10 @@ class GraspStiffness(NamedTuple):
 
 
 def supported(model: Kinestatic) -> bool:
-    """Whether :func:`grasp_stiffness` models the problem's contacts (PC and PCWF)."""
-    return not model.torsion
+    """Whether :func:`grasp_stiffness` models the problem's contacts (PC and PCWF at fixed
+    contact points; not a contact sphere's rolling contact, whose stiffness has curvature
+    terms: docs/robustness.md)."""
+    return not model.torsion and not np.any(model.hand.contact_radius)
 
 
 def _object_dofs(model: Kinestatic) -> np.ndarray:
@@ -157,7 +159,8 @@ def grasp_stiffness(model: Kinestatic, grasp) -> GraspStiffness:
     finger's torsional spring is not modelled here (:func:`supported`).
     """
     if not supported(model):
-        raise ValueError("grasp stiffness: soft-finger (SF) contacts are not modelled")
+        raise ValueError("grasp stiffness: soft-finger (SF) contacts and contact spheres are "
+                         "not modelled")
     X = np.asarray(grasp.palm_pose, dtype=float)
     m = model.m
     s, normals = _contacts(model, grasp.gamma)

@@ -97,13 +97,18 @@ def verify_grasp(model: Kinestatic, grasp: Grasp) -> Verification:
     kg = hand.kinematics(qg)
     s = np.array([surface.points(np.asarray(g, dtype=float)) for g in grasp.gamma])
     mW = np.array([surface.normals(np.asarray(g, dtype=float)) for g in grasp.gamma])
+    rolling = hand.contact_radius > 0
+    if rolling.any():  # contact spheres: the points of the fingertips that touch
+        kt, kg = _touched_points(hand.contact_radius, R, kt, kg, mW)
     xt = kt.p_HC @ R.T + t
     xg = kg.p_HC @ R.T + t
 
     # Feasibility of the touching configuration [1-4].
     viol["reach"] = float(np.max(np.abs(xt - s))) / L
-    if model.alignment:
-        viol["align"] = float(np.max(angles_between(kt.u_HC @ R.T, mW)))
+    if model.alignment:  # (a contact sphere: its contact on the hemisphere about u)
+        angle = angles_between(kt.u_HC @ R.T, mW)
+        viol["align"] = float(np.max(np.where(rolling, np.maximum(angle - 0.5 * math.pi, 0.0),
+                                              angle)))
     r = kt.p_HR @ R.T + t
     fingers = np.asarray(hand.chain_finger, dtype=int)
     depth = np.sum(mW[fingers] * (s[fingers] - r), axis=1)
@@ -328,6 +333,22 @@ def _region_violation(model: Kinestatic, gamma) -> float:
         above = np.where(finite[:, 1], g - b[:, 1], -np.inf)
         worst = max(worst, float(np.max(np.concatenate([below, above, [0.0]]))))
     return worst
+
+
+def _touched_points(radius: np.ndarray, R: np.ndarray, kt, kg, mW: np.ndarray):
+    """Contact spheres (SPEC §7): kt and kg with p_HC the point of each fingertip that touches
+    and J_HC its Jacobian (fixed contact points as they are).  A sphere of radius ρ centred at
+    the hand's contact point touches where its outward normal is the object's inward normal m
+    at s(γ): at c + ρ m, the offset ρ (R R^t_HL)ᵀ m from c in the link frame; the springs
+    and the torques act at that link point, at q^t and at q^g."""
+    off_L = np.array([radius[c] * (R @ kt.R_HL[c]).T @ mW[c] for c in range(len(radius))])
+
+    def at(kin):
+        off = np.einsum("cij,cj->ci", kin.R_HL, off_L)  # palm frame
+        J = kin.J_HC - np.cross(off[:, :, None], kin.Jw_HL, axis=1)  # v = J dq − off × ω
+        return kin._replace(p_HC=kin.p_HC + off, J_HC=J)
+
+    return at(kt), at(kg)
 
 
 def _spring_forces(model: Kinestatic, R: np.ndarray, kt, kg, xt: np.ndarray, xg: np.ndarray,
