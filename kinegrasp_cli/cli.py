@@ -193,8 +193,11 @@ def summary(p: Prepared) -> str:
     lines.append(f"fingers ({spec.n_fingers}):")
     for i, f in enumerate(spec.hand.fingers):
         joints = ", ".join(hand.joint_names[j] for j in hand.finger_joints[i])
-        lines.append(f"  {f.name:<10} link {f.link:<16} contact point {_fmt_vec(f.contact_point)}"
-                     f" m, pad normal {_fmt_vec(f.contact_normal)}; joints: {joints}")
+        where = (f"contact sphere centre {_fmt_vec(f.contact_point)} m, radius "
+                 f"{f.contact_radius:g} m" if f.contact_radius > 0
+                 else f"contact point {_fmt_vec(f.contact_point)} m")
+        lines.append(f"  {f.name:<10} link {f.link:<16} {where}, pad normal "
+                     f"{_fmt_vec(f.contact_normal)}; joints: {joints}")
     geo = spec.hand.geometry
     if geo is None:
         lines.append("geometry     none (the paper's line model: no finger volumes)")

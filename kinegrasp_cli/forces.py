@@ -30,7 +30,7 @@ def initial_forces(model: Kinestatic, nlp: GraspNLP, y: np.ndarray) -> np.ndarra
     """
     hand, lay, n, m = model.hand, nlp.layout, model.n, model.m
     R = nlp.palm_rotation(y)
-    kt = hand.kinematics(y[lay.qt])
+    kt = nlp.touched(y, hand.kinematics(y[lay.qt]))  # (contact spheres: the touched points)
     gam = nlp.gammas(y)
     s = np.array([model.surface.points(np.asarray(g, dtype=float)) for g in gam])
     mW = np.array([model.surface.normals(np.asarray(g, dtype=float)) for g in gam])
@@ -124,7 +124,7 @@ def torque_signs_and_forces(model: Kinestatic, nlp: GraspNLP, y: np.ndarray):
     """
     lay = nlp.layout
     R = nlp.palm_rotation(y)
-    kt = model.hand.kinematics(y[lay.qt])
+    kt = nlp.touched(y, model.hand.kinematics(y[lay.qt]))
     F = forces_of(nlp, y)
     tau = sum(kt.J_HC[c].T @ (R.T @ F[c]) for c in range(model.n))
     signs = np.where(tau >= 0.0, 1.0, -1.0)
@@ -168,7 +168,7 @@ def least_energy_forces(model: Kinestatic, nlp: GraspNLP, y: np.ndarray, signs, 
         return F
     lay, n, dims = nlp.layout, model.n, nlp.dpos
     R = nlp.palm_rotation(y)
-    kt = model.hand.kinematics(y[lay.qt], chains=False)
+    kt = nlp.touched(y, model.hand.kinematics(y[lay.qt], chains=False))
     gam = nlp.gamma_array(y)
     S, M = model.surface.points(gam), model.surface.normals(gam)
     F0, L, tau0 = model.F0, model.L, model.tau0
@@ -233,7 +233,8 @@ def compliant_seed(model: Kinestatic, nlp: GraspNLP, y: np.ndarray, F: np.ndarra
     hand, lay, n, m = model.hand, nlp.layout, model.n, model.m
     R = nlp.palm_rotation(y)
     qt = y[lay.qt]
-    kt = hand.kinematics(qt)
+    kt0 = hand.kinematics(qt)
+    kt = nlp.touched(y, kt0)  # (contact spheres: the touched points, carried to q^g below)
     mW = np.array([model.surface.normals(np.asarray(g, dtype=float)) for g in nlp.gammas(y)])
     k_n, k_t, _ = model.k_contact
     pc = model.contact_model != "PC"
@@ -245,8 +246,11 @@ def compliant_seed(model: Kinestatic, nlp: GraspNLP, y: np.ndarray, F: np.ndarra
         D[c] = (fn / k_n) * mW[c] + (ft / k_t if pc and k_t > 0 else 0.0)
     # Where they are out of the finger's reach (Example 1: the springs want 9 mm on fingers
     # 25 mm long), the nearest reachable point; phase 1 repairs the rest.
-    qg = fingertip_ik(hand, qt, kt.p_HC + D @ R, L, settings.ik_nfev)  # palm frame: p^t + R^T Δ
+    touched = None if kt is kt0 else (lambda k: nlp.touched(y, k, kt0))
+    qg = fingertip_ik(hand, qt, kt.p_HC + D @ R, L, settings.ik_nfev,  # palm: p^t + R^T Δ
+                      touched)
     kg = hand.kinematics(qg, chains=False)
+    kg = kg if touched is None else touched(kg)
     tau = np.zeros(m)
     for c in range(n):
         Dw = R @ (kg.p_HC[c] - kt.p_HC[c])
@@ -260,9 +264,11 @@ def compliant_seed(model: Kinestatic, nlp: GraspNLP, y: np.ndarray, F: np.ndarra
 
 
 def fingertip_ik(hand, q0: np.ndarray, target: np.ndarray, L: float,
-                 max_nfev: int = DEFAULT_SETTINGS.ik_nfev) -> np.ndarray:
+                 max_nfev: int = DEFAULT_SETTINGS.ik_nfev, touched=None) -> np.ndarray:
     """Joint configuration whose contact points are nearest ``target`` (n, 3, palm frame) [m],
-    within the joint limits, from ``q0`` (m,), shape (m,).
+    within the joint limits, from ``q0`` (m,), shape (m,).  touched: None, or a map of the
+    hand's kinematics to those of the points that touched (contact spheres,
+    :meth:`GraspNLP.touched`).
 
     Box Levenberg-Marquardt (:mod:`kinegrasp_cli.lsq`), to 1e-9 L.  (Its predecessor, undamped
     Gauss-Newton steps, settled into a two-cycle 4-6 mm from Example 1's targets.)
@@ -270,6 +276,7 @@ def fingertip_ik(hand, q0: np.ndarray, target: np.ndarray, L: float,
 
     def fun(q):
         k = hand.kinematics(q, chains=False)
+        k = k if touched is None else touched(k)
         return (k.p_HC - target).reshape(-1), k.J_HC.reshape(-1, q.size)
 
     return box_levenberg_marquardt(fun, q0, hand.lower, hand.upper, max_nfev=max_nfev,

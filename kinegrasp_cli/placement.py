@@ -192,7 +192,7 @@ def _facing_placement(model: Kinestatic, rng: np.random.Generator, A: int, B: tu
                 sp = spread / np.linalg.norm(spread)
                 roll = math.atan2(float(m_A @ np.cross(sp, target)), float(sp @ target))
         R = so3_exp(roll * m_A) @ R
-    t = p_A - R @ tip_A
+    t = p_A - hand.contact_radius[A] * m_A - R @ tip_A  # (a contact sphere: its centre off p_A)
     # the other fingers' sites: nearest to where their tips are, normals matching the pads
     return _placement(model, rng, A, B, qt, kin, R, t, g_A, R @ mid_B + t,
                       theta if planar else 0.0)._replace(axis=k_ax)

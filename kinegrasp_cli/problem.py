@@ -769,6 +769,19 @@ class GraspNLP:
         dX[:, :, w:] -= dvg
         return vH, wH, dX, dwH
 
+    def touched(self, y: np.ndarray, kin, kt=None):
+        """kin (the hand's kinematics at some q) with each contact sphere's contact point moved
+        to the point of its link that touches at y (c + ρ m at q^t; kt: the kinematics at
+        q^t, default kin) and J_HC to that point's Jacobian; kin itself without spheres.  For
+        the initialisation (:mod:`kinegrasp_cli.forces`)."""
+        if not self._rolling:
+            return kin
+        kt = kin if kt is None else kt
+        vH = _rotate(self.palm_rotation(y).T, self._rho * self.surface_points(y).m)
+        off = kin.R_HL @ (kt.R_HL.transpose(0, 2, 1) @ vH[:, :, None])  # (n, 3, 1)
+        J = None if kin.J_HC is None else kin.J_HC - skews(off[:, :, 0]) @ kin.Jw_HL
+        return kin._replace(p_HC=kin.p_HC + off[:, :, 0], J_HC=J)
+
     def _rolling_torques(self, pt: Point, kin, F: np.ndarray, off: np.ndarray,
                          doff: np.ndarray, P: np.ndarray, Hq: np.ndarray):
         """P and Hq of :meth:`_contact_wrenches` for contact points c + off on the links

@@ -425,7 +425,8 @@ def _placement(problem: _Problem, X_WH: np.ndarray, q_touch: np.ndarray,
         R_WL = R_WH @ kin.R_HL[c]
         m_W = np.asarray(contact_normals[c], dtype=float)
         m_L = R_WL.T @ m_W
-        centres.append(hand.contact_points_local[c] - r * m_L)
+        # (a contact sphere: its touched point c + ρ m, a link-fixed site, docs/simulate.md)
+        centres.append(hand.contact_points_local[c] + (hand.contact_radius[c] - r) * m_L)
         a = [m_L] + [R_WL.T @ t for t in _tangents(m_W, spec.planar)]
         if problem.model.torsion:
             a.append(R_WL.T @ np.array([0.0, 0.0, 1.0]) if spec.planar else m_L)

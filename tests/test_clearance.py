@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from helpers import HANDS, example1, example2, with_geometry
+from helpers import HANDS, example1, example2, with_contact_spheres, with_geometry
 
 from kinegrasp_cli.clearance import point_distances, segment_distances, segment_pair_distances
 from kinegrasp_cli.config import parse_problem
@@ -229,3 +229,28 @@ def test_fingers_that_must_overlap_are_infeasible_naming_the_clearance_group():
     d = out.diagnosis
     assert d.group_best["clearance_fingers"] * out.model.L >= 0.01 - 1e-9
     assert "clearance_fingers" in d.worst_groups
+
+
+def test_a_contact_sphere_is_its_links_fingertip_shape_without_rows_at_touch():
+    # hand.geometry with contact spheres (SPEC §7): each contact link gets its sphere as a
+    # shape (chains: a capsule from the link's origin to the sphere's centre as well); the
+    # sphere touches by construction at q^t, so clearance_object has no row for it there
+    from kinegrasp_cli.model import build_kinestatic
+    from kinegrasp_cli.problem import GraspNLP, Stage
+
+    model = build_kinestatic(with_geometry(with_contact_spheres(example2(), 0.008), chains=0.006))
+    hand = model.hand
+    spheres = hand.contact_sphere_shapes
+    assert spheres.sum() == 3
+    for i in np.flatnonzero(spheres):
+        sh = hand.shapes[i]
+        c = sh.finger
+        assert sh.source == "contact_sphere" and sh.radius == 0.008 and sh.fingertip
+        np.testing.assert_array_equal(sh.a, hand.contact_points_local[c])
+        stems = [x for x in hand.shapes if x.link == sh.link and x.source == "chains"]
+        assert len(stems) == 1 and np.array_equal(stems[0].b, sh.a)
+    g = GraspNLP(model, np.eye(3), np.eye(3), Stage()).group("clearance_object")
+    at_touch = g.shape[g.config == 0].tolist()
+    assert sorted(at_touch) == np.flatnonzero(~spheres).tolist()
+    assert sorted(g.shape[g.config == 1].tolist()) == [
+        i for i, x in enumerate(hand.shapes) if not x.fingertip]

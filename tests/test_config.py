@@ -17,6 +17,7 @@ from kinegrasp_cli.config import (
     load_sweep,
     parse_problem,
     parse_problem_text,
+    problem_to_dict,
     resolve_joint_values,
     resolve_problem_arrays,
 )
@@ -646,3 +647,64 @@ def test_load_errors(loads, message, tmp_path):
     data["loads"] = loads
     lines = errors(data, tmp_path)
     assert any(message in line for line in lines), lines
+
+
+# -- contact spheres (SPEC §7) ---------------------------------------------------------------
+def _sphere_finger(data, c=0, centre=(0, 0.008, 0), radius=0.002):
+    f = data["hand"]["fingers"][c]
+    del f["contact_point"]
+    f["contact_sphere"] = {"centre": list(centre), "radius": radius}
+
+
+def test_a_contact_sphere_parses_and_round_trips(tmp_path):
+    data = planar_problem(PLANAR_URDF)
+    _sphere_finger(data)
+    spec = parse(data, tmp_path)
+    f0, f1 = spec.hand.fingers
+    assert f0.contact_point == (0.0, 0.008, 0.0) and f0.contact_radius == 0.002
+    assert f1.contact_radius == 0.0
+    dumped = problem_to_dict(spec)["hand"]["fingers"]
+    assert dumped[0]["contact_sphere"] == {"centre": [0.0, 0.008, 0.0], "radius": 0.002}
+    assert "contact_point" not in dumped[0] and "contact_sphere" not in dumped[1]
+
+
+@pytest.mark.parametrize("edit, where, message", [
+    (lambda f: f.update(contact_sphere={"centre": [0, 0, 0], "radius": 0.002}),
+     "hand.fingers[0]", "expected contact_point [x, y, z] or contact_sphere {centre, radius}, "
+                        "got both"),
+    (lambda f: f.pop("contact_point"), "hand.fingers[0]", "got neither"),
+    (lambda f: (f.pop("contact_point"), f.update(contact_sphere={"centre": [0, 0, 0],
+                                                                 "radius": 0.0})),
+     "hand.fingers[0].contact_sphere.radius", "expected a positive number, got 0"),
+    (lambda f: (f.pop("contact_point"), f.update(contact_sphere={"radius": 0.001})),
+     "hand.fingers[0].contact_sphere.centre", "(required key)"),
+    (lambda f: (f.pop("contact_point"), f.update(contact_sphere={"centre": [0, 0, 1e-3],
+                                                                 "radius": 0.001})),
+     "hand.fingers[0].contact_sphere.centre", "expected z = 0 in a planar problem"),
+    (lambda f: (f.pop("contact_point"), f.update(contact_sphere=[0, 0, 0])),
+     "hand.fingers[0].contact_sphere", "expected a mapping with keys centre, radius"),
+])
+def test_contact_sphere_errors(edit, where, message, tmp_path):
+    data = planar_problem(PLANAR_URDF)
+    edit(data["hand"]["fingers"][0])
+    (line,) = errors(data, tmp_path)
+    assert line.startswith(f"{tmp_path / 'p.yaml'}: {where}: "), line
+    assert message in line
+
+
+@pytest.mark.parametrize("edit, where, message", [
+    (lambda d: d.update(objective="stiffness_match"), "objective",
+     "expected joint_energy with a contact sphere (hand.fingers[0].contact_sphere)"),
+    (lambda d: d["contacts"].update(stability_margin=0.0), "contacts.stability_margin",
+     "expected null with a contact sphere"),
+    (lambda d: d.update(loads=[{"push": 0.5}]), "loads", "expected none with a contact sphere"),
+    (lambda d: d.update(robust=True), "robust", "expected false with a contact sphere"),
+])
+def test_what_a_contact_sphere_rules_out(edit, where, message, tmp_path):
+    # the stiffness match and the grasp stiffness do not model a rolling contact
+    data = planar_problem(PLANAR_URDF)
+    _sphere_finger(data)
+    edit(data)
+    (line,) = errors(data, tmp_path)
+    assert line.startswith(f"{tmp_path / 'p.yaml'}: {where}: "), line
+    assert message in line

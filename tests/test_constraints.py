@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from helpers import example1, example2, with_geometry
+from helpers import example1, example2, with_contact_spheres, with_geometry
 
 from kinegrasp_cli import constraints as C
 from kinegrasp_cli.model import build_kinestatic
@@ -113,6 +113,10 @@ GROUP_CASES = [
     ("ex2-PCWF", lambda: example2(min_separation=0.05)),
     ("ex2-SF", lambda: example2(model="SF")),
     ("ex2-volumes", lambda: with_geometry(example2(), urdf=True, margin=0.001)),
+    # contact spheres (SPEC §7) on two of the three fingers: reach to the offset surface, the
+    # third finger's align rows alone, springs and torques at the rolling contacts
+    ("ex2-spheres", lambda: with_contact_spheres(example2(), 0.008, fingers=(0, 2))),
+    ("ex1-spheres", lambda: with_contact_spheres(example1(model="PC"), 0.002)),
 ]
 
 
@@ -224,3 +228,23 @@ def test_a_new_group_is_one_class():
     pt = nlp.point(y)
     assert g.value(pt)[0] == y[nlp.layout.trans.start] / model.L
     assert g.jacobian(pt)[0, nlp.layout.trans.start] == 1.0 / model.L
+
+
+def test_a_contact_sphere_has_no_align_rows_and_touches_on_its_sphere():
+    # normal alignment holds by construction on a fingertip sphere: only the fixed-point
+    # finger keeps its align rows, every finger its align_cos row (its hemisphere); reach puts
+    # the touched point c + ρ m on the object, so the centre sits on the offset surface
+    model, place, y = _setup(with_contact_spheres(example2(), 0.008, fingers=(0, 2)), 1)
+    nlp = GraspNLP(model, place.R0, place.align_axes, Stage(touch=True))
+    assert nlp.group("align").size == 2 and nlp.group("align_cos").size == 3
+    pt = nlp.point(y)
+    reach = nlp.group("reach").value(pt).reshape(3, 3) * model.L
+    centres = pt.W[:3] + pt.t
+    rho = np.array([0.008, 0.0, 0.008])[:, None]
+    np.testing.assert_allclose(reach, centres + rho * pt.sp.m - pt.sp.s, atol=1e-15)
+    all_spheres = with_contact_spheres(example2(), 0.008)
+    model, place, _ = _setup(all_spheres, 1)
+    names = {g.name for g in GraspNLP(model, place.R0, place.align_axes, Stage()).groups}
+    assert "align" not in names and "align_cos" in names
+    with pytest.raises(ValueError, match="Reach: expected radii of shape"):
+        C.Reach(nlp.layout, C.OwnColumns(nlp.layout, 2), 3, 1.0, np.array([0.1, -1.0, 0.0]))

@@ -6,7 +6,14 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from helpers import ALLEGRO, allegro_sphere, example1, example2, with_geometry
+from helpers import (
+    ALLEGRO,
+    allegro_sphere,
+    example1,
+    example2,
+    with_contact_spheres,
+    with_geometry,
+)
 
 from kinegrasp_cli.model import build_kinestatic
 from kinegrasp_cli.specs import ObjectSpec
@@ -63,6 +70,13 @@ CASES = [
     ("ex2-volumes", lambda: with_geometry(example2(), chains=0.006)),
     ("ex2-superquadric-volumes", lambda: with_geometry(replace(example2(), object=ObjectSpec(
         "superquadric", (0.06, 0.04, 0.03), (0.6, 0.8))), chains=0.006)),
+    # contact spheres (SPEC §7): every contact model, mixed with a fixed point, with volumes
+    ("ex1-spheres", lambda: with_contact_spheres(example1(), 0.002)),
+    ("ex2-spheres", lambda: with_contact_spheres(example2(), 0.008, fingers=(0, 2))),
+    ("ex2-PC-spheres", lambda: with_contact_spheres(example2(model="PC"), 0.008)),
+    ("ex2-SF-spheres", lambda: with_contact_spheres(example2(model="SF"), 0.008)),
+    ("ex2-spheres-volumes", lambda: with_geometry(
+        with_contact_spheres(example2(alignment=False), 0.008), chains=0.006)),
 ]
 
 

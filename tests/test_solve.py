@@ -187,6 +187,25 @@ def test_allegro_four_fingers_on_a_sphere():
     assert np.all(r.verification.contact_forces_local[:, 0] > 0)
 
 
+@pytest.mark.skipif(not ALLEGRO.exists(), reason="../shared/hands not available")
+def test_allegro_fingertip_hemispheres_roll_on_a_sphere():
+    # contact spheres (SPEC §7): each fingertip touches on its 12 mm hemisphere, at the point
+    # whose outward normal is the object's inward one, and the verifier agrees
+    spec = allegro_sphere(restarts=3, contact_sphere=True)
+    model = build_kinestatic(spec)
+    batch = run_batch(spec, workers=1, model=model)
+    assert batch.ranked, [r.message for r in batch.results]
+    for i in batch.ranked:
+        r = {r.restart: r for r in batch.results}[i]
+        assert _reverified(model, r) <= 1e-6
+        X = r.grasp.palm_pose
+        c = model.hand.kinematics(r.grasp.q_touch).p_HC @ X[:3, :3].T + X[:3, 3]
+        v = r.verification
+        np.testing.assert_allclose(v.contact_points, c + 0.012 * v.contact_normals,
+                                   atol=1e-6 * model.L)
+        assert np.all(v.contact_forces_local[:, 0] > 0)
+
+
 @pytest.mark.parametrize("hand,palm,tips,point,obj", [
     # the Barrett hand's distal links have their tips at about (-0.038, 0.034, 0); its
     # coupled distal joints are not encoded, so each is a joint of its own

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import example1, example2
+from helpers import example1, example2, with_contact_spheres
 
 from kinegrasp_cli.batch import restart_seeds
 from kinegrasp_cli.config import load_problem
@@ -318,3 +318,22 @@ def test_every_group_of_a_shipped_problem_is_covered():
         gamma = tuple(np.zeros(model.surface.dim) for _ in range(n))
         g = Grasp(np.eye(4), np.zeros(m), np.zeros(m), np.zeros(m), gamma)
         assert set(verify_grasp(model, g).violations) <= covered
+
+
+def test_a_contact_sphere_is_verified_at_its_rolling_point():
+    # the verifier recomputes the contact from the sphere and the object normal at the
+    # returned γ: s(γ) = c + ρ m(γ), the sphere's point whose outward normal is m; read as
+    # fixed points at the centres, the same grasp misses the object by the radius
+    rho = 0.008
+    spec = with_contact_spheres(example2(friction=0.45), rho)
+    model, g = _verified(spec, restarts=4)
+    v = verify_grasp(model, g)
+    X = g.palm_pose
+    c = model.hand.kinematics(g.q_touch).p_HC @ X[:3, :3].T + X[:3, 3]
+    np.testing.assert_allclose(v.contact_points, c + rho * v.contact_normals,
+                               atol=TOL * model.L)
+    centres = tuple(dataclasses.replace(f, contact_radius=0.0) for f in spec.hand.fingers)
+    fixed = build_kinestatic(dataclasses.replace(
+        spec, hand=dataclasses.replace(spec.hand, fingers=centres)))
+    reach = verify_grasp(fixed, g).violations["reach"]
+    assert rho / (math.sqrt(3) * model.L) * (1 - 1e-3) <= reach <= rho / model.L * (1 + 1e-3)
