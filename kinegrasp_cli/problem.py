@@ -78,6 +78,7 @@ from .geometry import (
     so3_right_jacobian,
 )
 from .model import Kinestatic
+from .rolling import rolling_offsets, rolling_torques, touched_kinematics
 from .shapes import SurfacePoint
 
 _Z = np.array([0.0, 0.0, 1.0])
@@ -347,7 +348,6 @@ class GraspNLP:
         margin = self.model.spec.hand.geometry.margin
         radius = np.array([sh.radius for sh in shapes])
         tip = np.array([sh.fingertip for sh in shapes])
-        k = len(shapes)
         # (a contact sphere touches by construction at q^t: its row would be reach's twin)
         at_qt = np.flatnonzero(~self.hand.contact_sphere_shapes)
         cfg, idx = [np.zeros(at_qt.size, dtype=int)], [at_qt]
@@ -654,7 +654,7 @@ class GraspNLP:
         # ---- spring law [5-8]: F = k_t Δ + (k_n − k_t)(m·Δ) m  (PC: k_n (m·Δ) m), Δ = x^g − x^t
         roll = self._rolling
         if roll:  # the point of the fingertip that touched: x = c + w, w = Q v at q^g
-            vH, wH, dX, dwH = self._rolling_offsets(pt, kg, w, jac)
+            vH, wH, dX, dwH = rolling_offsets(pt, kg, self._rho, nr, w, jac)
             D = _rotate(R, kg.p_HC - kt.p_HC + wH - vH)
         else:
             D = _rotate(R, kg.p_HC - kt.p_HC)
@@ -681,7 +681,7 @@ class GraspNLP:
             kg = kg._replace(p_HC=kg.p_HC + wH, J_HC=kg.J_HC - skews(wH) @ kg.Jw_HL)
         Fsum, Msum, dM, tau_c, P, Hq = self._contact_wrenches(pt, kg, F, dF, ftau, dftau, own)
         if roll and jac:  # ... and d(Jw^T (w × F_H)) through w and Jw
-            P, Hq = self._rolling_torques(pt, kg, F, wH, dwH, P, Hq)
+            P, Hq = rolling_torques(self.hand, pt.R, kg, F, wH, dwH, P, Hq)
         # friction [10] on the normal force k_n (m·Δ)
         fn = k_n * dn
         dfn = k_n * ddn if jac else None
@@ -731,7 +731,7 @@ class GraspNLP:
             dvH = np.zeros((n, 3, P.shape[2]))
             dvH[:, :, :nr] = skews(vH) @ pt.Jr
             dvH[:, :, own_g] = pt.R.T @ (self._rho[:, :, None] * DM)
-            P, Hq = self._rolling_torques(pt, kin, F, vH, dvH, P, Hq)
+            P, Hq = rolling_torques(self.hand, pt.R, kin, F, vH, dvH, P, Hq)
         if jac:
             dtau = np.zeros((m, lay.size))
             dtau[:, lay.rot] = P[:, :, :nr].sum(axis=0)
@@ -740,58 +740,15 @@ class GraspNLP:
         return Statics(F, dF, fn, dfn, dFF, ftau, dftau, Fsum, Msum, dM, tau, dtau, None, None,
                        None, None, nr, slice(nr, None), kin)
 
-    # ------------------------------------------------------- contact spheres (SPEC §7)
-    def _rolling_offsets(self, pt: Point, kg, w: int, jac: bool):
-        """Where the fingertip spheres touched, as offsets from their centres, palm frame.
-
-        At q^t the contact is v = ρ m (world; vH = Rᵀ v); that point of the link is at
-        wH = Q vH at q^g, Q = R^g_HL R^t_HLᵀ (the link's turn from q^t to q^g).  Returns vH,
-        wH, shape (n, 3) [m], and (jac) d(wH − vH) and d wH, shape (n, 3, w + a), over
-        (rot | q^t | q^g | own γ); None without jac.
-        """
-        nr, m = self._nr, self.model.m
-        kt, DM = pt.kt, pt.sp.dm
-        vH = _rotate(pt.R.T, self._rho * pt.sp.m)
-        Q = kg.R_HL @ kt.R_HL.transpose(0, 2, 1)
-        wH = (Q @ vH[:, :, None])[:, :, 0]
-        if not jac:
-            return vH, wH, None, None
-        Sv = skews(vH)
-        QSv = Q @ Sv
-        dvg = pt.R.T @ (self._rho[:, :, None] * DM)  # d vH / d γ; d vH / d rot = [vH]× Jr
-        dwH = np.empty((len(vH), 3, w + DM.shape[2]))
-        dwH[:, :, :nr] = QSv @ pt.Jr
-        dwH[:, :, nr:nr + m] = QSv @ kt.Jw_HL  # d(R^t_HLᵀ vH)/dq^t = R^tᵀ [vH]× Jw^t
-        dwH[:, :, nr + m:w] = -(skews(wH) @ kg.Jw_HL)
-        dwH[:, :, w:] = Q @ dvg
-        dX = dwH.copy()
-        dX[:, :, :nr] -= Sv @ pt.Jr
-        dX[:, :, w:] -= dvg
-        return vH, wH, dX, dwH
-
     def touched(self, y: np.ndarray, kin, kt=None):
         """kin (the hand's kinematics at some q) with each contact sphere's contact point moved
-        to the point of its link that touches at y (c + ρ m at q^t; kt: the kinematics at
-        q^t, default kin) and J_HC to that point's Jacobian; kin itself without spheres.  For
-        the initialisation (:mod:`kinegrasp_cli.forces`)."""
+        to the point of its link that touches at y (kt: the kinematics at q^t, default kin);
+        kin itself without spheres (:func:`rolling.touched_kinematics`).  For the
+        initialisation (:mod:`kinegrasp_cli.forces`)."""
         if not self._rolling:
             return kin
-        kt = kin if kt is None else kt
-        vH = _rotate(self.palm_rotation(y).T, self._rho * self.surface_points(y).m)
-        off = kin.R_HL @ (kt.R_HL.transpose(0, 2, 1) @ vH[:, :, None])  # (n, 3, 1)
-        J = None if kin.J_HC is None else kin.J_HC - skews(off[:, :, 0]) @ kin.Jw_HL
-        return kin._replace(p_HC=kin.p_HC + off[:, :, 0], J_HC=J)
-
-    def _rolling_torques(self, pt: Point, kin, F: np.ndarray, off: np.ndarray,
-                         doff: np.ndarray, P: np.ndarray, Hq: np.ndarray):
-        """P and Hq of :meth:`_contact_wrenches` for contact points c + off on the links
-        (off: shape (n, 3), palm frame, with its Jacobians doff (n, 3, q) over P's columns),
-        whose torques are J_cᵀ F_H + Jwᵀ (off × F_H): adds −Jwᵀ [F_H]× d off to P and
-        d Jwᵀ/dq (off × F_H) to Hq."""
-        FH = _rotate(pt.R.T, F)
-        P = P - (kin.Jw_HL.transpose(0, 2, 1) @ skews(FH)) @ doff
-        return P, Hq + self.hand.contact_angular_hessians_dot(kin, np.cross(off, FH))
-
+        return touched_kinematics(kin, kin if kt is None else kt, self.palm_rotation(y),
+                                  self._rho * self.surface_points(y).m)
 
     def _torsion_spring(self, pt: Point, kg, w: int, jac: bool = True):
         """Torsional spring moments f_τ = k_τ a_H · log(R^g_HL R^t_HLᵀ) [N·m], a = m_c (planar:
