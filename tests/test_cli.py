@@ -96,6 +96,26 @@ def test_validate_example2():
     assert "n_s = 11" in result.output
 
 
+def _sphere_tip(d):
+    f = d["hand"]["fingers"][0]
+    del f["contact_point"]
+    f["contact_sphere"] = {"centre": [0, 0.008, 0], "radius": 0.002}
+
+
+def test_validate_prints_a_contact_sphere(tmp_path):
+    result = invoke("validate", write_problem(tmp_path, edited(_sphere_tip)))
+    assert result.exit_code == 0, result.output
+    assert "contact sphere centre [0, 0.008, 0] m, radius 0.002 m" in result.output
+
+
+def test_a_contact_sphere_with_both_keys_is_bad_input(tmp_path):
+    def both(d):
+        _sphere_tip(d)
+        d["hand"]["fingers"][0]["contact_point"] = [0, 0.01, 0]
+    result = invoke("validate", write_problem(tmp_path, edited(both)))
+    assert_bad_input(result, "hand.fingers[0]: expected contact_point", "got both")
+
+
 # -- one test per message --------------------------------------------------------------------
 
 

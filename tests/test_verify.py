@@ -337,3 +337,15 @@ def test_a_contact_sphere_is_verified_at_its_rolling_point():
         spec, hand=dataclasses.replace(spec.hand, fingers=centres)))
     reach = verify_grasp(fixed, g).violations["reach"]
     assert rho / (math.sqrt(3) * model.L) * (1 - 1e-3) <= reach <= rho / model.L * (1 + 1e-3)
+    # and as fixed points at the link points that touched (c + ρ (R R^t_HL)ᵀ m), the paper's
+    # model, it is the same grasp: every constraint holds there too, but for the alignment of
+    # the pad normal, which the rolling contact does not need
+    kt = model.hand.kinematics(g.q_touch)
+    touched = tuple(dataclasses.replace(
+        f, contact_point=tuple(np.asarray(f.contact_point) + rho * (X[:3, :3] @ kt.R_HL[c]).T
+                               @ v.contact_normals[c]), contact_radius=0.0)
+        for c, f in enumerate(spec.hand.fingers))
+    paper = build_kinestatic(dataclasses.replace(
+        spec, hand=dataclasses.replace(spec.hand, fingers=touched),
+        contacts=dataclasses.replace(spec.contacts, normal_alignment=False)))
+    assert verify_grasp(paper, g).max_violation <= TOL
