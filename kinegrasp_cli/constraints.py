@@ -23,6 +23,11 @@ unit L: (D − margin) / L ≥ 0 at q^t and q^g.  These groups (hand.geometry, d
 read ``Point.shapes``: per configuration the world positions of the shapes' segment ends and their Jacobians, and
 measure signed distances with :mod:`kinegrasp_cli.clearance`.
 
+Contact spheres (``hand.fingers[i].contact_sphere``, SPEC §7) have no group of their own:
+``reach`` (Reach's radii) puts a sphere's centre on the offset surface s − ρ m, and the
+finger has no ``align`` rows (Align's contacts); its springs and torques are the statics'
+(:mod:`kinegrasp_cli.rolling`).
+
 Adding a group: write a subclass (its constructor checks its inputs and computes everything
 that does not depend on the point; ``compute`` only reads the point) and list it in
 :meth:`GraspNLP._make_groups`; its test goes in ``tests/test_constraints.py``.
