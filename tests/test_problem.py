@@ -325,3 +325,13 @@ def test_the_math_layer_imports_no_yaml_and_no_config():
             "print(sorted(m for m in sys.modules if m == 'yaml' or m == 'kinegrasp_cli.config'))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+@pytest.mark.skipif(not ALLEGRO.exists(), reason="../shared/hands not available")
+def test_allegro_fingertip_spheres_jacobians_match_finite_differences():
+    # contact spheres on a hand whose contact links hang on fixed joints (the *_tip links,
+    # their origins the spheres' centres): every stage's Jacobian against central differences
+    model, place, y = _random_point(allegro_sphere(contact_sphere=True), 0)
+    for stage in (Stage(touch=True), Stage(rigid=True), Stage(), Stage(touch_offset=0.3)):
+        nlp = GraspNLP(model, place.R0, place.align_axes, stage)
+        _fd_check(nlp, nlp.z_from_y(y))
