@@ -191,7 +191,8 @@ class HandModel:
         chain_links: per finger, the names of the links on the chain after the palm, palm ->
             tip (links rigidly attached to the palm are left out; the contact link is last).
         chain_finger: shape (k,) int, finger index of each chain point.
-        contact_points_local: shape (n, 3) [m], ``p_LC``.
+        contact_points_local: shape (n, 3) [m], ``p_LC`` (a contact sphere's centre).
+        contact_radius: shape (n,) [m], each finger's contact sphere radius (0: a fixed point).
         contact_normals_local: shape (n, 3), unit ``u_L``.
         mimic: tuple of (follower_name, leader_index, multiplier, offset), every URDF joint
             other than the m joints themselves that one of them drives.
@@ -226,6 +227,8 @@ class HandModel:
         self.k = int(self.chain_finger.size)
         self.contact_points_local = p_local
         self.contact_normals_local = u_local
+        # contact spheres (SPEC §7): p_local is the centre; 0 for a fixed contact point
+        self.contact_radius = np.array([f.contact_radius for f in spec.fingers], dtype=float)
 
         self._add_frames(model, tips, chain_frames, chain_joints)
         self._set_palm_transform(palm)
@@ -368,6 +371,17 @@ class HandModel:
             X = [data.oMf[model.getFrameId(x, pin.BODY)] for x in chain]
             out.append([(X[i].inverse() * X[i + 1]).translation.copy()
                         for i in range(len(chain) - 1)])
+        return out
+
+    @property
+    def contact_sphere_shapes(self) -> np.ndarray:
+        """shape (s,) bool: the shapes that are a finger's contact sphere (SPEC §7)."""
+        out = np.zeros(len(self.shapes), dtype=bool)
+        for i, sh in enumerate(self.shapes):
+            c = sh.finger
+            out[i] = (c >= 0 and sh.fingertip and self.contact_radius[c] > 0
+                      and sh.kind == "sphere" and sh.radius == self.contact_radius[c]
+                      and np.array_equal(sh.a, self.contact_points_local[c]))
         return out
 
     def shape_pairs(self, margin: float = 0.0) -> np.ndarray:

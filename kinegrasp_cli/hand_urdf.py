@@ -362,6 +362,10 @@ def geometry_shapes(hand: HandModel, geo: GeometrySpec, links: list[str],
             for i, link in enumerate(chain):
                 if i + 1 < len(chain):
                     b = chain_offsets[c][i]
+                elif hand.contact_radius[c] > 0:  # to the contact sphere's centre (none there)
+                    b = hand.contact_points_local[c]
+                    if not b.any():
+                        continue
                 else:  # behind the contact point: its tip sphere touches there along u_L
                     b = hand.contact_points_local[c] - r * hand.contact_normals_local[c]
                 per_link[link].append(("capsule", np.zeros(3), b, r, "chains"))
@@ -371,6 +375,11 @@ def geometry_shapes(hand: HandModel, geo: GeometrySpec, links: list[str],
                                float(sh.radius), "problem") for sh in items]
     if problems:
         raise HandModelError(problems)
+    for c, link in enumerate(hand.finger_links):  # a contact sphere is its link's shape
+        p, rho = hand.contact_points_local[c], hand.contact_radius[c]
+        if rho > 0 and not any(np.array_equal(a, p) and np.array_equal(b, p) and r == rho
+                               for _, a, b, r, _ in per_link[link]):
+            per_link[link].append(("sphere", p.copy(), p.copy(), float(rho), "contact_sphere"))
     tips = {x: c for c, x in enumerate(hand.finger_links)}
     shapes = []
     for link in dict.fromkeys(links):
@@ -382,6 +391,8 @@ def geometry_shapes(hand: HandModel, geo: GeometrySpec, links: list[str],
     # a contact point inside its own link's shape: the link would have to enter the object
     for c, link in enumerate(hand.finger_links):
         p = hand.contact_points_local[c]
+        if hand.contact_radius[c] > 0:  # (it touches on its sphere, which is a shape)
+            continue
         for sh in shapes:
             if sh.link != link:
                 continue

@@ -85,6 +85,7 @@ from .geometry import (
 from .loaded import load_arrays, load_columns, load_layout, loaded_groups, loaded_statics
 from .model import Kinestatic
 from .objectives import friction_usage
+from .rolling import rolling_offsets, rolling_torques, touched_kinematics
 from .shapes import SurfacePoint
 
 _Z = np.array([0.0, 0.0, 1.0])
@@ -317,9 +318,13 @@ class GraspNLP:
         model, lay, stage = self.model, self.layout, self.stage
         n, m, nz, L, F0, tau0 = model.n, model.m, lay.size, model.L, model.F0, model.tau0
         cols = OwnColumns(lay, self.surface.dim)
-        groups: list[ConstraintGroup] = [Reach(lay, cols, n, L)]
-        if self.alignment:
-            groups += [Align(lay, cols, n), AlignCos(lay, cols, n)]
+        groups: list[ConstraintGroup] = [Reach(lay, cols, n, L,
+                                               self._rho[:, 0] if self._rolling else None)]
+        if self.alignment:  # (a contact sphere is aligned by construction: no align rows)
+            fixed = np.flatnonzero(self.hand.contact_radius == 0)
+            if fixed.size:
+                groups.append(Align(lay, cols, n, None if fixed.size == n else fixed))
+            groups.append(AlignCos(lay, cols, n))
         groups.append(NonPenetration(lay, cols, n, self.chain_finger, L))
         if model.min_separation > 0:
             groups.append(Separation(lay, cols, n, model.min_separation, L))
@@ -364,9 +369,10 @@ class GraspNLP:
         margin = self.model.spec.hand.geometry.margin
         radius = np.array([sh.radius for sh in shapes])
         tip = np.array([sh.fingertip for sh in shapes])
-        k = len(shapes)
-        cfg, idx = [np.zeros(k, dtype=int)], [np.arange(k)]
-        marg = [np.where(tip, -FINGERTIP_ALLOWANCE * radius, margin)]
+        # (a contact sphere touches by construction at q^t: its row would be reach's twin)
+        at_qt = np.flatnonzero(~self.hand.contact_sphere_shapes)
+        cfg, idx = [np.zeros(at_qt.size, dtype=int)], [at_qt]
+        marg = [np.where(tip, -FINGERTIP_ALLOWANCE * radius, margin)[at_qt]]
         # q^g only where it is a variable: the touch and rigid stages have q^t alone (a rigid
         # stage's q^g is a stale copy of the placement's joints)
         configs = (0,) if self.stage.touch or self.stage.rigid else (0, 1)
@@ -413,6 +419,8 @@ class GraspNLP:
         a, fd, nr = self.surface.dim, lay.force_dim, lay.n_rot
         self._nr = nr
         self._blk = slice(lay.rot.start, lay.qg.stop)  # rot | q^t | q^g, contiguous
+        self._rho = np.asarray(self.hand.contact_radius, dtype=float)[:, None]  # (n, 1) [m]
+        self._rolling = bool(self._rho.any())  # contact spheres (SPEC §7)
         self._free = np.array([c for c, g in enumerate(lay.gamma) if g.stop > g.start], dtype=int)
         self._gblock = slice(lay.qr.stop, lay.n_core)  # the free contacts' γ, one after another
         self._fblock = slice(lay.n_core, lay.size)
@@ -683,7 +691,12 @@ class GraspNLP:
         kt_ = k_t if model.contact_model != "PC" else 0.0
 
         # ---- spring law [5-8]: F = k_t Δ + (k_n − k_t)(m·Δ) m  (PC: k_n (m·Δ) m), Δ = x^g − x^t
-        D = _rotate(R, kg.p_HC - kt.p_HC)
+        roll = self._rolling
+        if roll:  # the point of the fingertip that touched: x = c + w, w = Q v at q^g
+            vH, wH, dX, dwH = rolling_offsets(pt, kg, self._rho, nr, w, jac)
+            D = _rotate(R, kg.p_HC - kt.p_HC + wH - vH)
+        else:
+            D = _rotate(R, kg.p_HC - kt.p_HC)
         dn = dots(M, D)
         F = kt_ * D
         if k_n != kt_:  # (equal stiffnesses: the normal terms are exact zeros)
@@ -692,8 +705,10 @@ class GraspNLP:
         if jac:
             dD = np.concatenate([_rot_jacobian(D, B), -pt.dW[:model.n, :, nr:], R @ kg.J_HC,
                                  self._zeros_own], axis=2)
+            if roll:
+                dD += R @ dX
             ddn = (M[:, None, :] @ dD)[:, 0]
-            ddn[:, own] = (D[:, None, :] @ DM)[:, 0]
+            ddn[:, own] += (D[:, None, :] @ DM)[:, 0]  # (+ m · dΔ/dγ: contact spheres)
             dF = kt_ * dD
             if k_n != kt_:
                 dF += (k_n - kt_) * (M[:, :, None] * ddn[:, None, :])
@@ -701,7 +716,11 @@ class GraspNLP:
         ftau = dftau = None
         if model.torsion:
             ftau, dftau = self._torsion_spring(pt, kg, w, jac)
+        if roll:  # the torques of the touched point: J = J_c − [w]× Jw at q^g
+            kg = kg._replace(p_HC=kg.p_HC + wH, J_HC=kg.J_HC - skews(wH) @ kg.Jw_HL)
         Fsum, Msum, dM, tau_c, P, Hq = self._contact_wrenches(pt, kg, F, dF, ftau, dftau, own)
+        if roll and jac:  # ... and d(Jw^T (w × F_H)) through w and Jw
+            P, Hq = rolling_torques(self.hand, pt.R, kg, F, wH, dwH, P, Hq)
         # friction [10] on the normal force k_n (m·Δ)
         fn = k_n * dn
         dfn = k_n * ddn if jac else None
@@ -742,15 +761,33 @@ class GraspNLP:
             dfn[:, own_g] += (F[:, None, :] @ DM)[:, 0]
             dFF = (F[:, None, :] @ dF)[:, 0]
         ftau, dftau = (Yf[:, -1], self._dftau_rigid) if model.torsion else (None, None)
-        Fsum, Msum, dM, tau, P, Hq = self._contact_wrenches(pt, pt.kt, F, dF, ftau, dftau, own_g)
+        kin = pt.kt
+        if self._rolling:  # the contact point c + v of the sphere, v = ρ m (palm: R^T v)
+            vH = _rotate(pt.R.T, self._rho * M)
+            kin = kin._replace(p_HC=kin.p_HC + vH, J_HC=kin.J_HC - skews(vH) @ kin.Jw_HL)
+        Fsum, Msum, dM, tau, P, Hq = self._contact_wrenches(pt, kin, F, dF, ftau, dftau, own_g)
+        if self._rolling and jac:  # v turns with the palm and moves with γ, not with q^t
+            dvH = np.zeros((n, 3, P.shape[2]))
+            dvH[:, :, :nr] = skews(vH) @ pt.Jr
+            dvH[:, :, own_g] = pt.R.T @ (self._rho[:, :, None] * DM)
+            P, Hq = rolling_torques(self.hand, pt.R, kin, F, vH, dvH, P, Hq)
         if jac:
             dtau = np.zeros((m, lay.size))
             dtau[:, lay.rot] = P[:, :, :nr].sum(axis=0)
             dtau[:, lay.qt] = Hq
             self._own_torques.put(dtau, P[:, :, nr:])
         return Statics(F, dF, fn, dfn, dFF, ftau, dftau, Fsum, Msum, dM, tau, dtau, None, None,
-                       None, None, nr, slice(nr, None), pt.kt)
+                       None, None, nr, slice(nr, None), kin)
 
+    def touched(self, y: np.ndarray, kin, kt=None):
+        """kin (the hand's kinematics at some q) with each contact sphere's contact point moved
+        to the point of its link that touches at y (kt: the kinematics at q^t, default kin);
+        kin itself without spheres (:func:`rolling.touched_kinematics`).  For the
+        initialisation (:mod:`kinegrasp_cli.forces`)."""
+        if not self._rolling:
+            return kin
+        return touched_kinematics(kin, kin if kt is None else kt, self.palm_rotation(y),
+                                  self._rho * self.surface_points(y).m)
 
     def _torsion_spring(self, pt: Point, kg, w: int, jac: bool = True):
         """Torsional spring moments f_τ = k_τ a_H · log(R^g_HL R^t_HLᵀ) [N·m], a = m_c (planar:

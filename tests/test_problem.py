@@ -6,7 +6,14 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from helpers import ALLEGRO, allegro_sphere, example1, example2, with_geometry
+from helpers import (
+    ALLEGRO,
+    allegro_sphere,
+    example1,
+    example2,
+    with_contact_spheres,
+    with_geometry,
+)
 
 from kinegrasp_cli.model import build_kinestatic
 from kinegrasp_cli.specs import ObjectSpec
@@ -65,6 +72,13 @@ CASES = [
     ("ex2-volumes", lambda: with_geometry(example2(), chains=0.006)),
     ("ex2-superquadric-volumes", lambda: with_geometry(replace(example2(), object=ObjectSpec(
         "superquadric", (0.06, 0.04, 0.03), (0.6, 0.8))), chains=0.006)),
+    # contact spheres (SPEC §7): every contact model, mixed with a fixed point, with volumes
+    ("ex1-spheres", lambda: with_contact_spheres(example1(), 0.002)),
+    ("ex2-spheres", lambda: with_contact_spheres(example2(), 0.008, fingers=(0, 2))),
+    ("ex2-PC-spheres", lambda: with_contact_spheres(example2(model="PC"), 0.008)),
+    ("ex2-SF-spheres", lambda: with_contact_spheres(example2(model="SF"), 0.008)),
+    ("ex2-spheres-volumes", lambda: with_geometry(
+        with_contact_spheres(example2(alignment=False), 0.008), chains=0.006)),
 ]
 
 
@@ -313,3 +327,13 @@ def test_the_math_layer_imports_no_yaml_and_no_config():
             "print(sorted(m for m in sys.modules if m == 'yaml' or m == 'kinegrasp_cli.config'))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+@pytest.mark.skipif(not ALLEGRO.exists(), reason="../shared/hands not available")
+def test_allegro_fingertip_spheres_jacobians_match_finite_differences():
+    # contact spheres on a hand whose contact links hang on fixed joints (the *_tip links,
+    # their origins the spheres' centres): every stage's Jacobian against central differences
+    model, place, y = _random_point(allegro_sphere(contact_sphere=True), 0)
+    for stage in (Stage(touch=True), Stage(rigid=True), Stage(), Stage(touch_offset=0.3)):
+        nlp = GraspNLP(model, place.R0, place.align_axes, stage)
+        _fd_check(nlp, nlp.z_from_y(y))

@@ -87,7 +87,10 @@ def problem_to_dict(spec: ProblemSpec) -> dict[str, Any]:
                               "upper": _joint_values_out(hand.torque_upper)},
             "fingers": [
                 {"name": f.name, "link": f.link,
-                 "contact_point": [float(x) for x in f.contact_point],
+                 **({"contact_sphere": {"centre": [float(x) for x in f.contact_point],
+                                        "radius": float(f.contact_radius)}}
+                    if f.contact_radius > 0 else
+                    {"contact_point": [float(x) for x in f.contact_point]}),
                  "contact_normal": [float(x) for x in f.contact_normal]}
                 for f in hand.fingers
             ],

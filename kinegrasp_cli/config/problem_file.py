@@ -17,8 +17,13 @@ hand.stiffness                      yes       K_q > 0 [N·m/rad]: scalar, list i
 hand.torque_limits.lower            no        0.0 [N·m], ≥ 0; same three forms
 hand.torque_limits.upper            no        .inf [N·m], > lower per joint
 hand.fingers[i].name / .link        yes       names unique
-hand.fingers[i].contact_point       yes       [x, y, z] in the link frame [m] (planar: [x, y]
-                                              or z = 0)
+hand.fingers[i].contact_point       yes*      [x, y, z] in the link frame [m] (planar: [x, y]
+                                              or z = 0); *or contact_sphere, not both
+hand.fingers[i].contact_sphere      no        {centre: [x, y, z], radius: r > 0} in the link
+                                              frame [m]: the contact rolls on this fingertip
+                                              sphere (docs/volumes.md); not with objective
+                                              stiffness_match, contacts.stability_margin,
+                                              loads or robust
 hand.fingers[i].contact_normal      no*       [1, 0, 0]; *required with normal alignment;
                                               normalised; must not be zero
 hand.geometry                       no        none (the paper's line model) | urdf | a mapping
@@ -133,7 +138,7 @@ _TOP_KEYS = ("schema", "name", "planar", "hand", "object", "contacts", "objectiv
              "output", "robust", "loads", "robust_weight")
 _HAND_KEYS = ("urdf", "palm_link", "stiffness", "torque_limits", "fingers", "geometry")
 _GEOMETRY_KEYS = ("urdf", "chains", "links", "margin")
-_FINGER_KEYS = ("name", "link", "contact_point", "contact_normal")
+_FINGER_KEYS = ("name", "link", "contact_point", "contact_normal", "contact_sphere")
 _SOLVER_KEYS = ("method", "restarts", "workers", "seed", "max_iter", "tolerance", "time_limit")
 _OUTPUT_KEYS = ("path", "keep")
 
@@ -213,6 +218,8 @@ def _parse_into(ck: Checker, data: Any, source: str, base_dir: Path, check_files
                        "expected the outward pad normal [x, y, z] (required when "
                        "contacts.normal_alignment is true), got nothing")
 
+    if hand is not BAD:
+        _sphere_problems(ck, hand, data, data.get("objective"), robust)
     loads = parse_loads(ck, data.get("loads", [{"push": RULES.robust_push}] if robust is True
                                       else None), planar)
     objective = data.get("objective", "joint_energy")
@@ -387,7 +394,7 @@ def _parse_fingers(ck: Checker, data: Any, planar: bool | Bad
     for i, item in enumerate(data):
         fp = f"{path}[{i}]"
         explicit.append(isinstance(item, dict) and "contact_normal" in item)
-        if ck.mapping(item, fp, _FINGER_KEYS, required=("name", "link", "contact_point")) is BAD:
+        if ck.mapping(item, fp, _FINGER_KEYS, required=("name", "link")) is BAD:
             fingers.append(BAD)
             continue
         name = ck.string(item["name"], f"{fp}.name", "a finger name") if "name" in item else BAD
@@ -398,8 +405,7 @@ def _parse_fingers(ck: Checker, data: Any, planar: bool | Bad
             else:
                 seen[name] = i
         link = ck.string(item["link"], f"{fp}.link", "a link name") if "link" in item else BAD
-        point = _point3(ck, item["contact_point"], f"{fp}.contact_point", lengths, planar) \
-            if "contact_point" in item else BAD
+        point, radius = _contact_point(ck, item, fp, lengths, planar)
         normal: Any = (1.0, 0.0, 0.0)
         if "contact_normal" in item:
             normal = _point3(ck, item["contact_normal"], f"{fp}.contact_normal", lengths, planar)
@@ -414,10 +420,55 @@ def _parse_fingers(ck: Checker, data: Any, planar: bool | Bad
             fingers.append(BAD)
         else:
             fingers.append(FingerSpec(name=name, link=link, contact_point=point,
-                                      contact_normal=normal))
+                                      contact_normal=normal, contact_radius=radius))
     if any(f is BAD for f in fingers):
         return BAD, tuple(explicit)
     return tuple(fingers), tuple(explicit)
+
+
+def _contact_point(ck: Checker, item: dict, fp: str, lengths: Sequence[int],
+                   planar: bool | Bad) -> tuple[Any, float]:
+    """A finger's contact_point, or its contact_sphere's centre and radius: (point, radius),
+    radius 0 for a fixed contact point (point BAD on a problem)."""
+    if ("contact_point" in item) == ("contact_sphere" in item):
+        said = "both" if "contact_point" in item else "neither"
+        return ck.add(fp, f"expected contact_point [x, y, z] or contact_sphere {{centre, "
+                          f"radius}}, got {said}"), 0.0
+    if "contact_point" in item:
+        return _point3(ck, item["contact_point"], f"{fp}.contact_point", lengths, planar), 0.0
+    sp, body = f"{fp}.contact_sphere", item["contact_sphere"]
+    if ck.mapping(body, sp, ("centre", "radius"), required=("centre", "radius")) is BAD \
+            or "centre" not in body or "radius" not in body:
+        return BAD, 0.0
+    centre = _point3(ck, body["centre"], f"{sp}.centre", lengths, planar)
+    radius = ck.positive(body["radius"], f"{sp}.radius")
+    return (BAD, 0.0) if radius is BAD else (centre, float(radius))
+
+
+def _sphere_problems(ck: Checker, hand: HandSpec, data: dict, objective: Any,
+                     robust: Any) -> None:
+    """What a contact sphere rules out (docs/volumes.md): the stiffness-match objective, and
+    what needs the grasp stiffness (stability margin, loads, the robust preset), which is not
+    modelled for a rolling contact."""
+    spheres = [i for i, f in enumerate(hand.fingers) if f.contact_radius > 0]
+    if not spheres:
+        return
+    first = f"with a contact sphere (hand.fingers[{spheres[0]}].contact_sphere)"
+    why = "the grasp stiffness of a rolling contact is not modelled"
+    if objective == "stiffness_match":
+        ck.add("objective", f"expected joint_energy {first}: the stiffness match does not "
+                            f"model a rolling contact, got stiffness_match")
+    if robust is True:
+        ck.add("robust", f"expected false {first}: its stability margin and loads need the "
+                         f"grasp stiffness, and {why}; got true")
+        return
+    contacts = data.get("contacts")
+    if isinstance(contacts, dict) and contacts.get("stability_margin") is not None:
+        ck.add("contacts.stability_margin", f"expected null {first}: {why}, got "
+                                            f"{got(contacts['stability_margin'])}")
+    if data.get("loads"):
+        ck.add("loads", f"expected none {first}: a load's equilibrium needs the grasp "
+                        f"stiffness, and {why}; got {len(data['loads'])} load(s)")
 
 
 def _point3(ck: Checker, value: Any, path: str, lengths: Sequence[int], planar: bool | Bad
