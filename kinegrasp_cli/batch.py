@@ -84,7 +84,8 @@ def safe_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence,
     extra = {} if settings is None else {"settings": settings}
     try:
         return solve_carrying_loads(model, restart, seed, prior,
-                                    solve=functools.partial(solve_restart, **extra))
+                                    solve=functools.partial(solve_restart, **extra),
+                                    settings=DEFAULT_SETTINGS if settings is None else settings)
     except Exception as exc:  # a bug or a pathological point: record it, keep the run going
         return crashed_result(restart, seed, f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}",
                               time.monotonic() - t0)

@@ -38,18 +38,19 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .settings import DEFAULT_MODEL_SETTINGS
 from .shapes import Ellipse, Ellipsoid, Superquadric, Surface
 
 __all__ = ["PointDistance", "SegmentDistance", "SegmentPairDistance", "point_distances",
            "segment_distances", "segment_pair_distances"]
 
-# Newton's method on the Lagrange conditions: iterations, and the step [m] (relative to the
-# object size L) below which it has converged.
-PROJECTION_ITERATIONS = 40
-PROJECTION_TOL = 1e-13
-# The safeguarded Newton iteration over a capsule's segment parameter t.
-SEGMENT_ITERATIONS = 40
-SEGMENT_TOL = 1e-12
+# Newton's method on the Lagrange conditions, and the safeguarded Newton iteration over a
+# capsule's segment parameter t: iterations and convergence steps (relative to L).
+_S = DEFAULT_MODEL_SETTINGS
+PROJECTION_ITERATIONS = _S.projection_iterations
+PROJECTION_TOL = _S.projection_tol
+SEGMENT_ITERATIONS = _S.segment_iterations
+SEGMENT_TOL = _S.segment_tol
 
 
 class PointDistance(NamedTuple):

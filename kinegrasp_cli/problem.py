@@ -41,9 +41,6 @@ form can only be easier.
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
-from typing import NamedTuple
 
 import numpy as np
 
@@ -75,121 +72,22 @@ from .constraints import (
 from .constraints import CONE_EPS as CONE_EPS  # (re-exported: its home was here)
 from .geometry import (
     rotation_z,
-    skew,
     skews,
     so3_exp,
     so3_left_jacobian_inverse,
     so3_log,
     so3_right_jacobian,
 )
-from .loaded import load_arrays, load_columns, load_layout, loaded_groups, loaded_statics
+from .loaded import load_arrays, load_columns, loaded_groups, loaded_statics
 from .model import Kinestatic
-from .objectives import friction_usage
+from .nlp_layout import Evaluation, Layout, Stage, Values
+from .settings import DEFAULT_MODEL_SETTINGS
+from .objectives import friction_usage, stiffness_match
 from .rolling import rolling_offsets, rolling_torques, touched_kinematics
 from .shapes import SurfacePoint
 
 _Z = np.array([0.0, 0.0, 1.0])
 _EZ_COL = _Z[:, None]  # planar: the one rotation parameter turns about z
-
-# Stages whose constants a model keeps (GraspNLP._build; one per torque-sign pattern and
-# stage kind: a handful per problem), the oldest dropped first.
-NLP_CONSTANTS_KEPT = 64
-
-class Layout:
-    """Named slices of the decision vector (never raw offsets)."""
-
-    def __init__(self, planar: bool, m: int, gamma_dims: tuple[int, ...], torsion: bool = False,
-                 n_loads: int = 0):
-        self.planar = planar
-        self.m = m
-        n_pose = 3 if planar else 6
-        self.pose = slice(0, n_pose)
-        self.trans = slice(0, 2) if planar else slice(0, 3)
-        self.rot = slice(2, 3) if planar else slice(3, 6)
-        o = n_pose
-        self.qt = slice(o, o + m)
-        self.qg = slice(o + m, o + 2 * m)
-        self.qr = slice(o + 2 * m, o + 3 * m)
-        o += 3 * m
-        gam = []
-        for a in gamma_dims:
-            gam.append(slice(o, o + a))
-            o += a
-        self.gamma = tuple(gam)
-        self.n_core = o  # variables of the compliant problem (everything but the force block)
-        # Contact forces (world) of the rigid stage only: (F_x, F_y[, F_z][, f_τ]) per contact.
-        self.force_dim = (2 if planar else 3) + (1 if torsion else 0)
-        self.force = tuple(slice(o + c * self.force_dim, o + (c + 1) * self.force_dim)
-                           for c in range(len(gamma_dims)))
-        o += self.force_dim * len(gamma_dims)
-        # SF: each contact's torsional moment f_τ, the last of its force variables
-        self.moment = tuple(slice(f.stop - 1, f.stop) for f in self.force) if torsion else ()
-        # the loaded stage's states (q^g_k, u_k) per load, last (kinegrasp_cli.loaded)
-        self.loads = load_layout(o, m, planar, n_loads)
-        self.size = self.loads.size
-
-    @property
-    def n_rot(self) -> int:
-        return self.rot.stop - self.rot.start
-
-
-class Values(NamedTuple):
-    """The objective and constraint values at one point z (scaled), without derivatives."""
-
-    f: float
-    ceq: np.ndarray  # (n_eq,)
-    cin: np.ndarray  # (n_in,)  feasible when >= 0
-
-
-class Evaluation(NamedTuple):
-    """Everything at one point z (scaled)."""
-
-    f: float
-    df: np.ndarray  # (nz,)
-    ceq: np.ndarray  # (n_eq,)
-    Jeq: np.ndarray  # (n_eq, nz)
-    cin: np.ndarray  # (n_in,)  feasible when >= 0
-    Jin: np.ndarray  # (n_in, nz)
-
-
-@dataclass(frozen=True)
-class Stage:
-    """Which constraint groups and objective a solve uses.
-
-    touch: only feasibility of the touching configuration (groups reach, align, align_cos,
-        nonpenetration, separation); zero objective.
-    rigid: the touching configuration plus contact forces as free variables (the force block of
-        the layout) in rigid-body statics: equilibrium [9] and friction [10] on those forces, and
-        torque bounds [15, 16] on τ = Σ J_c(q^t)ᵀ W_c.  The objective is the joint energy those
-        torques would store, ½ τᵀ K_q⁻¹ τ.  Its solution seeds the compliant problem.
-    tau_lower_scale: multiplies τ^l (homotopy on the lower torque bound).
-    alignment: False drops normal alignment [2] (a homotopy step: the rest first).
-    signs: per joint (m,), the sign each loaded joint's torque must have; the lower bound [16]
-        then becomes the linear ``s_j τ_j ≥ τ^l_j`` instead of the smooth ``τ_j² ≥ (τ^l_j)²``,
-        whose gradient vanishes at τ_j = 0 (a joint that does not push yet gets no direction).
-    squeeze: rigid stage only: every contact pushes, ``f_n ≥ squeeze · F0`` (group squeeze_c).
-    demand_power: rigid stage only: when p > 0 the objective is the friction demand
-        ``Σ_c (|f_t| / f_n)^(2p)`` instead of the joint energy (how much friction the contact
-        geometry needs to balance a squeeze).
-    loads: compliant stage only: every load's equilibrium as variables and constraints
-        (:mod:`kinegrasp_cli.loaded`, the loaded stage); no effect without loads.
-    touch_offset: compliant stage only: when s > 0, the optimizer's variables for q^t are the
-        offsets ``x_t = (q^t − q^g) / s`` from the grasping configuration (in units of s rad
-        or m), so that a step in q^g carries q^t along and holds the contact deflections,
-        which the stiff contact springs turn into large forces; q^t's joint limits [4] become
-        the rows ``touch_limits``.  The same problem, conditioned for a stiff refinement.
-    """
-
-    touch: bool = False
-    rigid: bool = False
-    tau_lower_scale: float = 1.0
-    alignment: bool | None = None  # override the problem's normal alignment (None: as stated)
-    signs: tuple[float, ...] | None = None
-    squeeze: float = 0.0
-    demand_power: int = 0
-    touch_offset: float = 0.0
-    loads: bool = False
-
 
 def _rotate(R: np.ndarray, V: np.ndarray) -> np.ndarray:
     """R v for every row v of V, shape (k, 3) -> (k, 3), rounded as ``R @ v`` is."""
@@ -246,7 +144,7 @@ class GraspNLP:
         if shared is None:
             self._build(model, stage)
             shared = {k: v for k, v in vars(self).items() if k not in ("R0", "align_axes")}
-            if len(model.nlp_constants) >= NLP_CONSTANTS_KEPT:
+            if len(model.nlp_constants) >= DEFAULT_MODEL_SETTINGS.nlp_constants_kept:
                 del model.nlp_constants[next(iter(model.nlp_constants))]
             model.nlp_constants[stage] = shared
         else:
@@ -655,7 +553,8 @@ class GraspNLP:
                 if jac:
                     df += model.spec.robust_weight * dU
             return E, df
-        return self._stiffness_match(pt.R, pt.Jr, st.kin, pt.sp.m, pt.sp.dm, jac)
+        return stiffness_match(self.model, self.layout, pt.R, pt.Jr, st.kin, pt.sp.m, pt.sp.dm,
+                               jac)
 
     def _friction_demand(self, st: Statics, df: np.ndarray | None):
         """Σ_c r_c^p, r = |f_t|² / (f_n² + (0.1 F0)²) (regularised: smooth for any f_n): how
@@ -867,53 +766,6 @@ class GraspNLP:
 
 
     # ---------------------------------------------------------------------------------------
-    def _stiffness_match(self, R, Jr, kg, M, DM, jac: bool = True):
-        """||K_q − J^T K' J||_F at q^g (paper eq. 22), in units of min(K_q); with its gradient
-        (None without jac).
-
-        J stacks the world contact-point Jacobians; K'_c = k_t I + (k_n − k_t) m mᵀ (PCWF) or
-        k_n m mᵀ (PC) is the contact stiffness in world coordinates.  Since Jᵀ K' J is
-        invariant to the palm rotation, it is computed in the palm frame with m_H = R^T m.
-        M, DM: the contacts' inward normals (n, 3) and their derivatives (n, 3, a).
-        """
-        model, lay = self.model, self.layout
-        m, nz = model.m, lay.size
-        k_n, k_t, _ = model.k_contact
-        pc = model.contact_model != "PC"
-        Hg = self.hand.contact_hessians(kg) if jac else None  # (n, 3, m, m): dJ_HC[c,:,a]/dq_b
-        A = np.diag(model.stiffness).astype(float)
-        dA = np.zeros((m, m, nz)) if jac else None
-        for c in range(model.n):
-            mW, dmW = M[c], DM[c]
-            mH = R.T @ mW
-            kt_, kn_ = (k_t, k_n) if pc else (0.0, k_n)
-            Kc = kt_ * np.eye(3) + (kn_ - kt_) * np.outer(mH, mH)
-            J = kg.J_HC[c]
-            A -= J.T @ Kc @ J
-            if not jac:
-                continue
-            dmH = np.zeros((3, nz))
-            dmH[:, lay.rot] = skew(mH) @ Jr
-            gs = lay.gamma[c]
-            if gs.stop > gs.start:
-                dmH[:, gs] = R.T @ dmW
-            # d(J^T Kc J) = dJ^T Kc J + J^T Kc dJ + J^T dKc J
-            H = Hg[c]  # (3, m, m): d J[:, a] / d q_b
-            KJ = Kc @ J
-            T = np.einsum("xab,xc->acb", H, KJ)  # (m, m, m): (dJ/dq_b)^T Kc J
-            dA[:, :, lay.qg] -= T + T.transpose(1, 0, 2)
-            # dKc = (kn − kt)(dm m^T + m dm^T)
-            Jm = J.T @ mH  # (m,)
-            JdM = J.T @ dmH  # (m, nz)
-            dA -= (kn_ - kt_) * (np.einsum("a,bz->abz", Jm, JdM) + np.einsum("az,b->abz", JdM, Jm))
-        unit = float(np.min(model.stiffness))
-        nrm = math.sqrt(float(np.sum(A * A)))
-        f = nrm / unit
-        if not jac:
-            return f, None
-        df = np.einsum("ab,abz->z", A, dA) / (max(nrm, 1e-300) * unit)
-        return f, df
-
     # ---------------------------------------------------------------------------------------
     def group(self, name: str) -> ConstraintGroup:
         """The constraint group called ``name`` (its ``rows`` index its kind's vector)."""

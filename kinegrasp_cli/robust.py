@@ -1,11 +1,13 @@
 """Loads carried by tightening the cones: a continuation around one restart.
 
-The NLP does not see a problem's loads (:mod:`kinegrasp_cli.stability` checks them on the
-verified grasp): minimum joint energy squeezes just enough to balance, so most grasps slip
-under a push.  How much friction a grasp keeps in reserve is what carries a load, so a restart
-whose only failure is a load is solved again, from the same seed, with its cones shrunk
-further (the friction margin raised by ``MARGIN_STEPS``), and the first grasp that verifies
-against the problem *as stated* is kept.  A grasp within tighter cones meets the stated ones.
+Minimum joint energy squeezes just enough to balance, so a grasp may slip under a load that
+the loaded stage (:mod:`kinegrasp_cli.loaded`) could not fit in.  How much friction a grasp
+keeps in reserve is what carries a load, so a restart whose only failure is a load is solved
+again, from the same seed, with its cones shrunk further (the friction margin raised by
+``SolverSettings.margin_raise``, up to ``margin_raises`` times), and the first grasp that
+verifies against the problem *as stated* is kept.  A grasp within tighter cones meets the
+stated ones.  (Measured with the loaded stage on: it still recovers about 1 restart in 8 on
+the Allegro hand, docs/robustness.md.)
 """
 
 from __future__ import annotations
@@ -17,13 +19,9 @@ from collections.abc import Callable
 import numpy as np
 
 from .model import Kinestatic
+from .settings import DEFAULT_SETTINGS, SolverSettings
 from .solve import RestartResult, solve_restart
 from .verify import verify_grasp
-
-# Raises of the friction margin tried in turn (capped at 0.9): on the Allegro hand a push of
-# half the mean normal force needs a friction usage of about 0.4-0.5 (docs/robustness.md).
-MARGIN_STEPS = (0.2, 0.4, 0.6)
-MARGIN_CAP = 0.9
 
 
 def _only_loads_fail(r: RestartResult, tol: float) -> bool:
@@ -40,7 +38,8 @@ def tightened(model: Kinestatic, margin: float) -> Kinestatic:
 
 
 def solve_carrying_loads(model: Kinestatic, restart: int, seed: np.random.SeedSequence,
-                         prior=None, solve: Callable = solve_restart) -> RestartResult:
+                         prior=None, solve: Callable = solve_restart,
+                         settings: SolverSettings = DEFAULT_SETTINGS) -> RestartResult:
     """``solve`` (:func:`kinegrasp_cli.solve.solve_restart`), then, while only the loads fail,
     again with tighter cones (module doc).  Returns the first verified result, else the
     first one."""
@@ -50,8 +49,8 @@ def solve_carrying_loads(model: Kinestatic, restart: int, seed: np.random.SeedSe
     if not model.spec.loads or not _only_loads_fail(first, tol):
         return first
     base = model.spec.contacts.friction_margin
-    for step in MARGIN_STEPS:
-        margin = min(base + step, MARGIN_CAP)
+    for k in range(1, settings.margin_raises + 1):
+        margin = min(base + k * settings.margin_raise, settings.margin_cap)
         r = solve(tightened(model, margin), restart, seed, prior)
         if r.grasp is None:
             continue
@@ -61,6 +60,6 @@ def solve_carrying_loads(model: Kinestatic, restart: int, seed: np.random.SeedSe
                               message=f"{r.message} (cones of friction margin {margin:g}, "
                                       f"to carry the loads)",
                               wall_time=time.monotonic() - t0)
-        if margin >= MARGIN_CAP:
+        if margin >= settings.margin_cap:
             break
     return first._replace(wall_time=time.monotonic() - t0)

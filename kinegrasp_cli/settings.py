@@ -66,6 +66,15 @@ class SolverSettings:
     loaded_max_iter: int = 100
     """The loaded stage's optimizer iterations at most: it starts next to the unloaded optimum,
     and its NLP (every loaded state) costs several times the compliant one per iteration."""
+    margin_raise: float = 0.2
+    """A restart that fails only its loads is solved again with the friction margin raised by
+    this, then twice and three times this (:mod:`kinegrasp_cli.robust`): on the Allegro hand a
+    push of half the mean normal force needs a friction usage of about 0.4-0.5
+    (docs/robustness.md)."""
+    margin_raises: int = 3
+    """Raises of the friction margin tried at most."""
+    margin_cap: float = 0.9
+    """The raised margin never exceeds this (cones of a tenth of μ at the least)."""
     rigid_optimise: bool = True
     """With stiff contacts, optimise the rigid grasp's joint energy (the compliant optimum lies
     next to it); with soft ones the rigid stage reaches feasibility only either way."""
@@ -188,6 +197,23 @@ class ModelSettings:
     """Below this, a superquadric's (|x/a|^{2/ε2} + |y/b|^{2/ε2}) counts as 0 in derivatives."""
     weight_grid: int = 20000
     """Directions on which a surface's area weight is bounded for sampling it uniformly."""
+    nlp_constants_kept: int = 64
+    """Stages whose constants a model keeps (``GraspNLP._build``; one per torque-sign pattern
+    and stage kind: a handful per problem), the oldest dropped first."""
+    projection_iterations: int = 40
+    """Newton steps at most of a point's projection onto the surface (:mod:`clearance`)."""
+    projection_tol: float = 1e-13
+    """A projection has converged when its step is below this times L (times the largest
+    squared semi-axis for an ellipsoid's root)."""
+    segment_iterations: int = 40
+    """Newton steps at most along a capsule's segment for its closest point to the object."""
+    segment_tol: float = 1e-12
+    """The segment's closest point has converged when its step is below this times L."""
+    clearance_samples: int = 20000
+    """The verifier's clearance check samples the surface at this many points (planar: a
+    fifth), roughly uniform by area, before refining near the closest one."""
+    segment_samples: int = 129
+    """...and each segment at this many points (finger pairs, and inside the object)."""
     sample_rounds: int = 50
     """Rejection rounds of ``Surface.sample_gammas`` before it resamples by weight instead: the
     shipped and test surfaces accept within a few, but a very elongated one (semi-axes 1e30

@@ -31,6 +31,7 @@ import numpy as np
 from .geometry import so3_log
 from .model import Kinestatic
 from .stability import grasp_stiffness, load_violations, loaded_equilibria, supported
+from .settings import DEFAULT_MODEL_SETTINGS
 
 
 class Grasp(NamedTuple):
@@ -83,6 +84,34 @@ def angles_between(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return np.arctan2(np.linalg.norm(np.cross(u, v), axis=1), np.sum(u * v, axis=1))
 
 
+def _touch_violations(model: Kinestatic, grasp: Grasp, R: np.ndarray, t: np.ndarray, kt,
+                      xt: np.ndarray, s: np.ndarray, mW: np.ndarray) -> dict[str, float]:
+    """Feasibility of the touching configuration [1-4], the joint limits of q^t and q^g and the
+    region bounds, in units of L (rad for alignment)."""
+    hand, n, L = model.hand, model.n, model.L
+    qt = np.asarray(grasp.q_touch, dtype=float)
+    qg = np.asarray(grasp.q_grasp, dtype=float)
+    viol = {"reach": float(np.max(np.abs(xt - s))) / L}
+    if model.alignment:  # (a contact sphere: its contact on the hemisphere about u)
+        rolling = hand.contact_radius > 0
+        angle = angles_between(kt.u_HC @ R.T, mW)
+        viol["align"] = float(np.max(np.where(rolling, np.maximum(angle - 0.5 * math.pi, 0.0),
+                                              angle)))
+    r = kt.p_HR @ R.T + t
+    fingers = np.asarray(hand.chain_finger, dtype=int)
+    depth = np.sum(mW[fingers] * (s[fingers] - r), axis=1)
+    viol["nonpenetration"] = float(max(0.0, -np.min(depth))) / L if depth.size else 0.0
+    if model.min_separation > 0 and n > 1:
+        gaps = [float(np.linalg.norm(s[c] - s[d])) for c in range(n) for d in range(c + 1, n)]
+        viol["separation"] = max(0.0, model.min_separation - min(gaps)) / L
+    lo, hi = hand.lower, hand.upper
+    viol["joint_limits"] = float(
+        max(0.0, np.max(lo - qt), np.max(qt - hi), np.max(lo - qg), np.max(qg - hi))
+    )
+    viol["gamma_bounds"] = _region_violation(model, grasp.gamma)
+    return viol
+
+
 def verify_grasp(model: Kinestatic, grasp: Grasp) -> Verification:
     hand, surface = model.hand, model.surface
     n, L = model.n, model.L
@@ -103,24 +132,7 @@ def verify_grasp(model: Kinestatic, grasp: Grasp) -> Verification:
     xt = kt.p_HC @ R.T + t
     xg = kg.p_HC @ R.T + t
 
-    # Feasibility of the touching configuration [1-4].
-    viol["reach"] = float(np.max(np.abs(xt - s))) / L
-    if model.alignment:  # (a contact sphere: its contact on the hemisphere about u)
-        angle = angles_between(kt.u_HC @ R.T, mW)
-        viol["align"] = float(np.max(np.where(rolling, np.maximum(angle - 0.5 * math.pi, 0.0),
-                                              angle)))
-    r = kt.p_HR @ R.T + t
-    fingers = np.asarray(hand.chain_finger, dtype=int)
-    depth = np.sum(mW[fingers] * (s[fingers] - r), axis=1)
-    viol["nonpenetration"] = float(max(0.0, -np.min(depth))) / L if depth.size else 0.0
-    if model.min_separation > 0 and n > 1:
-        gaps = [float(np.linalg.norm(s[c] - s[d])) for c in range(n) for d in range(c + 1, n)]
-        viol["separation"] = max(0.0, model.min_separation - min(gaps)) / L
-    lo, hi = hand.lower, hand.upper
-    viol["joint_limits"] = float(
-        max(0.0, np.max(lo - qt), np.max(qt - hi), np.max(lo - qg), np.max(qg - hi))
-    )
-    viol["gamma_bounds"] = _region_violation(model, grasp.gamma)
+    viol.update(_touch_violations(model, grasp, R, t, kt, xt, s, mW))
 
     forces, local, torsion_moment = _spring_forces(model, R, kt, kg, xt, xg, mW)
 
@@ -200,9 +212,9 @@ def verify_grasp(model: Kinestatic, grasp: Grasp) -> Verification:
 
 
 # The clearance check samples the object's surface (parametrically, roughly uniform by area) and
-# the shapes' segments, then refines around the closest sample twice on a finer local grid.
-CLEARANCE_SAMPLES = 20000  # surface samples (planar: a fifth)
-SEGMENT_SAMPLES = 129  # samples along a segment (finger-finger, and inside the object)
+# the shapes' segments, then refines around the closest sample twice on a finer local grid
+# (ModelSettings.clearance_samples, segment_samples).
+_SAMPLES = DEFAULT_MODEL_SETTINGS
 
 
 def _segment_point_distances(A, B, S):
@@ -219,7 +231,7 @@ def _object_distances(surface, A, B, radius):
     the best sample; a segment point inside the object counts as at least its radius plus its
     radial depth inside."""
     rng = np.random.default_rng(0)
-    N = CLEARANCE_SAMPLES // (5 if surface.planar else 1)
+    N = _SAMPLES.clearance_samples // (5 if surface.planar else 1)
     G = surface.sample_gammas(rng, N)
     d = _segment_point_distances(A, B, surface.points(G))
     best = G[np.argmin(d, axis=1)]
@@ -239,7 +251,7 @@ def _object_distances(surface, A, B, radius):
                 out[i], best[i] = di[j], Gi[j]
         h /= 10.0
     out = out - radius
-    T = np.linspace(0.0, 1.0, SEGMENT_SAMPLES)
+    T = np.linspace(0.0, 1.0, _SAMPLES.segment_samples)
     P = A[:, None] + T[None, :, None] * (B - A)[:, None]
     F = surface.implicit(P)
     depth = np.linalg.norm(P - surface.radial_projection(P), axis=2)
@@ -251,7 +263,7 @@ def _pair_distances(A1, B1, A2, B2):
     """Sampled distances between segment pairs (k, 3) each, refined twice locally [m]."""
     k = A1.shape[0]
     out = np.full(k, np.inf)
-    T = np.linspace(0.0, 1.0, SEGMENT_SAMPLES)
+    T = np.linspace(0.0, 1.0, _SAMPLES.segment_samples)
     for i in range(k):
         lo1 = lo2 = 0.0
         w = 1.0
@@ -263,7 +275,7 @@ def _pair_distances(A1, B1, A2, B2):
             D = np.linalg.norm(P1[:, None] - P2[None], axis=2)
             a, b = np.unravel_index(int(np.argmin(D)), D.shape)
             out[i] = min(out[i], float(D[a, b]))
-            w_new = 8.0 * w / (SEGMENT_SAMPLES - 1)
+            w_new = 8.0 * w / (_SAMPLES.segment_samples - 1)
             lo1, lo2 = t1[a] - 0.5 * w_new, t2[b] - 0.5 * w_new
             w = w_new
     return out

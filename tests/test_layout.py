@@ -20,7 +20,8 @@ MAX_FUNCTION_LINES = 100
 PORTS = {"lsq.py", "sqp.py"}  # faithful ports of scipy's routines: their functions stay whole
 MAX_CONSTANTS = 15
 # The math layer: pure numerics on specs, which must not read (or import what reads) files.
-MATH_LAYER = ("problem", "constraints", "model", "hand", "hand_urdf", "shapes", "geometry")
+MATH_LAYER = ("problem", "nlp_layout", "constraints", "loaded", "rolling", "objectives",
+              "model", "hand", "hand_urdf", "shapes", "geometry", "clearance", "stability")
 
 
 def _tree(path: Path) -> ast.Module:

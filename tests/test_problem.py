@@ -240,7 +240,7 @@ def test_nlps_of_one_stage_share_constants_and_evaluate_as_if_built_afresh():
 def test_a_changed_model_builds_its_own_constants():
     import dataclasses
 
-    from kinegrasp_cli import problem
+    from kinegrasp_cli.settings import DEFAULT_MODEL_SETTINGS
 
     model, place, y = _random_point(example1(), 6)
     GraspNLP(model, place.R0, place.align_axes, Stage())
@@ -249,9 +249,9 @@ def test_a_changed_model_builds_its_own_constants():
     nlp = GraspNLP(stiffer, place.R0, place.align_axes, Stage())
     np.testing.assert_array_equal(nlp._K_diag, np.diag(2.0 * model.stiffness))
     # the cache is bounded: the oldest stages go first
-    for k in range(problem.NLP_CONSTANTS_KEPT + 3):
+    for k in range(DEFAULT_MODEL_SETTINGS.nlp_constants_kept + 3):
         GraspNLP(model, place.R0, place.align_axes, Stage(tau_lower_scale=1.0 + k))
-    assert len(model.nlp_constants) == problem.NLP_CONSTANTS_KEPT
+    assert len(model.nlp_constants) == DEFAULT_MODEL_SETTINGS.nlp_constants_kept
     assert Stage() not in model.nlp_constants
 
 
@@ -312,21 +312,6 @@ def test_a_force_unit_is_the_same_problem_in_other_units(name, make):
     for lo_hi_a, lo_hi_b in zip(plain.bounds(), scaled.bounds()):
         np.testing.assert_allclose(lo_hi_b * ratio, lo_hi_a, rtol=1e-15)
     _fd_check(scaled, zu)
-
-
-def test_the_math_layer_imports_no_yaml_and_no_config():
-    """problem, constraints, model, hand, shapes and geometry are pure numerics: per-joint
-    values are resolved in joint_values, which config re-exports (model.py used to import
-    config, and with it yaml)."""
-    import subprocess
-    import sys
-
-    code = ("import sys\n"
-            "import kinegrasp_cli.problem, kinegrasp_cli.model, kinegrasp_cli.hand\n"
-            "import kinegrasp_cli.shapes, kinegrasp_cli.geometry, kinegrasp_cli.constraints\n"
-            "print(sorted(m for m in sys.modules if m == 'yaml' or m == 'kinegrasp_cli.config'))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "[]"
 
 
 @pytest.mark.skipif(not ALLEGRO.exists(), reason="../shared/hands not available")

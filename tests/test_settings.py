@@ -65,7 +65,8 @@ def test_the_defaults_are_the_tuned_values():
     assert (s.stiff_contacts, s.pilot_iterations, s.pilot_drop, s.touch_offset) == (
         0.1, 5, 0.3, 0.01)
     assert s.loaded_stage and s.loaded_max_iter == 100
-    assert len(dataclasses.fields(SolverSettings)) == 41
+    assert (s.margin_raise, s.margin_raises, s.margin_cap) == (0.2, 3, 0.9)
+    assert len(dataclasses.fields(SolverSettings)) == 44
 
 
 @pytest.mark.parametrize("field, value", [("squeeze_attempts", 0), ("touch_attempts", 0),
