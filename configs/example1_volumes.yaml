@@ -25,19 +25,23 @@ hand:
   # keeps it and kinegrasp reports it infeasible with a diagnosis.  0.008 is the edge (51 of
   # 64 restarts find a grasp there, none at 0.0085); 0.006 solves with 63 of 64.
   # CHANGED for the volumes (docs/volumes.md, "Example 1"): τ^l = 0.001 N·m instead of
-  # example1.yaml's 0.006.  The contact point is the pole of the distal capsule's tip sphere,
-  # so a clear fingertip points within ~18° of the surface normal (it may sink 5 % of its
-  # radius); with the soft contact springs no restart balanced τ^l = 0.003 clear of the object
-  # (the compliant stage ends with a distal link in it), 0.001 balances in every restart.
+  # example1.yaml's 0.006.  With 1 mm phalanges the fingertips roll on their tip spheres
+  # (below); at τ^l = 0.006 only 2 of 8 restarts balance clear of the ellipse, at 0.001 7 of 8.
   torque_limits:
     lower: 0.001                  # [N·m] (table: 0.01; example1.yaml: 0.006)
     upper: 0.1                    # [N·m]
   fingers:
     # Table II a): contact point x = (0, 1) cm in the distal link frame = (0, 0.01) m, the tip
-    # of the distal phalanx (the link's +y).  The pad normal (0, 1, 0) is only used with normal
-    # alignment, which Example 1 does not use (b_c = 1).
-    - {name: right, link: right_distal, contact_point: [0, 0.01, 0], contact_normal: [0, 1, 0]}
-    - {name: left, link: left_distal, contact_point: [0, 0.01, 0], contact_normal: [0, 1, 0]}
+    # of the distal phalanx (the link's +y).  CHANGED for the volumes: the contact rolls on the
+    # distal capsule's tip sphere (centre 9 mm along the phalanx, radius 1 mm, whose pole is
+    # the paper's contact point; docs/volumes.md, "Contact on a fingertip sphere").  A fixed
+    # contact point at the pole makes a clear fingertip point within ~18° of the surface
+    # normal, and the pinch then needs μ ≈ 0.86.  The pad normal (0, 1, 0) is only used with
+    # normal alignment, which Example 1 does not use (b_c = 1).
+    - {name: right, link: right_distal, contact_sphere: {centre: [0, 0.009, 0], radius: 0.001},
+       contact_normal: [0, 1, 0]}
+    - {name: left, link: left_distal, contact_sphere: {centre: [0, 0.009, 0], radius: 0.001},
+       contact_normal: [0, 1, 0]}
 
 object:
   # Table II a), "Regions": s(γ) = (0.8 cos γ, 0.7 sin γ) cm -> semi-axes 0.008 × 0.007 m,
@@ -47,10 +51,7 @@ object:
 
 contacts:
   model: PCWF                     # Table II b): "Friction (PCWF)"
-  # CHANGED for the volumes: μ = 0.9 instead of Table II's 0.5.  With the fingertips pointing
-  # at the ellipse (above) the planar hand cannot pinch it head-on: every restart's squeeze
-  # needs friction 0.86 (docs/volumes.md), whatever τ^l.
-  friction: 0.9                   # Table II b): μ = 0.5 (dimensionless)
+  friction: 0.5                   # Table II b): μ = 0.5 (dimensionless)
   # Table II b): K̃ = blkdiag(1, 1) N/cm = 100 N/m normal and tangential (planar PCWF, h = 2).
   stiffness: [100, 100]           # [N/m] [k_n, k_t]
   normal_alignment: false         # Example 1 has no normal alignment (b_c = 1, n_s = 6)

@@ -30,12 +30,18 @@ hand:
     upper: 1.0                    # [N·m]
   fingers:
     # Table III a): contact point x = (0, 29.5, 0) (printed [cm], read as mm, SPEC §2) in a
-    # distal frame whose y runs along the phalanx = 0.0295 m along the distal phalanx; in this URDF (standard DH) the phalanx runs
-    # along the link's +x, hence (0.0295, 0, 0).  The outward pad normal points along the
-    # phalanx, out of the tip (SPEC §2: the paper's local y = our local x).
-    - {name: thumb, link: thumb_distal, contact_point: [0.0295, 0, 0], contact_normal: [1, 0, 0]}
-    - {name: index, link: index_distal, contact_point: [0.0295, 0, 0], contact_normal: [1, 0, 0]}
-    - {name: middle, link: middle_distal, contact_point: [0.0295, 0, 0],
+    # distal frame whose y runs along the phalanx = 0.0295 m along the distal phalanx; in this
+    # URDF (standard DH) the phalanx runs along the link's +x.  CHANGED for the volumes: the
+    # contact rolls on the distal capsule's tip sphere (centre 19.5 mm along the phalanx,
+    # radius 10 mm, whose pole is the paper's contact point; docs/volumes.md, "Contact on a
+    # fingertip sphere").  With the fixed point at the pole and normal alignment no restart
+    # balanced with the fingers 20 mm thick and clear of each other (0 of 64).  The outward pad
+    # normal (along the phalanx, out of the tip) keeps the contact on the tip's hemisphere.
+    - {name: thumb, link: thumb_distal, contact_sphere: {centre: [0.0195, 0, 0], radius: 0.01},
+       contact_normal: [1, 0, 0]}
+    - {name: index, link: index_distal, contact_sphere: {centre: [0.0195, 0, 0], radius: 0.01},
+       contact_normal: [1, 0, 0]}
+    - {name: middle, link: middle_distal, contact_sphere: {centre: [0.0195, 0, 0], radius: 0.01},
        contact_normal: [1, 0, 0]}
 
 object:

@@ -77,3 +77,18 @@ def test_example2_paper_values_need_more_friction(tmp_path):
     assert "no feasible grasp found" in r.output
     m = re.search(r"squeezing contacts needed: ([0-9.]+) \(μ = 0.25\)", r.output)
     assert m and float(m.group(1)) > 0.25, r.output
+
+
+@pytest.mark.parametrize("config", ["example1_volumes.yaml", "example2_volumes.yaml"])
+def test_the_shipped_volumes_examples_find_clear_grasps(config, tmp_path):
+    """With finger volumes and contact on the tip spheres, most restarts verify (86 % and
+    100 % of 64 measured, docs/volumes.md), and ``check`` re-verifies every stored grasp with
+    the sampled clearance check (the verifier's independent method)."""
+    out = tmp_path / "v.h5"
+    r = _solve(config, out, 6)
+    assert r.exit_code == 0, r.output
+    res = read_results(out)
+    assert int(np.sum(res.restarts["feasible"])) >= 3, r.output
+    r = runner.invoke(app, ["check", str(out)])
+    assert r.exit_code == 0, r.output
+    assert f"{res.n_solutions}/{res.n_solutions} stored solutions verified" in r.output

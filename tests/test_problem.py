@@ -89,10 +89,16 @@ def test_jacobians_match_finite_differences(name, make, seed):
         pytest.skip("finger volumes: checked at seed 0 only (docs/volumes.md, speed)")
     model, place, y = _random_point(make(), seed)
     signs = tuple(np.where(np.arange(model.m) % 2 == 0, 1.0, -1.0))
-    for stage in (Stage(touch=True), Stage(rigid=True), Stage(), Stage(tau_lower_scale=0.0),
-                  Stage(rigid=True, tau_lower_scale=0.0, squeeze=1.0, demand_power=3),
-                  Stage(rigid=True, signs=signs), Stage(signs=signs),
-                  Stage(signs=signs, touch_offset=0.01), Stage(touch_offset=0.3)):
+    stages = (Stage(touch=True), Stage(rigid=True), Stage(), Stage(tau_lower_scale=0.0),
+              Stage(rigid=True, tau_lower_scale=0.0, squeeze=1.0, demand_power=3),
+              Stage(rigid=True, signs=signs), Stage(signs=signs),
+              Stage(signs=signs, touch_offset=0.01), Stage(touch_offset=0.3))
+    if "volumes" in name:
+        # the clearance rows differ only by which configurations they see (q^t alone in the
+        # touch and rigid stages, q^g too in a compliant one, q^t = q^g + s x_t with an offset):
+        # those four stages; the others' groups are the line model's cases above
+        stages = (stages[0], stages[1], stages[2], stages[8])
+    for stage in stages:
         nlp = GraspNLP(model, place.R0, place.align_axes, stage)
         _fd_check(nlp, nlp.z_from_y(y))
 
