@@ -98,6 +98,13 @@ def test_jacobians_match_finite_differences(name, make, seed):
         # touch and rigid stages, q^g too in a compliant one, q^t = q^g + s x_t with an offset):
         # those four stages; the others' groups are the line model's cases above
         stages = (stages[0], stages[1], stages[2], stages[8])
+    if "superquadric-volumes" in name:
+        # seed 0's point has capsule cores deep inside the superquadric, where the distance
+        # takes the slow nested search (~0.5 s an evaluation): that point in the compliant
+        # stage only, the four stages at seed 2's point (capsules near the surface, 5 ms)
+        nlp = GraspNLP(model, place.R0, place.align_axes, stages[2])
+        _fd_check(nlp, nlp.z_from_y(y))
+        model, place, y = _random_point(make(), 2)
     for stage in stages:
         nlp = GraspNLP(model, place.R0, place.align_axes, stage)
         _fd_check(nlp, nlp.z_from_y(y))
