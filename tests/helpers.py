@@ -140,3 +140,21 @@ def with_contact_spheres(spec: ProblemSpec, radius: float, fingers=None) -> Prob
             f = replace(f, contact_point=centre, contact_radius=radius)
         out.append(f)
     return replace(spec, hand=replace(spec.hand, fingers=tuple(out)))
+
+
+def random_point(spec: ProblemSpec, seed: int):
+    """(model, placement, y): a restart's placement with its seeded forces, perturbed (scale
+    0.05 in the touch stage's units): a generic point to check derivatives at."""
+    import numpy as np
+
+    from kinegrasp_cli.model import build_kinestatic
+    from kinegrasp_cli.problem import GraspNLP, Stage
+    from kinegrasp_cli.solve import initial_placement, seed_forces
+
+    model = build_kinestatic(spec)
+    rng = np.random.default_rng(seed)
+    place = initial_placement(model, rng)
+    touch = GraspNLP(model, place.R0, place.align_axes, Stage(touch=True))
+    y = seed_forces(model, touch, place.y0)
+    y = y + rng.normal(scale=0.05, size=y.shape) * touch.scale
+    return model, place, y

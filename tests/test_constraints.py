@@ -6,22 +6,15 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from helpers import example1, example2, with_contact_spheres, with_geometry
+from helpers import example1, example2, random_point, with_contact_spheres, with_geometry
 
 from kinegrasp_cli import constraints as C
 from kinegrasp_cli.model import build_kinestatic
 from kinegrasp_cli.problem import GraspNLP, Stage
-from kinegrasp_cli.solve import initial_placement, seed_forces
 
 
 def _setup(spec, seed=0):
-    model = build_kinestatic(spec)
-    rng = np.random.default_rng(seed)
-    place = initial_placement(model, rng)
-    touch = GraspNLP(model, place.R0, place.align_axes, Stage(touch=True))
-    y = seed_forces(model, touch, place.y0)
-    y = y + rng.normal(scale=0.05, size=y.shape) * touch.scale
-    return model, place, y
+    return random_point(spec, seed)
 
 
 def _signs(m):

@@ -7,14 +7,14 @@ import dataclasses
 
 import numpy as np
 import pytest
-from helpers import ALLEGRO, allegro_sphere, example1, example2
+from helpers import ALLEGRO, allegro_sphere, example1, example2, random_point
 
 from kinegrasp_cli.batch import restart_seeds
 from kinegrasp_cli.config import ROBUST_PUSH, push_loads
 from kinegrasp_cli.loaded import load_wrenches
 from kinegrasp_cli.model import build_kinestatic
 from kinegrasp_cli.problem import GraspNLP, Stage
-from kinegrasp_cli.solve import grasp_from_y, initial_placement, loaded_start, seed_forces
+from kinegrasp_cli.solve import grasp_from_y, loaded_start
 from kinegrasp_cli.settings import SolverSettings
 from kinegrasp_cli.solve import solve_restart
 from kinegrasp_cli.specs import LoadSpec
@@ -34,12 +34,8 @@ def _with_loads(spec):
 
 def _loaded_point(spec, seed):
     """A random point of the loaded stage: a perturbed seed, loaded states near q^g."""
-    model = build_kinestatic(spec)
-    rng = np.random.default_rng(seed)
-    place = initial_placement(model, rng)
-    touch = GraspNLP(model, place.R0, place.align_axes, Stage(touch=True))
-    y = seed_forces(model, touch, place.y0)
-    y = y + rng.normal(scale=0.05, size=y.shape) * touch.scale
+    model, place, y = random_point(spec, seed)
+    rng = np.random.default_rng([seed, 1])  # the loaded states' perturbation
     nlp = GraspNLP(model, place.R0, place.align_axes, Stage(loads=True))
     lay = nlp.layout
     out = np.zeros(lay.size)

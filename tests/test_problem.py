@@ -7,6 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from helpers import (
+    random_point,
     ALLEGRO,
     allegro_sphere,
     example1,
@@ -18,17 +19,10 @@ from helpers import (
 from kinegrasp_cli.model import build_kinestatic
 from kinegrasp_cli.specs import ObjectSpec
 from kinegrasp_cli.problem import GraspNLP, Stage
-from kinegrasp_cli.solve import initial_placement, seed_forces
+from kinegrasp_cli.solve import initial_placement
 
 
-def _random_point(spec, seed):
-    model = build_kinestatic(spec)
-    rng = np.random.default_rng(seed)
-    place = initial_placement(model, rng)
-    touch = GraspNLP(model, place.R0, place.align_axes, Stage(touch=True))
-    y = seed_forces(model, touch, place.y0)
-    y = y + rng.normal(scale=0.05, size=y.shape) * touch.scale
-    return model, place, y
+_random_point = random_point
 
 
 def _fd_check(nlp, z, h=1e-6):
