@@ -17,7 +17,9 @@ x_c(q^g_k) to the material point touched at q^t, displaced with the object:
     load_friction         μ (n_c · f_c) − sqrt(|f_t|² + (ε F0)²) ≥ 0  (the margin's μ)  / F0
     load_torque_upper     τ^u_j ∓ K_j (q^r_j − q^g_kj) ≥ 0                          / τ0
 
-and q^g_k within the joint limits (variable bounds).  A relative load ({push: β}) scales with
+and q^g_k within the joint limits (variable bounds).  A contact sphere (SPEC §7) is fastened
+where it touched, as in the compliant stage: x^t_c = c^t_c + ρ m_c and x_c(q^g_k) the same link
+point at q^g_k, c_c(q^g_k) + R^k_HL R^t_HLᵀ Rᵀ ρ m_c (:func:`kinegrasp_cli.rolling.rolling_offsets`).  A relative load ({push: β}) scales with
 the unloaded grasp's mean normal force, and a load in the palm frame turns with the palm: both
 depend on the variables, and their derivatives are in the Jacobians.
 
@@ -35,6 +37,7 @@ import numpy as np
 
 from .constraints import CONE_EPS, ConstraintGroup, Point, dots
 from .geometry import cross3, rotation_z, skews, so3_exp, so3_right_jacobian
+from .rolling import rolling_offsets
 
 _PLANAR_WRENCH = np.array([0, 1, 5])  # F_x, F_y, M_z of (F, M)
 
@@ -162,6 +165,20 @@ def _displacement(nlp, uk: np.ndarray, cols: slice):  # (cols: u_k's local colum
             slice(cols.start, cols.start + 3), slice(cols.start + 3, cols.stop))
 
 
+def _spread(lay, ql: slice, dv: np.ndarray, nz: int) -> np.ndarray:
+    """rolling_offsets' derivatives over (rot | q^t | q^g_k | own γ), shape (n, 3, w + a), on
+    the load's local columns, shape (n, 3, nz)."""
+    nr, m = lay.rot.stop - lay.rot.start, ql.stop - ql.start
+    out = np.zeros((dv.shape[0], 3, nz))
+    out[:, :, lay.rot] = dv[:, :, :nr]
+    out[:, :, lay.qt] = dv[:, :, nr:nr + m]
+    out[:, :, ql] = dv[:, :, nr + m:nr + 2 * m]
+    for c, gs in enumerate(lay.gamma):
+        if gs.stop > gs.start:
+            out[c, :, gs] = dv[c, :, nr + 2 * m:]
+    return out
+
+
 def loaded_statics(pt: Point, nlp, jac: bool) -> LoadedStatics:
     """The loaded states' forces, residuals and Jacobians at pt (module doc).
 
@@ -176,8 +193,11 @@ def loaded_statics(pt: Point, nlp, jac: bool) -> LoadedStatics:
     kt_ = k_t if model.contact_model != "PC" else 0.0
     K_diag = model.stiffness
     M, DM = pt.sp.m, pt.sp.dm
-    xt = pt.W[:n] + t
+    rho = np.asarray(hand.contact_radius, dtype=float)[:, None]  # (n, 1) [m]
+    roll = bool(rho.any())
+    xt = pt.W[:n] + t + (rho * M if roll else 0.0)  # (a contact sphere: c^t + ρ m)
     rq = slice(lay.rot.start, lay.qt.stop)
+    nr = lay.rot.stop - lay.rot.start
     Wl, dWl = _wrenches_at(pt, nlp, jac)
 
     f, fn = np.zeros((K, n, 3)), np.zeros((K, n))
@@ -191,7 +211,11 @@ def loaded_statics(pt: Point, nlp, jac: bool) -> LoadedStatics:
         qk = y[ll.q[k]]
         dp, Ro, Jl, cols_p, cols_r = _displacement(nlp, y[ll.u[k]], ul)
         kk = hand.kinematics_at(qk, chains=False)  # (its J_HC carries the hand's equilibrium)
-        xk = kk.p_HC @ R.T + t
+        J_k, pH = kk.J_HC, kk.p_HC
+        if roll:  # the link point that touched, c + w at q^g_k
+            _, wH, _, dwH = rolling_offsets(pt, kk, rho, nr, nr + 2 * m, jac)
+            J_k, pH = J_k - skews(wH) @ kk.Jw_HL, pH + wH
+        xk = pH @ R.T + t
         a = xt @ Ro.T + dp  # the touched material points, displaced
         N = M @ Ro.T
         e = xk - a
@@ -202,7 +226,7 @@ def loaded_statics(pt: Point, nlp, jac: bool) -> LoadedStatics:
         f[k], fn[k] = fk, dots(N, fk)
         tau[k] = K_diag * (y[lay.qr] - qk)
         fH = fk @ R  # Rᵀ f_c
-        JT = kk.J_HC.transpose(0, 2, 1)
+        JT = J_k.transpose(0, 2, 1)
         h[k] = tau[k] - (JT @ fH[:, :, None])[:, :, 0].sum(axis=0)
         r = xk - dp
         wrench[k, :3] = fk.sum(axis=0) + Wl[k, :3]
@@ -214,6 +238,9 @@ def loaded_statics(pt: Point, nlp, jac: bool) -> LoadedStatics:
         dx[:, :dpos, lay.trans] = np.eye(dpos)
         dx[:, :, lay.rot] = -(skews(xk - t) @ B)
         dx[:, :, ql] = R @ kk.J_HC
+        if roll:
+            dwL = _spread(lay, ql, dwH, nz)
+            dx += R @ dwL
         da = np.zeros((n, 3, nz))
         da[:, :, lay.trans] = Ro[:, :dpos]
         da[:, :, rq] = Ro @ pt.dW[:n]
@@ -224,6 +251,8 @@ def loaded_statics(pt: Point, nlp, jac: bool) -> LoadedStatics:
         for c, gs in enumerate(lay.gamma):
             if gs.stop > gs.start:
                 dN[c, :, gs] = Ro @ DM[c]
+                if roll:
+                    da[c, :, gs] += Ro @ (rho[c] * DM[c])
         de = dx - da
         dfk = kt_ * de
         if k_n != kt_:
@@ -239,6 +268,9 @@ def loaded_statics(pt: Point, nlp, jac: bool) -> LoadedStatics:
         dh[k] = -(JT @ dfH).sum(axis=0)
         dh[k][:, lay.qr] += np.diag(K_diag)
         dh[k][:, ql] -= np.diag(K_diag) + hand.contact_hessians_dot(kk, fH)
+        if roll:  # the torques Jwᵀ (w × F_H) through w and Jw (rolling.rolling_torques)
+            dh[k] += (kk.Jw_HL.transpose(0, 2, 1) @ skews(fH) @ dwL).sum(axis=0)
+            dh[k][:, ql] -= hand.contact_angular_hessians_dot(kk, np.cross(wH, fH))
         dr = dx.copy()
         dr[:, :dpos, cols_p] -= np.eye(dpos)
         dwr[k, :3] = dfk.sum(axis=0) + dWl[k, :3]

@@ -24,7 +24,10 @@ J_c its world point Jacobian and ``H_c`` the second derivatives of x_c, the Hess
 (x_c at q^g).  The **grasp stiffness** is the object's stiffness with the joints free under their
 servos, the Schur complement ``S = V_uu − V_uq V_qq⁻¹ V_qu``; the equilibrium is stable when
 ``V_qq`` and ``S`` are positive definite.  The fingertips are points fastened to points of the
-object (no rolling), so the contact curvature has no term of its own.
+object (no rolling), so the contact curvature has no term of its own.  A contact sphere
+(SPEC §7) is fastened the same way at the fingertip point that touched at q^t, c + ρ m, a
+link point (as the NLP's springs and the MuJoCo replay have it): docs/robustness.md states
+what its rolling would add.
 
 Natural units: translations in L, rotations in rad, S divided by the grasp's largest contact
 force times L.  ``smallest_eigenvalue`` is λ_min of that S when V_qq is positive definite, and
@@ -60,10 +63,34 @@ class GraspStiffness(NamedTuple):
 
 
 def supported(model: Kinestatic) -> bool:
-    """Whether :func:`grasp_stiffness` models the problem's contacts (PC and PCWF at fixed
-    contact points; not a contact sphere's rolling contact, whose stiffness has curvature
-    terms: docs/robustness.md)."""
-    return not model.torsion and not np.any(model.hand.contact_radius)
+    """Whether :func:`grasp_stiffness` models the problem's contacts: PC and PCWF, at fixed
+    contact points or on contact spheres (fastened where they touched); not a soft finger's
+    torsional spring."""
+    return not model.torsion
+
+
+def touched_offsets(model: Kinestatic, grasp, normals: np.ndarray) -> np.ndarray | None:
+    """Each contact sphere's touched point c + ρ m as an offset from its centre in its link
+    frame, ρ (R R^t_HL)ᵀ m_c, shape (n, 3) [m] (0 for a fixed contact point); None without
+    contact spheres.  normals: the inward normals m_c, world, shape (n, 3)."""
+    rho = np.asarray(model.hand.contact_radius, dtype=float)
+    if not rho.any():
+        return None
+    R = np.asarray(grasp.palm_pose, dtype=float)[:3, :3]
+    kt = model.hand.kinematics(np.asarray(grasp.q_touch, dtype=float), chains=False,
+                               jacobians=False)
+    return rho[:, None] * np.einsum("cji,cj->ci", R @ kt.R_HL, normals)
+
+
+def _fastened(kin, off_L: np.ndarray | None):
+    """kin with each contact point moved to the link point p_HC + R_HL off_L and its
+    Jacobians (``J − [off]× Jw``, both the independent joints' and Pinocchio's) to match."""
+    if off_L is None:
+        return kin
+    off = np.einsum("cij,cj->ci", kin.R_HL, off_L)  # palm frame
+    S = skews(off)
+    return kin._replace(p_HC=kin.p_HC + off, J_HC=kin.J_HC - S @ kin.Jw_HL,
+                        Jj_HC=kin.Jj_HC - S @ kin.Jwj_HL)
 
 
 def _object_dofs(model: Kinestatic) -> np.ndarray:
@@ -97,7 +124,9 @@ def potential(model: Kinestatic, grasp, u: np.ndarray, q: np.ndarray) -> float:
     R, t = X[:3, :3], X[:3, 3]
     s, normals = _contacts(model, grasp.gamma)
     K = spring_matrices(model, normals)
-    x = model.hand.kinematics(np.asarray(q, dtype=float), chains=False).p_HC @ R.T + t
+    kin = _fastened(model.hand.kinematics(np.asarray(q, dtype=float), chains=False),
+                    touched_offsets(model, grasp, normals))
+    x = kin.p_HC @ R.T + t
     Ro = so3_exp(np.asarray(u[3:], dtype=float))
     e = (x - u[:3]) @ Ro - s  # rows: R_oᵀ (x_c − δp) − s_c
     dq = np.asarray(q, dtype=float) - np.asarray(grasp.q_ref, dtype=float)
@@ -118,11 +147,12 @@ class _State(NamedTuple):
 
 
 def _state(model: Kinestatic, R: np.ndarray, t: np.ndarray, q: np.ndarray, q_ref: np.ndarray,
-           s: np.ndarray, normals: np.ndarray) -> _State:
+           s: np.ndarray, normals: np.ndarray, off_L: np.ndarray | None = None) -> _State:
     """V's gradient and Hessian at joints q with the object's points s and normals (n, 3),
-    everything relative to the object's origin (palm at R, t), its increments about it."""
+    everything relative to the object's origin (palm at R, t), its increments about it;
+    off_L: the contact spheres' touched points (:func:`touched_offsets`) or None."""
     m = model.m
-    kg = model.hand.kinematics(np.asarray(q, dtype=float), chains=False)
+    kg = _fastened(model.hand.kinematics(np.asarray(q, dtype=float), chains=False), off_L)
     x = kg.p_HC @ R.T + t
     K = spring_matrices(model, normals)
     f = (K @ (x - s)[:, :, None])[:, :, 0]  # the springs' law [5-8], as the verifier has it
@@ -159,13 +189,13 @@ def grasp_stiffness(model: Kinestatic, grasp) -> GraspStiffness:
     finger's torsional spring is not modelled here (:func:`supported`).
     """
     if not supported(model):
-        raise ValueError("grasp stiffness: soft-finger (SF) contacts and contact spheres are "
-                         "not modelled")
+        raise ValueError("grasp stiffness: soft-finger (SF) contacts are not modelled")
     X = np.asarray(grasp.palm_pose, dtype=float)
     m = model.m
     s, normals = _contacts(model, grasp.gamma)
     st = _state(model, X[:3, :3], X[:3, 3], np.asarray(grasp.q_grasp, dtype=float),
-                np.asarray(grasp.q_ref, dtype=float), s, normals)
+                np.asarray(grasp.q_ref, dtype=float), s, normals,
+                touched_offsets(model, grasp, normals))
     H, f = st.hessian, st.f
     Vqq = H[:m, :m]
 
@@ -224,7 +254,8 @@ def loaded_equilibria(model: Kinestatic, grasp, wrenches, max_iter: int = 50
     q_ref = np.asarray(grasp.q_ref, dtype=float)
     q0 = np.asarray(grasp.q_grasp, dtype=float)
     dofs = np.concatenate([np.arange(m), m + _object_dofs(model)])
-    start = _state(model, R, t, q0, q_ref, s0, m0)
+    off_L = touched_offsets(model, grasp, m0)
+    start = _state(model, R, t, q0, q_ref, s0, m0, off_L)
     F0 = float(np.max(np.linalg.norm(start.f, axis=1)))
     out = []
     for wrench in np.atleast_2d(np.asarray(wrenches, dtype=float)):
@@ -235,7 +266,7 @@ def loaded_equilibria(model: Kinestatic, grasp, wrenches, max_iter: int = 50
         q, p, Ro, st = q0.copy(), np.zeros(3), np.eye(3), start
         for it in range(max_iter + 1):
             if it:
-                st = _state(model, R, t - p, q, q_ref, s0 @ Ro.T, m0 @ Ro.T)
+                st = _state(model, R, t - p, q, q_ref, s0 @ Ro.T, m0 @ Ro.T, off_L)
             r = (st.gradient - load)[dofs]
             if np.max(np.abs(r) / unit) <= 1e-10:
                 out.append(LoadedState(q, p, Ro, st.f, m0 @ Ro.T, True, it))

@@ -703,19 +703,25 @@ def test_contact_sphere_errors(edit, where, message, tmp_path):
     assert message in line
 
 
-@pytest.mark.parametrize("edit, where, message", [
-    (lambda d: d.update(objective="stiffness_match"), "objective",
-     "expected joint_energy with a contact sphere (hand.fingers[0].contact_sphere)"),
-    (lambda d: d["contacts"].update(stability_margin=0.0), "contacts.stability_margin",
-     "expected null with a contact sphere"),
-    (lambda d: d.update(loads=[{"push": 0.5}]), "loads", "expected none with a contact sphere"),
-    (lambda d: d.update(robust=True), "robust", "expected false with a contact sphere"),
+def test_what_a_contact_sphere_rules_out(tmp_path):
+    # the stiffness match does not model a rolling contact
+    data = planar_problem(PLANAR_URDF)
+    _sphere_finger(data)
+    data.update(objective="stiffness_match")
+    (line,) = errors(data, tmp_path)
+    assert line.startswith(f"{tmp_path / 'p.yaml'}: objective: "), line
+    assert "expected joint_energy or robust with a contact sphere (hand.fingers[0]" in line
+
+
+@pytest.mark.parametrize("edit", [
+    lambda d: d["contacts"].update(stability_margin=0.0),
+    lambda d: d.update(loads=[{"push": 0.5}]),
+    lambda d: d.update(robust=True),
 ])
-def test_what_a_contact_sphere_rules_out(edit, where, message, tmp_path):
-    # the stiffness match and the grasp stiffness do not model a rolling contact
+def test_a_contact_sphere_takes_the_stability_margin_loads_and_the_robust_preset(edit, tmp_path):
+    # the grasp stiffness fastens a contact sphere's spring where it touched (stability.py)
     data = planar_problem(PLANAR_URDF)
     _sphere_finger(data)
     edit(data)
-    (line,) = errors(data, tmp_path)
-    assert line.startswith(f"{tmp_path / 'p.yaml'}: {where}: "), line
-    assert message in line
+    spec = parse(data, tmp_path)
+    assert spec.hand.fingers[0].contact_radius == 0.002

@@ -7,7 +7,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from helpers import ALLEGRO, allegro_sphere, example1, example2, random_point
+from helpers import ALLEGRO, allegro_sphere, example1, example2, random_point, with_contact_spheres
 
 from kinegrasp_cli.batch import restart_seeds
 from kinegrasp_cli.config import ROBUST_PUSH, push_loads
@@ -47,7 +47,11 @@ def _loaded_point(spec, seed):
 
 
 CASES = [("ex1-PCWF", lambda: example1()), ("ex1-PC", lambda: example1(model="PC")),
-         ("ex2-PCWF", lambda: example2()), ("ex2-PC", lambda: example2(model="PC"))]
+         ("ex2-PCWF", lambda: example2()), ("ex2-PC", lambda: example2(model="PC")),
+         # contact spheres (SPEC §7), mixed with a fixed point
+         ("ex1-spheres", lambda: with_contact_spheres(example1(), 0.002)),
+         ("ex2-spheres", lambda: with_contact_spheres(example2(), 0.008, fingers=(0, 2))),
+         ("ex2-PC-spheres", lambda: with_contact_spheres(example2(model="PC"), 0.008))]
 
 
 @pytest.mark.parametrize("name,make", CASES, ids=[c[0] for c in CASES])
@@ -91,11 +95,16 @@ def test_only_the_loaded_stage_has_loaded_states():
 
 
 @pytest.mark.slow
-def test_the_loaded_rows_vanish_at_the_verifiers_loaded_states():
+@pytest.mark.parametrize("radius", [0.0, 0.001], ids=["points", "spheres"])
+def test_the_loaded_rows_vanish_at_the_verifiers_loaded_states(radius):
     """At a verified grasp, the loaded states of the verifier's own Newton (stability.py, on
     the springs' potential) satisfy the loaded stage's equations: two implementations of the
-    same equilibria agree."""
-    spec = example1(tau_lower=0.006, restarts=4)
+    same equilibria agree (fixed contact points, and contact spheres fastened where they
+    touched)."""
+    # (1 mm tip spheres squeeze with τ^l = 0.001, as configs/example1_volumes.yaml)
+    spec = example1(tau_lower=0.001 if radius else 0.006, restarts=4)
+    if radius:
+        spec = with_contact_spheres(spec, radius)
     spec = dataclasses.replace(spec, hand=dataclasses.replace(spec.hand, stiffness=0.05),
                                loads=tuple(push_loads(0.05, True)))
     model = build_kinestatic(spec)

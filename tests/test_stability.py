@@ -40,6 +40,14 @@ def spatial():
     return _grasps(example2(friction=0.45))
 
 
+@pytest.fixture(scope="module")
+def rolling():
+    # contact spheres (SPEC §7): the springs fastened at the fingertip points that touched
+    if not ALLEGRO.exists():
+        pytest.skip("../shared/hands not available")
+    return _grasps(allegro_sphere(contact_sphere=True, fingers=3))
+
+
 def _fd_hessian(model, g, h=1e-5):
     """Central second differences of V over y = (q, δp, δφ), in (rad, m / L, rad)."""
     m, L = model.m, model.L
@@ -56,7 +64,7 @@ def _fd_hessian(model, g, h=1e-5):
     return H / P[:, None] / P[None, :]
 
 
-@pytest.mark.parametrize("which", ["planar", "spatial"])
+@pytest.mark.parametrize("which", ["planar", "spatial", "rolling"])
 def test_hessian_matches_finite_differences(which, request):
     model, grasps = request.getfixturevalue(which)
     for g in grasps:
@@ -66,7 +74,7 @@ def test_hessian_matches_finite_differences(which, request):
         assert np.allclose(st.hessian, st.hessian.T)
 
 
-@pytest.mark.parametrize("which", ["planar", "spatial"])
+@pytest.mark.parametrize("which", ["planar", "spatial", "rolling"])
 def test_a_verified_grasp_is_an_equilibrium_of_the_potential(which, request):
     # isotropic springs (k_n = k_t): the potential's gradient is the model's equilibrium and
     # controllability, which the grasp meets
@@ -84,7 +92,7 @@ def test_a_verified_grasp_is_an_equilibrium_of_the_potential(which, request):
         assert np.max(np.abs(grad)) <= 1e-6 * F * L
 
 
-@pytest.mark.parametrize("which", ["planar", "spatial"])
+@pytest.mark.parametrize("which", ["planar", "spatial", "rolling"])
 def test_the_grasp_stiffness_is_the_schur_complement(which, request):
     # of the finite-difference Hessian: the object's stiffness with the joints re-balanced
     model, grasps = request.getfixturevalue(which)

@@ -447,28 +447,14 @@ def _contact_point(ck: Checker, item: dict, fp: str, lengths: Sequence[int],
 
 def _sphere_problems(ck: Checker, hand: HandSpec, data: dict, objective: Any,
                      robust: Any) -> None:
-    """What a contact sphere rules out (docs/volumes.md): the stiffness-match objective, and
-    what needs the grasp stiffness (stability margin, loads, the robust preset), which is not
-    modelled for a rolling contact."""
+    """What a contact sphere rules out (docs/volumes.md): the stiffness-match objective, which
+    does not model the touched point moving on the fingertip.  (The grasp stiffness, the
+    loads and the robust preset fasten the spring where it touched: docs/robustness.md.)"""
     spheres = [i for i, f in enumerate(hand.fingers) if f.contact_radius > 0]
-    if not spheres:
-        return
-    first = f"with a contact sphere (hand.fingers[{spheres[0]}].contact_sphere)"
-    why = "the grasp stiffness of a rolling contact is not modelled"
-    if objective == "stiffness_match":
-        ck.add("objective", f"expected joint_energy {first}: the stiffness match does not "
-                            f"model a rolling contact, got stiffness_match")
-    if robust is True:
-        ck.add("robust", f"expected false {first}: its stability margin and loads need the "
-                         f"grasp stiffness, and {why}; got true")
-        return
-    contacts = data.get("contacts")
-    if isinstance(contacts, dict) and contacts.get("stability_margin") is not None:
-        ck.add("contacts.stability_margin", f"expected null {first}: {why}, got "
-                                            f"{got(contacts['stability_margin'])}")
-    if data.get("loads"):
-        ck.add("loads", f"expected none {first}: a load's equilibrium needs the grasp "
-                        f"stiffness, and {why}; got {len(data['loads'])} load(s)")
+    if spheres and objective == "stiffness_match":
+        ck.add("objective", f"expected joint_energy or robust with a contact sphere "
+                            f"(hand.fingers[{spheres[0]}].contact_sphere): the stiffness match "
+                            f"does not model a rolling contact, got stiffness_match")
 
 
 def _point3(ck: Checker, value: Any, path: str, lengths: Sequence[int], planar: bool | Bad
