@@ -17,9 +17,12 @@ x_c(q^g_k) to the material point touched at q^t, displaced with the object:
     load_friction         μ (n_c · f_c) − sqrt(|f_t|² + (ε F0)²) ≥ 0  (the margin's μ)  / F0
     load_torque_upper     τ^u_j ∓ K_j (q^r_j − q^g_kj) ≥ 0                          / τ0
 
-and q^g_k within the joint limits (variable bounds).  A contact sphere (SPEC §7) is fastened
-where it touched, as in the compliant stage: x^t_c = c^t_c + ρ m_c and x_c(q^g_k) the same link
-point at q^g_k, c_c(q^g_k) + R^k_HL R^t_HLᵀ Rᵀ ρ m_c (:func:`kinegrasp_cli.rolling.rolling_offsets`).  A relative load ({push: β}) scales with
+and q^g_k within the joint limits (variable bounds).  A contact sphere (SPEC §7) rolls, as
+in :mod:`kinegrasp_cli.stability`: its tangential springs join the link point that touched,
+x_c(q^g_k) = c_c(q^g_k) + R^k_HL R^t_HLᵀ Rᵀ ρ m_c (:func:`kinegrasp_cli.rolling.rolling_offsets`),
+to x^t_c = c^t_c + ρ m_c displaced, and its normal spring acts on the sphere's depth in the
+displaced object, f = k_n p ∇p at the centre c_c(q^g_k), p = ρ − d(R_oᵀ (c_c − δp))
+(:func:`_depth_springs`; its cone is about ∇p, the normal at the closest point).  A relative load ({push: β}) scales with
 the unloaded grasp's mean normal force, and a load in the palm frame turns with the palm: both
 depend on the variables, and their derivatives are in the Jacobians.
 
@@ -35,6 +38,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .clearance import point_distances
 from .constraints import CONE_EPS, ConstraintGroup, Point, dots
 from .geometry import cross3, rotation_z, skews, so3_exp, so3_right_jacobian
 from .rolling import rolling_offsets
@@ -179,103 +183,173 @@ def _spread(lay, ql: slice, dv: np.ndarray, nz: int) -> np.ndarray:
     return out
 
 
+def _depth_springs(nlp, sph: np.ndarray, z: np.ndarray, dz, dp: np.ndarray, Ro: np.ndarray,
+                   Jl: np.ndarray, cols_p: slice, cols_r: slice, jac: bool):
+    """The contact spheres' normal springs k_n p ∇p on their depth p = ρ − d(R_oᵀ (z − δp)) in
+    the displaced object (stability.py's rolling potential): the forces (n, 3) [N] and the
+    unit inward normals ∇p at the closest points (n, 3), zero rows for fixed points, with
+    their Jacobians (n, 3, nz) over the load's local columns (None without jac).  z: the
+    centres, world (n, 3); dz: their Jacobians."""
+    n, nz = z.shape[0], nlp.load_cols.shape[1]
+    r = z[sph] - dp
+    pd = point_distances(nlp.surface, r @ Ro, hessian=jac)
+    g = -(pd.n @ Ro.T)
+    p = nlp.hand.contact_radius[sph] - pd.d
+    k_n = nlp.model.k_contact[0]
+    f2, G = np.zeros((n, 3)), np.zeros((n, 3))
+    f2[sph], G[sph] = k_n * p[:, None] * g, g
+    if not jac:
+        return f2, G, None, None
+    Hp = -(Ro @ pd.H @ Ro.T)
+    Hp = 0.5 * (Hp + np.swapaxes(Hp, 1, 2))
+    dzeta = dz[sph].copy()  # d(R_o ζ) = dr + r × ω, ω = J_l d rot_u
+    dzeta[:, :nlp.dpos, cols_p] -= np.eye(nlp.dpos)
+    dzeta[:, :, cols_r] += skews(r) @ Jl
+    dg = Hp @ dzeta
+    dg[:, :, cols_r] -= skews(g) @ Jl
+    dpv = (g[:, None, :] @ dzeta)[:, 0]
+    df2, dG = np.zeros((n, 3, nz)), np.zeros((n, 3, nz))
+    df2[sph] = k_n * (g[:, :, None] * dpv[:, None, :] + p[:, None, None] * dg)
+    dG[sph] = dg
+    return f2, G, df2, dG
+
+
 def loaded_statics(pt: Point, nlp, jac: bool) -> LoadedStatics:
     """The loaded states' forces, residuals and Jacobians at pt (module doc).
 
     nlp: the :class:`~kinegrasp_cli.problem.GraspNLP` (its layout, loads, hand and model)."""
-    model, lay, ll, hand = nlp.model, nlp.layout, nlp.loads, nlp.hand
-    n, m, dpos, K = model.n, model.m, nlp.dpos, ll.count
+    model, ll = nlp.model, nlp.loads
+    n, m, K = model.n, model.m, ll.count
     nz = nlp.load_cols.shape[1]  # each load's local columns: n_core, then q^g_k and u_k
+    out = LoadedStatics(np.zeros((K, n, 3)), np.zeros((K, n, 3, nz)) if jac else None,
+                        np.zeros((K, n)), np.zeros((K, n, nz)) if jac else None,
+                        np.zeros((K, n, nz)) if jac else None, np.zeros((K, m)),
+                        np.zeros((K, m, nz)) if jac else None, np.zeros((K, 6)),
+                        np.zeros((K, 6, nz)) if jac else None, np.zeros((K, m)))
+    Wl, dWl = _wrenches_at(pt, nlp, jac)
+    for k in range(K):
+        _one_load(pt, nlp, k, Wl[k], None if dWl is None else dWl[k], out, jac)
+    return out
+
+
+def _point_jacobians(pt: Point, nlp, kk, xk: np.ndarray, a0: np.ndarray, N: np.ndarray,
+                     Ro: np.ndarray, Jl: np.ndarray, cols_p: slice, cols_r: slice, dwL):
+    """d x_k, d a, d N over a load's local columns, shape (n, 3, nz) each: the fingertip
+    points x_k (world), the touched material points a = R_o x^t + δp (a0 = a − δp) and the
+    normals N = R_o m; dwL: the touched offsets' Jacobians (:func:`_spread`) or None."""
+    lay, n, m, dpos = nlp.layout, nlp.model.n, nlp.model.m, nlp.dpos
+    nz = nlp.load_cols.shape[1]
+    ql = slice(lay.n_core, lay.n_core + m)
+    R, rho = pt.R, nlp.hand.contact_radius
+    dx = np.zeros((n, 3, nz))
+    dx[:, :dpos, lay.trans] = np.eye(dpos)
+    dx[:, :, lay.rot] = -(skews(xk - pt.t) @ pt.B)
+    dx[:, :, ql] = R @ kk.J_HC
+    if dwL is not None:
+        dx += R @ dwL
+    da = np.zeros((n, 3, nz))
+    da[:, :, lay.trans] = Ro[:, :dpos]
+    da[:, :, slice(lay.rot.start, lay.qt.stop)] = Ro @ pt.dW[:n]
+    da[:, :dpos, cols_p] += np.eye(dpos)
+    da[:, :, cols_r] = -(skews(a0) @ Jl)
+    dN = np.zeros((n, 3, nz))
+    dN[:, :, cols_r] = -(skews(N) @ Jl)
+    for c, gs in enumerate(lay.gamma):
+        if gs.stop > gs.start:
+            dN[c, :, gs] = Ro @ pt.sp.dm[c]
+            if rho[c] > 0:
+                da[c, :, gs] += Ro @ (rho[c] * pt.sp.dm[c])
+    return dx, da, dN
+
+
+def _one_load(pt: Point, nlp, k: int, Wk: np.ndarray, dWk, out: LoadedStatics,
+              jac: bool) -> None:
+    """Load k's rows of :func:`loaded_statics`, written into out."""
+    model, lay, ll, hand = nlp.model, nlp.layout, nlp.loads, nlp.hand
+    n, m, dpos = model.n, model.m, nlp.dpos
+    nz = nlp.load_cols.shape[1]
     ql = slice(lay.n_core, lay.n_core + m)
     ul = slice(lay.n_core + m, nz)
     y, R, B, t = pt.y, pt.R, pt.B, pt.t
     k_n, k_t, _ = model.k_contact
     kt_ = k_t if model.contact_model != "PC" else 0.0
-    K_diag = model.stiffness
-    M, DM = pt.sp.m, pt.sp.dm
+    M = pt.sp.m
     rho = np.asarray(hand.contact_radius, dtype=float)[:, None]  # (n, 1) [m]
-    roll = bool(rho.any())
+    sph = rho[:, 0] > 0
+    roll = bool(sph.any())
+    # the fastened springs' normal stiffness: a contact sphere's is on its depth instead
+    cN = np.where(sph, 0.0, k_n) - kt_
     xt = pt.W[:n] + t + (rho * M if roll else 0.0)  # (a contact sphere: c^t + ρ m)
-    rq = slice(lay.rot.start, lay.qt.stop)
     nr = lay.rot.stop - lay.rot.start
-    Wl, dWl = _wrenches_at(pt, nlp, jac)
 
-    f, fn = np.zeros((K, n, 3)), np.zeros((K, n))
-    h, wrench, tau = np.zeros((K, m)), np.zeros((K, 6)), np.zeros((K, m))
-    df = np.zeros((K, n, 3, nz)) if jac else None
-    dfn = np.zeros((K, n, nz)) if jac else None
-    dFF = np.zeros((K, n, nz)) if jac else None
-    dh = np.zeros((K, m, nz)) if jac else None
-    dwr = np.zeros((K, 6, nz)) if jac else None
-    for k in range(K):
-        qk = y[ll.q[k]]
-        dp, Ro, Jl, cols_p, cols_r = _displacement(nlp, y[ll.u[k]], ul)
-        kk = hand.kinematics_at(qk, chains=False)  # (its J_HC carries the hand's equilibrium)
-        J_k, pH = kk.J_HC, kk.p_HC
-        if roll:  # the link point that touched, c + w at q^g_k
-            _, wH, _, dwH = rolling_offsets(pt, kk, rho, nr, nr + 2 * m, jac)
-            J_k, pH = J_k - skews(wH) @ kk.Jw_HL, pH + wH
-        xk = pH @ R.T + t
-        a = xt @ Ro.T + dp  # the touched material points, displaced
-        N = M @ Ro.T
-        e = xk - a
-        ne = dots(N, e)
-        fk = kt_ * e
-        if k_n != kt_:
-            fk = fk + ((k_n - kt_) * ne)[:, None] * N
-        f[k], fn[k] = fk, dots(N, fk)
-        tau[k] = K_diag * (y[lay.qr] - qk)
-        fH = fk @ R  # Rᵀ f_c
-        JT = J_k.transpose(0, 2, 1)
-        h[k] = tau[k] - (JT @ fH[:, :, None])[:, :, 0].sum(axis=0)
-        r = xk - dp
-        wrench[k, :3] = fk.sum(axis=0) + Wl[k, :3]
-        wrench[k, 3:] = cross3(r, fk).sum(axis=0) + Wl[k, 3:]
-        if not jac:
+    qk = y[ll.q[k]]
+    dp, Ro, Jl, cols_p, cols_r = _displacement(nlp, y[ll.u[k]], ul)
+    kk = hand.kinematics_at(qk, chains=False)  # (its J_HC carries the hand's equilibrium)
+    J_k, pH = kk.J_HC, kk.p_HC
+    if roll:  # the link point that touched, c + w at q^g_k
+        _, wH, _, dwH = rolling_offsets(pt, kk, rho, nr, nr + 2 * m, jac)
+        J_k, pH = J_k - skews(wH) @ kk.Jw_HL, pH + wH
+    xk = pH @ R.T + t
+    a = xt @ Ro.T + dp  # the touched material points, displaced
+    N = M @ Ro.T
+    e = xk - a
+    ne = dots(N, e)
+    f1 = kt_ * e + (cN * ne)[:, None] * N
+    z, dz = kk.p_HC @ R.T + t, None  # the spheres' centres
+    if roll and jac:
+        dz = np.zeros((n, 3, nz))
+        dz[:, :dpos, lay.trans] = np.eye(dpos)
+        dz[:, :, lay.rot] = -(skews(z - t) @ B)
+        dz[:, :, ql] = R @ kk.J_HC
+    if roll:
+        f2, G, df2, dG = _depth_springs(nlp, sph, z, dz, dp, Ro, Jl, cols_p, cols_r, jac)
+    else:
+        f2, G, df2, dG = np.zeros((n, 3)), None, None, None
+    Nn = N if G is None else np.where(sph[:, None], G, N)  # each contact's normal
+    fk = f1 + f2
+    tau = model.stiffness * (y[lay.qr] - qk)
+    out.f[k], out.fn[k], out.tau[k] = fk, dots(Nn, fk), tau
+    f1H, f2H = f1 @ R, f2 @ R  # Rᵀ f_c
+    JT, JzT = J_k.transpose(0, 2, 1), kk.J_HC.transpose(0, 2, 1)
+    out.h[k] = tau - ((JT @ f1H[:, :, None]) + (JzT @ f2H[:, :, None]))[:, :, 0].sum(axis=0)
+    r1, r2 = xk - dp, z - dp
+    out.wrench[k, :3] = fk.sum(axis=0) + Wk[:3]
+    out.wrench[k, 3:] = (cross3(r1, f1) + cross3(r2, f2)).sum(axis=0) + Wk[3:]
+    if not jac:
+        return
+    dwL = _spread(lay, ql, dwH, nz) if roll else None
+    dx, da, dN = _point_jacobians(pt, nlp, kk, xk, a - dp, N, Ro, Jl, cols_p, cols_r, dwL)
+    de = dx - da
+    dne = (N[:, None, :] @ de)[:, 0] + (e[:, None, :] @ dN)[:, 0]
+    df1 = kt_ * de + cN[:, None, None] * (N[:, :, None] * dne[:, None, :]
+                                          + ne[:, None, None] * dN)
+    dfk = df1 if df2 is None else df1 + df2
+    dNn = dN if dG is None else np.where(sph[:, None, None], dG, dN)
+    out.df[k] = dfk
+    out.dfn[k] = (Nn[:, None, :] @ dfk)[:, 0] + (fk[:, None, :] @ dNn)[:, 0]
+    out.dFF[k] = (fk[:, None, :] @ dfk)[:, 0]
+    # hand equilibrium: d(Rᵀ f) = Rᵀ df (+ [Rᵀ f]× Jr on the palm's rotation)
+    dh = out.dh[k]
+    for JT_, fH, df_ in ((JT, f1H, df1), (JzT, f2H, df2)):
+        if df_ is None:
             continue
-        # d x_k, d a, d N over the local columns, shape (n, 3, w)
-        dx = np.zeros((n, 3, nz))
-        dx[:, :dpos, lay.trans] = np.eye(dpos)
-        dx[:, :, lay.rot] = -(skews(xk - t) @ B)
-        dx[:, :, ql] = R @ kk.J_HC
-        if roll:
-            dwL = _spread(lay, ql, dwH, nz)
-            dx += R @ dwL
-        da = np.zeros((n, 3, nz))
-        da[:, :, lay.trans] = Ro[:, :dpos]
-        da[:, :, rq] = Ro @ pt.dW[:n]
-        da[:, :dpos, cols_p] += np.eye(dpos)
-        da[:, :, cols_r] = -(skews(a - dp) @ Jl)
-        dN = np.zeros((n, 3, nz))
-        dN[:, :, cols_r] = -(skews(N) @ Jl)
-        for c, gs in enumerate(lay.gamma):
-            if gs.stop > gs.start:
-                dN[c, :, gs] = Ro @ DM[c]
-                if roll:
-                    da[c, :, gs] += Ro @ (rho[c] * DM[c])
-        de = dx - da
-        dfk = kt_ * de
-        if k_n != kt_:
-            dne = (N[:, None, :] @ de)[:, 0] + (e[:, None, :] @ dN)[:, 0]
-            dfk = dfk + (k_n - kt_) * (N[:, :, None] * dne[:, None, :]
-                                       + ne[:, None, None] * dN)
-        df[k] = dfk
-        dfn[k] = (N[:, None, :] @ dfk)[:, 0] + (fk[:, None, :] @ dN)[:, 0]
-        dFF[k] = (fk[:, None, :] @ dfk)[:, 0]
-        # hand equilibrium: d(Rᵀ f) = Rᵀ df (+ [Rᵀ f]× Jr on the palm's rotation)
-        dfH = R.T @ dfk
+        dfH = R.T @ df_
         dfH[:, :, lay.rot] += skews(fH) @ pt.Jr
-        dh[k] = -(JT @ dfH).sum(axis=0)
-        dh[k][:, lay.qr] += np.diag(K_diag)
-        dh[k][:, ql] -= np.diag(K_diag) + hand.contact_hessians_dot(kk, fH)
-        if roll:  # the torques Jwᵀ (w × F_H) through w and Jw (rolling.rolling_torques)
-            dh[k] += (kk.Jw_HL.transpose(0, 2, 1) @ skews(fH) @ dwL).sum(axis=0)
-            dh[k][:, ql] -= hand.contact_angular_hessians_dot(kk, np.cross(wH, fH))
-        dr = dx.copy()
-        dr[:, :dpos, cols_p] -= np.eye(dpos)
-        dwr[k, :3] = dfk.sum(axis=0) + dWl[k, :3]
-        dwr[k, 3:] = (skews(r) @ dfk - skews(fk) @ dr).sum(axis=0) + dWl[k, 3:]
-    return LoadedStatics(f, df, fn, dfn, dFF, h, dh, wrench, dwr, tau)
+        dh -= (JT_ @ dfH).sum(axis=0)
+    dh[:, lay.qr] += np.diag(model.stiffness)
+    dh[:, ql] -= np.diag(model.stiffness) + hand.contact_hessians_dot(kk, f1H + f2H)
+    if roll:  # the torques Jwᵀ (w × F_H) through w and Jw (rolling.rolling_torques)
+        dh += (kk.Jw_HL.transpose(0, 2, 1) @ skews(f1H) @ dwL).sum(axis=0)
+        dh[:, ql] -= hand.contact_angular_hessians_dot(kk, np.cross(wH, f1H))
+    dr1 = dx.copy()
+    dr1[:, :dpos, cols_p] -= np.eye(dpos)
+    dM = skews(r1) @ df1 - skews(f1) @ dr1
+    if df2 is not None:
+        dr2 = dz.copy()
+        dr2[:, :dpos, cols_p] -= np.eye(dpos)
+        dM = dM + skews(r2) @ df2 - skews(f2) @ dr2
+    out.dwrench[k, :3] = dfk.sum(axis=0) + dWk[:3]
+    out.dwrench[k, 3:] = dM.sum(axis=0) + dWk[3:]
 
 
 # --------------------------------------------------------------------------------- the groups

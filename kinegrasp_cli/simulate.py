@@ -230,7 +230,7 @@ class _Run:
         tolerance, which bounds the verified reach error): else the file's solution row does
         not belong to its problem."""
         m, d = self.m, self.d
-        r = float(m.geom_size[self.tip_geoms[0], 0])
+        r = m.geom_size[self.tip_geoms, 0]
         gap = np.abs(np.linalg.norm(d.geom_xpos[self.tip_geoms] - s, axis=1) - r)
         tol = 10.0 * max(self.P.spec.solver.tolerance, 1e-6) * self.P.L
         if np.max(gap) > tol:
@@ -452,6 +452,7 @@ def simulate_results(results: Results, spec: ProblemSpec, *, grasps: int | None 
         "friction_scale": float(params.friction_scale), "command": params.command,
         "density": settings.density, "object_mass": sc.mass, "timestep": sc.dt,
         "omega0": sc.omega0, "tip_radius": settings.tip_radius * sc.L,
+        "rolling_tips": bool(settings.rolling_tips),
         "tip_mass": sc.tip_mass, "zeta": settings.zeta,
         "max_translation": settings.max_translation, "max_rotation": settings.max_rotation,
         "settle_time": (settings.settle_ramp + settings.settle_hold) / sc.omega0,

@@ -98,6 +98,10 @@ class ReplaySettings:
     # A fingertip shape's radius never shrinks below this fraction of itself (see
     # fingertip_radii): a segment that still catches its link passing through the object.
     min_fingertip_radius: float = 1e-3
+    # A contact sphere's replay tip is the fingertip sphere itself (centre and radius), which
+    # rolls on the object as a real fingertip does; False puts the small tip sphere at the
+    # touched point, fixed on the link (the fastened contact, docs/simulate.md).
+    rolling_tips: bool = True
     # Superquadric / rounded cylinder mesh: longitude × latitude vertices.
     mesh_longitudes: int = 256
     mesh_latitudes: int = 128
@@ -312,19 +316,31 @@ class Placement(NamedTuple):
     tip_axes: np.ndarray
 
 
+def tip_radii(problem: ReplayProblem) -> np.ndarray:
+    """Each replay fingertip sphere's radius [m], shape (n,): ReplaySettings.tip_radius × L,
+    or with ``rolling_tips`` a contact sphere's own radius."""
+    hand = problem.hand
+    small = np.full(hand.n_fingers, problem.settings.tip_radius * problem.L)
+    if not problem.settings.rolling_tips:
+        return small
+    return np.where(hand.contact_radius > 0, hand.contact_radius, small)
+
+
 def placement(problem: ReplayProblem, X_WH: np.ndarray, q_touch: np.ndarray,
                contact_normals: np.ndarray) -> Placement:
     """Each sphere touches the object at s(γ_c) at q^t: its centre is r outside, along −m(γ_c)."""
     hand, spec = problem.hand, problem.spec
-    r = problem.settings.tip_radius * problem.L
+    radii = tip_radii(problem)
     kin = hand.kinematics(np.asarray(q_touch, dtype=float), chains=False)
     R_WH = X_WH[:3, :3]
     centres, axes = [], []
     for c in range(hand.n_fingers):
+        r = radii[c]
         R_WL = R_WH @ kin.R_HL[c]
         m_W = np.asarray(contact_normals[c], dtype=float)
         m_L = R_WL.T @ m_W
-        # (a contact sphere: its touched point c + ρ m, a link-fixed site, docs/simulate.md)
+        # (a contact sphere: its touched point c + ρ m, a link-fixed site, or with rolling
+        # tips (r = ρ) its centre; docs/simulate.md)
         centres.append(hand.contact_points_local[c] + (hand.contact_radius[c] - r) * m_L)
         a = [m_L] + [R_WL.T @ t for t in _tangents(m_W, spec.planar)]
         if problem.model.torsion:
@@ -474,7 +490,7 @@ def _tip_body(P: ReplayProblem, place: Placement, c: int) -> str:
     (k_n, k_t; PC: k_t = 0, the tangents slide freely), SF: a twist hinge (k_torsion)."""
     s, sc, model = P.settings, P.scales, P.model
     damp = 2.0 * s.zeta / sc.omega0
-    r = s.tip_radius * sc.L
+    r = float(tip_radii(P)[c])
     k_n, k_t, k_tor = model.k_contact
     if model.contact_model == "PC":
         k_t = 0.0  # the tangents slide freely: no tangential spring in the model

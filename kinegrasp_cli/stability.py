@@ -23,11 +23,24 @@ J_c its world point Jacobian and ``H_c`` the second derivatives of x_c, the Hess
 
 (x_c at q^g).  The **grasp stiffness** is the object's stiffness with the joints free under their
 servos, the Schur complement ``S = V_uu − V_uq V_qq⁻¹ V_qu``; the equilibrium is stable when
-``V_qq`` and ``S`` are positive definite.  The fingertips are points fastened to points of the
-object (no rolling), so the contact curvature has no term of its own.  A contact sphere
-(SPEC §7) is fastened the same way at the fingertip point that touched at q^t, c + ρ m, a
-link point (as the NLP's springs and the MuJoCo replay have it): docs/robustness.md states
-what its rolling would add.
+``V_qq`` and ``S`` are positive definite.  A fixed contact point is fastened to a point of the
+object (a point fingertip cannot roll on it), so the contact curvature has no term of its own.
+
+A **contact sphere** (SPEC §7; centre z_c(q), radius ρ_c) rolls.  Its tangential springs stay
+on the fingertip point that touched at q^t, x_c = z_c + R_HL off_c (a link point,
+:func:`touched_offsets`), and the object's point s_c, as the NLP's do; its normal spring acts
+on the sphere's depth in the object, p_c = ρ_c − d(R_oᵀ (z_c − δp)) (d: the signed distance to
+the surface, :func:`kinegrasp_cli.clearance.point_distances`):
+
+    V_c = ½ k_t |(I − m_c m_cᵀ) e_c|² + ½ k_n p_c²         (PC: ½ k_n p_c²)
+
+Rolling leaves the tangential springs unstretched to first order, while p follows the contact
+point as it moves on both surfaces: ``∇²p`` carries the curvatures, about 1 / (ρ + R) for an
+object radius of curvature R (Montana 1988).  Every term above holds for any energy of a point
+g(R_oᵀ (x − δp)) with f = ∇g and K = ∇²g, so the depth springs add the same blocks at z_c with
+``f = k_n p ∇p`` and ``K = k_n (∇p ∇pᵀ + p ∇²p)``.  At the NLP's grasp p equals m · e to second
+order in the deflection, so the gradient there is the model's equilibrium to about 1e-3 of
+F L (:attr:`GraspStiffness.gradient`).
 
 Natural units: translations in L, rotations in rad, S divided by the grasp's largest contact
 force times L.  ``smallest_eigenvalue`` is λ_min of that S when V_qq is positive definite, and
@@ -40,6 +53,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .clearance import point_distances
 from .geometry import skews, so3_exp
 from .model import Kinestatic
 
@@ -53,6 +67,9 @@ class GraspStiffness(NamedTuple):
     scaled: S in natural units (u as (δp / L, δφ), divided by F_max L), shape (d, d).
     smallest_eigenvalue: see the module doc (natural units; > 0 means stable).
     fingers_stable: V_qq positive definite.
+    gradient: shape (m + 6,) [N·m, N, N·m], V's gradient at the grasp: 0 for fixed contact
+        points (the model's equilibrium); with contact spheres, what their depth springs
+        leave over (module doc).
     """
 
     hessian: np.ndarray
@@ -60,11 +77,12 @@ class GraspStiffness(NamedTuple):
     scaled: np.ndarray
     smallest_eigenvalue: float
     fingers_stable: bool
+    gradient: np.ndarray
 
 
 def supported(model: Kinestatic) -> bool:
     """Whether :func:`grasp_stiffness` models the problem's contacts: PC and PCWF, at fixed
-    contact points or on contact spheres (fastened where they touched); not a soft finger's
+    contact points or on contact spheres (rolling, module doc); not a soft finger's
     torsional spring."""
     return not model.torsion
 
@@ -114,6 +132,34 @@ def _contacts(model: Kinestatic, gamma) -> tuple[np.ndarray, np.ndarray]:
             np.array([model.surface.normals(g) for g in gam]))
 
 
+def _rolling_springs(model: Kinestatic, normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The springs fastened at the touched points: K_c of :func:`spring_matrices`, with a
+    contact sphere's normal part taken out (PC: nothing left), shape (n, 3, 3); and the
+    contact spheres' mask, shape (n,) bool."""
+    rolling = np.asarray(model.hand.contact_radius, dtype=float) > 0
+    K = spring_matrices(model, normals)
+    if rolling.any():
+        k_n = model.k_contact[0]
+        mm = normals[:, :, None] * normals[:, None, :]
+        K[rolling] -= k_n * mm[rolling]
+    return K, rolling
+
+
+def _gaps(model: Kinestatic, z: np.ndarray, Ro: np.ndarray, hessian: bool):
+    """Each contact sphere's penetration p = ρ − d(R_oᵀ z) of its centre z (world, relative to
+    the object's origin; the object turned by Ro): p (k,) [m], ∇p (k, 3), ∇²p (k, 3, 3) [1/m]
+    (None unless hessian), world axes, and whether every projection converged."""
+    rho = np.asarray(model.hand.contact_radius, dtype=float)
+    rho = rho[rho > 0]
+    pd = point_distances(model.surface, z @ Ro, hessian=hessian)
+    grad = -(pd.n @ Ro.T)
+    H = None
+    if hessian:
+        H = -(Ro @ pd.H @ Ro.T)
+        H = 0.5 * (H + np.swapaxes(H, 1, 2))
+    return rho - pd.d, grad, H, bool(np.all(pd.exact))
+
+
 def potential(model: Kinestatic, grasp, u: np.ndarray, q: np.ndarray) -> float:
     """V(u, q) [J] of the module doc, exactly (finite displacements).
 
@@ -123,63 +169,95 @@ def potential(model: Kinestatic, grasp, u: np.ndarray, q: np.ndarray) -> float:
     X = np.asarray(grasp.palm_pose, dtype=float)
     R, t = X[:3, :3], X[:3, 3]
     s, normals = _contacts(model, grasp.gamma)
-    K = spring_matrices(model, normals)
-    kin = _fastened(model.hand.kinematics(np.asarray(q, dtype=float), chains=False),
-                    touched_offsets(model, grasp, normals))
+    K, rolling = _rolling_springs(model, normals)
+    kc = model.hand.kinematics(np.asarray(q, dtype=float), chains=False)
+    kin = _fastened(kc, touched_offsets(model, grasp, normals))
     x = kin.p_HC @ R.T + t
     Ro = so3_exp(np.asarray(u[3:], dtype=float))
     e = (x - u[:3]) @ Ro - s  # rows: R_oᵀ (x_c − δp) − s_c
     dq = np.asarray(q, dtype=float) - np.asarray(grasp.q_ref, dtype=float)
-    return float(0.5 * np.einsum("ci,cij,cj->", e, K, e) + 0.5 * dq @ (model.stiffness * dq))
+    V = 0.5 * np.einsum("ci,ci->", e, (K @ e[:, :, None])[:, :, 0])
+    if rolling.any():  # the normal springs on the spheres' depth in the object
+        z = (kc.p_HC @ R.T + t)[rolling] - u[:3]
+        p = _gaps(model, z, Ro, False)[0]
+        V += 0.5 * model.k_contact[0] * float(p @ p)
+    return float(V + 0.5 * dq @ (model.stiffness * dq))
 
 
 class _State(NamedTuple):
     """The springs at one state: gradient and Hessian of V over (q, δp, δφ) about it.
 
-    x: fingertip points, f: the forces the fingers apply, shape (n, 3), world, relative to
-    the object's current origin.  gradient: shape (m + 6,); hessian: (m + 6, m + 6).
+    x: fingertip points, f: the forces the fingers apply, normals: the contacts' inward
+    normals (a contact sphere's: at its centre's closest surface point), shape (n, 3), world,
+    relative to the object's current origin.  gradient: shape (m + 6,); hessian:
+    (m + 6, m + 6).  exact: every contact sphere's projection converged.
     """
 
     x: np.ndarray
     f: np.ndarray
+    normals: np.ndarray
     gradient: np.ndarray
     hessian: np.ndarray
+    exact: bool
 
 
-def _state(model: Kinestatic, R: np.ndarray, t: np.ndarray, q: np.ndarray, q_ref: np.ndarray,
-           s: np.ndarray, normals: np.ndarray, off_L: np.ndarray | None = None) -> _State:
-    """V's gradient and Hessian at joints q with the object's points s and normals (n, 3),
-    everything relative to the object's origin (palm at R, t), its increments about it;
-    off_L: the contact spheres' touched points (:func:`touched_offsets`) or None."""
+def _point_terms(model: Kinestatic, R: np.ndarray, kin, x: np.ndarray, f: np.ndarray,
+                 K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Gradient and Hessian over (q, δp, δφ) of Σ_c g_c(R_oᵀ (x_c(q) − δp)) at u = 0, for
+    energies g_c of the points x_c of ``kin`` (world x, shape (n, 3)) with gradients f_c and
+    Hessians K_c there (the module doc's formulas, which hold for any such g_c)."""
     m = model.m
-    kg = _fastened(model.hand.kinematics(np.asarray(q, dtype=float), chains=False), off_L)
-    x = kg.p_HC @ R.T + t
-    K = spring_matrices(model, normals)
-    f = (K @ (x - s)[:, :, None])[:, :, 0]  # the springs' law [5-8], as the verifier has it
-    J = R @ kg.J_HC  # (n, 3, m), world
+    J = R @ kin.J_HC  # (n, 3, m), world
     Xs, Fs = skews(x), skews(f)  # [x_c]×, [f_c]×
-
     KJ = K @ J
-    Vqq = np.diag(model.stiffness) + np.einsum("cim,cin->mn", J, KJ)
-    Vqq += model.hand.contact_hessians_dot(kg, f @ R)  # Σ f_c · H_c, f in the palm frame
-    Vpp = K.sum(axis=0)
+    Vqq = np.einsum("cim,cin->mn", J, KJ)
+    Vqq += model.hand.contact_hessians_dot(kin, f @ R)  # Σ f_c · H_c, f in the palm frame
     Vpq = -KJ.sum(axis=0)
     Vfq = (np.swapaxes(Xs, 1, 2) @ KJ + Fs @ J).sum(axis=0)
     Vpf = (-K @ Xs + Fs).sum(axis=0)
     fx = f[:, :, None] * x[:, None, :]
     Vff = (np.swapaxes(Xs, 1, 2) @ K @ Xs + 0.5 * (fx + np.swapaxes(fx, 1, 2))
            - np.einsum("ci,ci->c", f, x)[:, None, None] * np.eye(3)).sum(axis=0)
-
     H = np.zeros((m + 6, m + 6))
     H[:m, :m] = Vqq
-    H[m:m + 3, m:m + 3] = Vpp
+    H[m:m + 3, m:m + 3] = K.sum(axis=0)
     H[m + 3:, m + 3:] = Vff
     H[m:m + 3, :m], H[:m, m:m + 3] = Vpq, Vpq.T
     H[m + 3:, :m], H[:m, m + 3:] = Vfq, Vfq.T
     H[m:m + 3, m + 3:], H[m + 3:, m:m + 3] = Vpf, Vpf.T
-    grad = np.concatenate([model.stiffness * (q - q_ref) + np.einsum("cim,ci->m", J, f),
-                           -f.sum(axis=0), -np.cross(x, f).sum(axis=0)])
-    return _State(x, f, grad, H)
+    grad = np.concatenate([np.einsum("cim,ci->m", J, f), -f.sum(axis=0),
+                           -np.cross(x, f).sum(axis=0)])
+    return grad, H
+
+
+def _state(model: Kinestatic, R: np.ndarray, t: np.ndarray, q: np.ndarray, q_ref: np.ndarray,
+           s: np.ndarray, normals: np.ndarray, off_L: np.ndarray | None = None,
+           Ro: np.ndarray | None = None) -> _State:
+    """V's gradient and Hessian at joints q with the object's points s and normals (n, 3),
+    everything relative to the object's origin (palm at R, t), its increments about it;
+    off_L: the contact spheres' touched points (:func:`touched_offsets`) or None; Ro: the
+    object's rotation (its surface, for the spheres' depths), default none."""
+    m = model.m
+    kc = model.hand.kinematics(np.asarray(q, dtype=float), chains=False)
+    kg = _fastened(kc, off_L)
+    x = kg.p_HC @ R.T + t
+    K, rolling = _rolling_springs(model, normals)
+    f = (K @ (x - s)[:, :, None])[:, :, 0]  # the springs' law [5-8], as the verifier has it
+    grad, H = _point_terms(model, R, kg, x, f, K)
+    grad[:m] += model.stiffness * (q - q_ref)
+    H[:m, :m] += np.diag(model.stiffness)
+    normals, exact = normals.copy(), True
+    if rolling.any():  # ½ k_n p² on each sphere's depth p, at its centre z
+        k_n = model.k_contact[0]
+        z = kc.p_HC @ R.T + t
+        p, dp, Hp, exact = _gaps(model, z[rolling], np.eye(3) if Ro is None else Ro, True)
+        f2, K2 = np.zeros_like(f), np.zeros_like(K)
+        f2[rolling] = k_n * p[:, None] * dp
+        K2[rolling] = k_n * (dp[:, :, None] * dp[:, None, :] + p[:, None, None] * Hp)
+        g2, H2 = _point_terms(model, R, kc, z, f2, K2)
+        grad, H, f = grad + g2, H + H2, f + f2
+        normals[rolling] = dp  # (∇p: the inward normal at the closest point)
+    return _State(x, f, normals, grad, H, exact)
 
 
 def grasp_stiffness(model: Kinestatic, grasp) -> GraspStiffness:
@@ -213,7 +291,7 @@ def grasp_stiffness(model: Kinestatic, grasp) -> GraspStiffness:
     lam_q = float(np.linalg.eigvalsh(Vqq)[0])
     fingers_stable = lam_q > 0.0
     smallest = float(np.linalg.eigvalsh(scaled)[0]) if fingers_stable else lam_q / unit
-    return GraspStiffness(H, S, scaled, smallest, fingers_stable)
+    return GraspStiffness(H, S, scaled, smallest, fingers_stable, st.gradient)
 
 
 
@@ -266,18 +344,18 @@ def loaded_equilibria(model: Kinestatic, grasp, wrenches, max_iter: int = 50
         q, p, Ro, st = q0.copy(), np.zeros(3), np.eye(3), start
         for it in range(max_iter + 1):
             if it:
-                st = _state(model, R, t - p, q, q_ref, s0 @ Ro.T, m0 @ Ro.T, off_L)
+                st = _state(model, R, t - p, q, q_ref, s0 @ Ro.T, m0 @ Ro.T, off_L, Ro)
             r = (st.gradient - load)[dofs]
             if np.max(np.abs(r) / unit) <= 1e-10:
-                out.append(LoadedState(q, p, Ro, st.f, m0 @ Ro.T, True, it))
+                out.append(LoadedState(q, p, Ro, st.f, st.normals, st.exact, it))
                 break
             if it == max_iter or np.linalg.norm(p) > L:  # (more than L away: the object is lost)
-                out.append(LoadedState(q, p, Ro, st.f, m0 @ Ro.T, False, it))
+                out.append(LoadedState(q, p, Ro, st.f, st.normals, False, it))
                 break
             try:
                 step = np.linalg.solve(st.hessian[np.ix_(dofs, dofs)], -r)
             except np.linalg.LinAlgError:
-                out.append(LoadedState(q, p, Ro, st.f, m0 @ Ro.T, False, it))
+                out.append(LoadedState(q, p, Ro, st.f, st.normals, False, it))
                 break
             full = np.zeros(m + 6)
             full[dofs] = step
