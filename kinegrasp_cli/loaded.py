@@ -184,21 +184,21 @@ def _spread(lay, ql: slice, dv: np.ndarray, nz: int) -> np.ndarray:
 
 
 def _depth_springs(nlp, sph: np.ndarray, z: np.ndarray, dz, dp: np.ndarray, Ro: np.ndarray,
-                   Jl: np.ndarray, cols_p: slice, cols_r: slice, jac: bool):
+                   Jl: np.ndarray, cols_p: slice, cols_r: slice, pd):
     """The contact spheres' normal springs k_n p ∇p on their depth p = ρ − d(R_oᵀ (z − δp)) in
     the displaced object (stability.py's rolling potential): the forces (n, 3) [N] and the
     unit inward normals ∇p at the closest points (n, 3), zero rows for fixed points, with
-    their Jacobians (n, 3, nz) over the load's local columns (None without jac).  z: the
-    centres, world (n, 3); dz: their Jacobians."""
+    their Jacobians (n, 3, nz) over the load's local columns (None when dz is None).  z: the
+    centres, world (n, 3); dz: their Jacobians; pd: the spheres' centres' distances in the
+    object frame, R_oᵀ (z − δp) (clearance.PointDistance, with H when dz is given)."""
     n, nz = z.shape[0], nlp.load_cols.shape[1]
     r = z[sph] - dp
-    pd = point_distances(nlp.surface, r @ Ro, hessian=jac)
     g = -(pd.n @ Ro.T)
     p = nlp.hand.contact_radius[sph] - pd.d
     k_n = nlp.model.k_contact[0]
     f2, G = np.zeros((n, 3)), np.zeros((n, 3))
     f2[sph], G[sph] = k_n * p[:, None] * g, g
-    if not jac:
+    if dz is None:
         return f2, G, None, None
     Hp = -(Ro @ pd.H @ Ro.T)
     Hp = 0.5 * (Hp + np.swapaxes(Hp, 1, 2))
@@ -227,8 +227,21 @@ def loaded_statics(pt: Point, nlp, jac: bool) -> LoadedStatics:
                         np.zeros((K, m, nz)) if jac else None, np.zeros((K, 6)),
                         np.zeros((K, 6, nz)) if jac else None, np.zeros((K, m)))
     Wl, dWl = _wrenches_at(pt, nlp, jac)
+    ul = slice(nlp.layout.n_core + m, nz)
+    kin = [nlp.hand.kinematics_at(pt.y[ll.q[k]], chains=False) for k in range(K)]
+    disp = [_displacement(nlp, pt.y[ll.u[k]], ul) for k in range(K)]
+    sph = np.asarray(nlp.hand.contact_radius) > 0
+    pds = [None] * K
+    if sph.any():  # every load's sphere centres projected at once (R_oᵀ (z − δp))
+        zeta = np.concatenate([((kk.p_HC @ pt.R.T + pt.t)[sph] - d[0]) @ d[1]
+                               for kk, d in zip(kin, disp)])
+        pd = point_distances(nlp.surface, zeta, hessian=jac)
+        j = int(sph.sum())
+        pds = [type(pd)(*(None if a is None else a[k * j:(k + 1) * j] for a in pd))
+               for k in range(K)]
     for k in range(K):
-        _one_load(pt, nlp, k, Wl[k], None if dWl is None else dWl[k], out, jac)
+        _one_load(pt, nlp, k, kin[k], disp[k], pds[k], Wl[k],
+                  None if dWl is None else dWl[k], out, jac)
     return out
 
 
@@ -262,14 +275,14 @@ def _point_jacobians(pt: Point, nlp, kk, xk: np.ndarray, a0: np.ndarray, N: np.n
     return dx, da, dN
 
 
-def _one_load(pt: Point, nlp, k: int, Wk: np.ndarray, dWk, out: LoadedStatics,
+def _one_load(pt: Point, nlp, k: int, kk, disp, pd, Wk: np.ndarray, dWk, out: LoadedStatics,
               jac: bool) -> None:
-    """Load k's rows of :func:`loaded_statics`, written into out."""
+    """Load k's rows of :func:`loaded_statics`, written into out: kk its kinematics at q^g_k,
+    disp its :func:`_displacement`, pd its spheres' distances (:func:`_depth_springs`)."""
     model, lay, ll, hand = nlp.model, nlp.layout, nlp.loads, nlp.hand
     n, m, dpos = model.n, model.m, nlp.dpos
     nz = nlp.load_cols.shape[1]
     ql = slice(lay.n_core, lay.n_core + m)
-    ul = slice(lay.n_core + m, nz)
     y, R, B, t = pt.y, pt.R, pt.B, pt.t
     k_n, k_t, _ = model.k_contact
     kt_ = k_t if model.contact_model != "PC" else 0.0
@@ -283,8 +296,7 @@ def _one_load(pt: Point, nlp, k: int, Wk: np.ndarray, dWk, out: LoadedStatics,
     nr = lay.rot.stop - lay.rot.start
 
     qk = y[ll.q[k]]
-    dp, Ro, Jl, cols_p, cols_r = _displacement(nlp, y[ll.u[k]], ul)
-    kk = hand.kinematics_at(qk, chains=False)  # (its J_HC carries the hand's equilibrium)
+    dp, Ro, Jl, cols_p, cols_r = disp
     J_k, pH = kk.J_HC, kk.p_HC
     if roll:  # the link point that touched, c + w at q^g_k
         _, wH, _, dwH = rolling_offsets(pt, kk, rho, nr, nr + 2 * m, jac)
@@ -302,7 +314,7 @@ def _one_load(pt: Point, nlp, k: int, Wk: np.ndarray, dWk, out: LoadedStatics,
         dz[:, :, lay.rot] = -(skews(z - t) @ B)
         dz[:, :, ql] = R @ kk.J_HC
     if roll:
-        f2, G, df2, dG = _depth_springs(nlp, sph, z, dz, dp, Ro, Jl, cols_p, cols_r, jac)
+        f2, G, df2, dG = _depth_springs(nlp, sph, z, dz, dp, Ro, Jl, cols_p, cols_r, pd)
     else:
         f2, G, df2, dG = np.zeros((n, 3)), None, None, None
     Nn = N if G is None else np.where(sph[:, None], G, N)  # each contact's normal

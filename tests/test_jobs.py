@@ -92,3 +92,24 @@ def test_the_shipped_volumes_examples_find_clear_grasps(config, tmp_path):
     r = runner.invoke(app, ["check", str(out)])
     assert r.exit_code == 0, r.output
     assert f"{res.n_solutions}/{res.n_solutions} stored solutions verified" in r.output
+
+
+def test_the_robust_example2_grasps_hold_in_the_replay(tmp_path):
+    """configs/example2_robust.yaml (volumes, rolling tip spheres, the robust preset): some of
+    4 restarts verify (3 of the first 4 measured, docs/robustness.md), every stored grasp
+    is stable with the rolling stiffness, and at least 80 % of them hold under the replay's
+    push, the fingertips rolling (issue 25's bar)."""
+    pytest.importorskip("mujoco")
+    from kinegrasp_cli.cli import stored_problem
+    from kinegrasp_cli.simulate import ReplayParams, simulate_results
+
+    out = tmp_path / "r.h5"
+    r = _solve("example2_robust.yaml", out, 4, workers=2)
+    assert r.exit_code == 0, r.output
+    res = read_results(out)
+    assert res.n_solutions >= 1, r.output
+    assert np.all(res.solutions["stability"] > 0)
+    assert np.all(res.solutions["friction_usage"] <= 0.8 + 1e-9)  # (the preset's margin 0.2)
+    sim = simulate_results(res, stored_problem(res), params=ReplayParams(push=0.5))
+    held = sum(g.held for g in sim.grasps)
+    assert held >= 0.8 * len(sim.grasps), [g.held for g in sim.grasps]
