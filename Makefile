@@ -17,12 +17,16 @@ $(STAMP): pyproject.toml $(CONSTRAINTS)
 install: $(STAMP)
 
 ## Solve paper Example 1 (planar two-finger hand, ellipse), print the ranked table, replay
-## the 4 best in MuJoCo (docs/simulate.md).
+## the 4 best in MuJoCo (docs/simulate.md); then Example 2 with the robust preset
+## (configs/example2_robust.yaml, docs/robustness.md), whose grasps hold in the replay.
 demo: $(STAMP)
 	$(BIN)/kinegrasp validate configs/example1.yaml
 	$(BIN)/kinegrasp solve configs/example1.yaml --restarts 32 -o results/demo_example1.h5
 	$(BIN)/kinegrasp check results/demo_example1.h5
 	$(BIN)/kinegrasp simulate results/demo_example1.h5 --grasps 4
+	$(BIN)/kinegrasp solve configs/example2_robust.yaml --restarts 4 -o results/demo_example2_robust.h5
+	$(BIN)/kinegrasp check results/demo_example2_robust.h5
+	$(BIN)/kinegrasp simulate results/demo_example2_robust.h5
 
 ## The whole test suite, slow solver tests included.
 test: $(STAMP)

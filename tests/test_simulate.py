@@ -368,3 +368,22 @@ def test_cli_simulate_a_file_without_grasps_is_one_line(tmp_path):
     assert res.n_solutions == 0
     assert_bad_input(invoke("simulate", res.path, "-o", tmp_path / "sim.h5"), "/solutions")
     assert not (tmp_path / "sim.h5").exists()
+
+
+@pytest.mark.skipif(not (SHARED_HANDS / "allegro_hand").exists(),
+                    reason="third-party hands not available")
+def test_a_contact_sphere_replays_as_the_rolling_fingertip_sphere(tmp_path):
+    # the replay's tip is the fingertip sphere itself (centre, radius ρ) and settles on the
+    # stored forces; the fastened small tip (rolling_tips=False) does too
+    from kinegrasp_cli.simulate_scene import ReplayProblem, tip_radii
+
+    res, spec = solved(allegro_sphere(restarts=2, contact_sphere=True, fingers=3),
+                       tmp_path / "roll.h5")
+    problem = ReplayProblem(spec, ReplaySettings())
+    np.testing.assert_allclose(tip_radii(problem), problem.hand.contact_radius)
+    fastened = ReplayProblem(spec, ReplaySettings(rolling_tips=False))
+    assert np.all(tip_radii(fastened) < problem.hand.contact_radius)
+    for settings in (ReplaySettings(), ReplaySettings(rolling_tips=False)):
+        (g,) = simulate_results(res, spec, grasps=1, params=ReplayParams(friction_scale=2.0),
+                                settings=settings).grasps
+        assert g.stable and g.force_error < 0.01, settings
