@@ -49,9 +49,13 @@ def solve_carrying_loads(model: Kinestatic, restart: int, seed: np.random.SeedSe
     if not model.spec.loads or not _only_loads_fail(first, tol):
         return first
     base = model.spec.contacts.friction_margin
+    # a loaded stage that found no feasible point is not run again within tighter cones: the
+    # verifier decides whether their unloaded optimum carries the loads (docs/robustness.md)
+    again = {"settings": dataclasses.replace(settings, loaded_stage=False)} \
+        if first.loaded_infeasible and not settings.continuation_loaded_stage else {}
     for k in range(1, settings.margin_raises + 1):
         margin = min(base + k * settings.margin_raise, settings.margin_cap)
-        r = solve(tightened(model, margin), restart, seed, prior)
+        r = solve(tightened(model, margin), restart, seed, prior, **again)
         if r.grasp is None:
             continue
         ver = verify_grasp(model, r.grasp)  # the problem as stated

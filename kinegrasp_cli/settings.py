@@ -75,6 +75,10 @@ class SolverSettings:
     """Raises of the friction margin tried at most."""
     margin_cap: float = 0.9
     """The raised margin never exceeds this (cones of a tenth of μ at the least)."""
+    continuation_loaded_stage: bool = False
+    """Run the loaded stage again within the raised margins after it found no feasible point
+    at the stated one (False: the verifier alone judges the tighter cones' grasps; 4 times
+    faster on configs/example2_robust.yaml, docs/robustness.md)."""
     rigid_optimise: bool = True
     """With stiff contacts, optimise the rigid grasp's joint energy (the compliant optimum lies
     next to it); with soft ones the rigid stage reaches feasibility only either way."""

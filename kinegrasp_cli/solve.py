@@ -149,6 +149,7 @@ class RestartResult(NamedTuple):
     stage_violations: dict
     friction_demand: float | None = None
     pinches: tuple[tuple[int, bool], ...] = ()
+    loaded_infeasible: bool = False  # the loaded stage ran and found no feasible point
 
     @property
     def status(self) -> Status:
@@ -411,6 +412,7 @@ class _Ending(NamedTuple):
     outcome: Outcome | None
     exit: StopReason | None
     message: str
+    loaded_infeasible: bool = False
 
 
 _OUT_OF_TIME = "time limit reached"
@@ -566,7 +568,7 @@ def loaded(ctx: _Context, full: GraspNLP, p: _Progress, signs, unloaded: StageRu
     if run.stop is StopReason.TIMEOUT:
         return _Ending(Outcome.TIMEOUT, run.stop, run.message)
     return _Ending(None, unloaded.stop, f"{unloaded.message}; loaded stage infeasible "
-                                        f"({nlp.worst_violation(run.z)[0]})")
+                                        f"({nlp.worst_violation(run.z)[0]})", True)
 
 
 def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence,
@@ -611,6 +613,7 @@ def solve_restart(model: Kinestatic, restart: int, seed: np.random.SeedSequence,
         stage_violations=full.group_violations(ev),
         friction_demand=p.demand,
         pinches=tuple(p.pinches),
+        loaded_infeasible=end.loaded_infeasible,
     )
 
 

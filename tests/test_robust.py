@@ -62,3 +62,26 @@ def test_tighter_cones_find_grasps_that_carry_a_push():
             assert not plain.feasible and max(plain.verification.violations,
                                               key=plain.verification.violations.get) == "loads"
     assert continued >= 1
+
+
+@pytest.mark.parametrize("again", [False, True])
+def test_a_loaded_stage_that_found_nothing_is_run_again_only_if_asked(again):
+    # a restart failing only its loads after an infeasible loaded stage: the tighter cones'
+    # solves leave the loaded stage out unless SolverSettings.continuation_loaded_stage
+    spec = example1()
+    model = build_kinestatic(dataclasses.replace(spec, loads=tuple(push_loads(0.5, True))))
+    seed = restart_seeds(0, 1)[0]
+    real = solve_restart(build_kinestatic(spec), 0, seed)
+    first = real._replace(feasible=False, loaded_infeasible=True, verification=(
+        real.verification._replace(violations={"loads": 1.0, "reach": 0.0})))
+    calls = []
+
+    def solve(m, k, s, prior=None, **kw):
+        calls.append(kw)
+        return first if len(calls) == 1 else real._replace(grasp=None)
+
+    settings = SolverSettings(continuation_loaded_stage=again)
+    solve_carrying_loads(model, 0, seed, solve=solve, settings=settings)
+    assert len(calls) == 1 + settings.margin_raises
+    for kw in calls[1:]:
+        assert kw == {} if again else kw["settings"].loaded_stage is False

@@ -66,7 +66,8 @@ def test_the_defaults_are_the_tuned_values():
         0.1, 5, 0.3, 0.01)
     assert s.loaded_stage and s.loaded_max_iter == 100
     assert (s.margin_raise, s.margin_raises, s.margin_cap) == (0.2, 3, 0.9)
-    assert len(dataclasses.fields(SolverSettings)) == 44
+    assert s.continuation_loaded_stage is False
+    assert len(dataclasses.fields(SolverSettings)) == 45
 
 
 @pytest.mark.parametrize("field, value", [("squeeze_attempts", 0), ("touch_attempts", 0),
