@@ -56,6 +56,7 @@ from .hand_urdf import (
     SUPPORTED,
     CollisionShape,
     MimicResolver,
+    carried_links,
     finger_chains,
     finger_frames,
     fmt_vector,
@@ -346,7 +347,10 @@ class HandModel:
         shapes: list[CollisionShape] = []
         if geo is not None:
             offsets = self._chain_offsets() if geo.chains is not None else None
-            shapes = geometry_shapes(self, geo, links, owner, offsets, where)
+            pin.framesForwardKinematics(model, self._data,
+                                        self._full_configuration(self.neutral()))
+            shapes = geometry_shapes(self, geo, links, owner, offsets, where,
+                                     carried_links(model, self._data, palm, owner))
         self.shapes: tuple[CollisionShape, ...] = tuple(shapes)
         self.shape_links = tuple(dict.fromkeys(links))
         ids = []

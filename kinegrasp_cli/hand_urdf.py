@@ -333,21 +333,24 @@ def _urdf_collisions(text: str, links: list[str], where: str
 
 def geometry_shapes(hand: HandModel, geo: GeometrySpec, links: list[str],
                     owner: dict[str, int], chain_offsets: list[list[np.ndarray]] | None,
-                    where: str) -> list[CollisionShape]:
-    """The shapes of ``geo`` on the palm and chain links (docs/volumes.md), read from the
-    hand's public attributes.  links: the palm and chain links in order; owner: link -> its
-    finger (-1: the palm); chain_offsets: per finger, per chain link but the last, the next
-    link's origin in its frame [m] (needed with ``geo.chains``)."""
+                    where: str, carried: dict | None = None) -> list[CollisionShape]:
+    """The shapes of ``geo`` (docs/volumes.md), read from the hand's public attributes.
+    links: the palm and chain links in order; owner: link -> its finger (-1: the palm);
+    chain_offsets: per finger, per chain link but the last, the next link's origin in its
+    frame [m] (needed with ``geo.chains``); carried: every other link, as
+    ``HandModel._carried_links`` gives them, whose shapes go to their carrier link."""
     problems = []
+    carried = carried or {}
     override = dict(geo.links)
+    known = list(owner) + list(carried)
     for link in override:
-        if link not in owner:
-            problems.append(f"{where}: hand.geometry.links.{link}: link '{link}' is neither the "
-                            f"palm nor on a finger chain{_did_you_mean(link, list(owner))} "
-                            f"(links: {', '.join(owner)})")
-    per_link: dict[str, list[tuple]] = {x: [] for x in owner}
+        if link not in owner and link not in carried:
+            problems.append(f"{where}: hand.geometry.links.{link}: link '{link}' is not a link "
+                            f"of the hand{_did_you_mean(link, known)} (links: "
+                            f"{', '.join(known)})")
+    per_link: dict[str, list[tuple]] = {x: [] for x in known}
     if geo.urdf:
-        found, unsupported = _urdf_collisions(hand.urdf_text, list(owner), where)
+        found, unsupported = _urdf_collisions(hand.urdf_text, known, where)
         for link, tag in unsupported.items():
             if link not in override:
                 problems.append(f"{where}: hand.geometry: link '{link}': its <collision> is a "
@@ -369,6 +372,8 @@ def geometry_shapes(hand: HandModel, geo: GeometrySpec, links: list[str],
                 else:  # behind the contact point: its tip sphere touches there along u_L
                     b = hand.contact_points_local[c] - r * hand.contact_normals_local[c]
                 per_link[link].append(("capsule", np.zeros(3), b, r, "chains"))
+        for link, b in _branch_offsets(carried):  # the unused fingers' links
+            per_link[link].append(("capsule", np.zeros(3), b, r, "chains"))
     for link, items in override.items():
         if link in per_link:
             per_link[link] = [(sh.kind, np.array(sh.a, dtype=float), np.array(sh.b, dtype=float),
@@ -380,6 +385,9 @@ def geometry_shapes(hand: HandModel, geo: GeometrySpec, links: list[str],
         if rho > 0 and not any(np.array_equal(a, p) and np.array_equal(b, p) and r == rho
                                for _, a, b, r, _ in per_link[link]):
             per_link[link].append(("sphere", p.copy(), p.copy(), float(rho), "contact_sphere"))
+    for link, (host, R, p, _, _) in carried.items():  # onto the link that carries them
+        per_link[host] += [(kind, R @ a + p, R @ b + p, r, f"{src}, link {link}")
+                           for kind, a, b, r, src in per_link.pop(link)]
     tips = {x: c for c, x in enumerate(hand.finger_links)}
     shapes = []
     for link in dict.fromkeys(links):
@@ -408,6 +416,42 @@ def geometry_shapes(hand: HandModel, geo: GeometrySpec, links: list[str],
     if problems:
         raise HandModelError(problems)
     return shapes
+
+
+def carried_links(model: pin.Model, data: pin.Data, palm: str, owner: dict[str, int]
+                  ) -> dict[str, tuple]:
+    """The links that neither are the palm nor lie on a finger chain (unused fingers, links
+    fixed to a chain link, links above the palm): each is carried rigidly by its nearest
+    ancestor in ``owner`` (the palm when it has none), since every joint between them is
+    held at neutral.  data: after ``framesForwardKinematics`` at the neutral configuration.
+    Per link: (host, R, p, below, parent) with x_host = R x_link + p; below: it hangs from
+    the palm on a branch of its own (an unused finger's link); parent: its parent link."""
+    out = {}
+    for fid, fr in enumerate(model.frames):
+        if fr.type != pin.BODY or fr.name in owner:
+            continue
+        host, parent, up = None, None, fr.parentFrame
+        while up != 0 and host is None:
+            if model.frames[up].type == pin.BODY:
+                parent = parent or model.frames[up].name
+                if model.frames[up].name in owner:
+                    host = model.frames[up].name
+            up = model.frames[up].parentFrame
+        X = data.oMf[model.getFrameId(host or palm, pin.BODY)].inverse() * data.oMf[fid]
+        out[fr.name] = (host or palm, X.rotation.copy(), X.translation.copy(), host == palm,
+                        parent)
+    return out
+
+
+def _branch_offsets(carried: dict) -> list[tuple[str, np.ndarray]]:
+    """For ``geometry: {chains: r}`` on the unused fingers: each link below the palm on a
+    branch of its own, with each child link's origin in its frame [m] (a capsule between)."""
+    out = []
+    for link, (_, R, p, below, _) in carried.items():
+        if below:
+            out += [(link, R.T @ (pc - p)) for _, _, pc, _, parent in carried.values()
+                    if parent == link]
+    return out
 
 
 class MimicResolver:

@@ -622,3 +622,51 @@ def test_error_duplicate_finger_names():
     f = planar_spec().fingers
     msg = _error(planar_spec(fingers=(f[0], FingerSpec("right", "left_distal", (0, 0.01, 0)))))
     assert "hand.fingers[1].name" in msg and "duplicate finger 'right'" in msg
+
+
+# ------------------------------------------------------------------ shapes on unused links
+ALLEGRO_URDF = Path(__file__).resolve().parents[2] / "shared" / "hands" / "allegro_hand" / \
+    "allegro_hand_right_kin.urdf"
+
+
+@pytest.mark.skipif(not ALLEGRO_URDF.exists(), reason="../shared/hands not available")
+def test_an_unused_fingers_shapes_ride_on_the_palm_where_yourdfpy_puts_its_links():
+    # three fingertips: the ring finger (link_8.0 .. link_11.0_tip) is on no chain, its joints
+    # at neutral; `chains` gives it capsules between its links' origins, and a shape the
+    # problem puts on one of its links is carried by the palm
+    from kinegrasp_cli.specs import GeometrySpec, ShapeSpec
+
+    fingers = tuple(FingerSpec(n, link, (0.0, 0.0, 0.0), (0.0, 0.0, 1.0), 0.012)
+                    for n, link in (("index", "link_3.0_tip"), ("middle", "link_7.0_tip"),
+                                    ("thumb", "link_15.0_tip")))
+    ball = ShapeSpec("sphere", (0.01, 0.0, 0.02), (0.01, 0.0, 0.02), 0.005)
+    geo = GeometrySpec(chains=0.01, links=(("link_9.0", (ball,)),))
+    h = HandModel(HandSpec(urdf=str(ALLEGRO_URDF), palm_link="base_link", fingers=fingers,
+                           stiffness=0.3, geometry=geo))
+    urdf = load_yourdfpy(h)
+    urdf.update_cfg({name: 0.0 for name in urdf.actuated_joint_names})
+
+    def origin(link, local=(0.0, 0.0, 0.0)):
+        X = urdf.get_transform(frame_to=link, frame_from="base_link")
+        return X[:3, :3] @ np.asarray(local) + X[:3, 3]
+
+    ring = [sh for sh in h.shapes if "link link_" in sh.source]
+    assert ring and all(sh.link == "base_link" and sh.finger == -1 for sh in ring)
+    by_link = {sh.source.split("link ")[-1]: sh for sh in ring}
+    for link, child in (("link_8.0", "link_9.0"), ("link_10.0", "link_11.0"),
+                        ("link_11.0", "link_11.0_tip")):
+        np.testing.assert_allclose(by_link[link].a, origin(link), atol=1e-12)
+        np.testing.assert_allclose(by_link[link].b, origin(child), atol=1e-12)
+    # link_9.0's own shapes are the problem's: its capsule replaced by the ball
+    np.testing.assert_allclose(by_link["link_9.0"].a, origin("link_9.0", ball.a), atol=1e-12)
+    assert by_link["link_9.0"].kind == "sphere" and by_link["link_9.0"].source.startswith("problem")
+    # riding on the palm: they do not move with the used fingers' joints
+    q = random_configurations(h, 1, seed=3)[0]
+    P0, J = h.shape_points(h.neutral())
+    P1 = h.shape_points(q, jacobians=False)[0]
+    s = len(h.shapes)
+    rows = [i + e * s for i, sh in enumerate(h.shapes) if "link link_" in sh.source
+            for e in (0, 1)]
+    np.testing.assert_allclose(P0[rows], P1[rows], atol=1e-12)
+    assert not J[rows].any()
+    np.testing.assert_allclose(P0[rows[0]], ring[0].a, atol=1e-12)  # (the palm is the root)
