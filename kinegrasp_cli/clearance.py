@@ -269,8 +269,6 @@ def segment_distances(surface: Surface, A: np.ndarray, B: np.ndarray,
                                np.ones(k, dtype=bool), x)
     slow = np.flatnonzero(~ok)
     s = _segment_search(surface, A[slow], B[slow])
-    if n is None:  # (a singular Newton system: every segment the safe way)
-        return s
     dA, dB = (1.0 - t)[:, None] * n, t[:, None] * n
     t, x, d = t.copy(), x.copy(), d.copy()
     t[slow], x[slow], d[slow], dA[slow], dB[slow] = s.t, s.x, s.d, s.dA, s.dB
@@ -323,6 +321,7 @@ def _segment_newton(surface: Surface, A: np.ndarray, E: np.ndarray, t: np.ndarra
     K = np.zeros((k, 5, 5))
     res = np.zeros((k, 5))
     done = np.zeros(k, dtype=bool)
+    failed = np.zeros(k, dtype=bool)
     tol = SEGMENT_TOL * L
     for _ in range(SEGMENT_ITERATIONS):
         r, g, Hr = _rgh(surface, x)
@@ -341,13 +340,19 @@ def _segment_newton(surface: Surface, A: np.ndarray, E: np.ndarray, t: np.ndarra
         with np.errstate(all="ignore"):
             try:
                 step = np.linalg.solve(K, -res[:, :, None])[:, :, 0]
-            except np.linalg.LinAlgError:
-                return t, x, None, None, np.zeros(k, dtype=bool)
-        step[done] = 0.0
+            except np.linalg.LinAlgError:  # (one singular row must not fail the others)
+                singular = np.linalg.det(K) == 0.0
+                failed |= singular
+                K[singular] = np.eye(5)
+                step = np.linalg.solve(K, -res[:, :, None])[:, :, 0]
+                step[failed] = 0.0
+        step[done | failed] = 0.0
         if floor is not None:
             over = lam + step[:, 3] <= floor
             if over.any():
                 step[over] *= (0.5 * (floor - lam[over]) / step[over, 3])[:, None]
+        else:  # (a superquadric: undamped Newton overshoots at a rounded cylinder's rim)
+            step = _backtrack(surface, A, E, (x, lam, t), fixed, step, res, done | failed, tol)
         x = x + step[:, :3]
         lam = lam + step[:, 3]
         tn = np.clip(t + step[:, 4], 0.0, 1.0)
@@ -355,7 +360,7 @@ def _segment_newton(surface: Surface, A: np.ndarray, E: np.ndarray, t: np.ndarra
         t = tn
         P = A + t[:, None] * E
         small = (np.abs(step[:, :3]).max(axis=1) <= tol) & (dt * np.sqrt(e2) <= tol)
-        done |= small | ~np.isfinite(step).all(axis=1)
+        done |= small | failed | ~np.isfinite(step).all(axis=1)
         if done.all():
             break
     r, g, Hr = _rgh(surface, x)
@@ -371,14 +376,103 @@ def _segment_newton(surface: Surface, A: np.ndarray, E: np.ndarray, t: np.ndarra
                                           np.where(t >= 1.0, gE <= 1e-9 * np.sqrt(e2),
                                                    np.abs(gE) <= 1e-9 * np.sqrt(e2))))
     nearest = (d > 1e-9 * L) & (surface.radial(P) > 1.0)
+    if _revolution_exponent(surface) is not None:
+        nearest |= _nearest_inside_revolution(surface, P, d, gn)
     if floor is not None:
         # An ellipse or ellipsoid: x_i = p_i a_i² / (a_i² + λ), and the closest boundary point
         # (inside too) is the one stationary point with λ > −min a_i² (Eberly, "Distance from
         # a point to an ellipse, an ellipsoid, or a hyperellipsoid").
         nearest |= lam > floor
-    certified = (done & np.isfinite(d) & (np.abs(r - 1.0) <= 1e-9) & (resid <= 1e-9 * L)
+    certified = (done & ~failed & np.isfinite(d) & (np.abs(r - 1.0) <= 1e-9) & (resid <= 1e-9 * L)
                  & stat & nearest)
     return t, x, n, d, certified
+
+
+def _backtrack(surface: Surface, A: np.ndarray, E: np.ndarray, state, fixed: np.ndarray,
+               step: np.ndarray, res: np.ndarray, frozen: np.ndarray, tol: float) -> np.ndarray:
+    """Halve each joint Newton step of :func:`_segment_newton` (shape (k, 5), on (x, λ, t) =
+    state) that would increase the residual's norm, up to 12 times; rows ``frozen`` and steps
+    below ``tol`` are kept.  Only the rows still being halved are evaluated."""
+    x, lam, t = state
+    norm0 = np.linalg.norm(res, axis=1)
+    pending = ~frozen & (np.abs(step[:, :3]).max(axis=1) > tol)
+    for _ in range(12):
+        idx = np.flatnonzero(pending)
+        if not idx.size:
+            break
+        xt = x[idx] + step[idx, :3]
+        tt = np.clip(t[idx] + step[idx, 4], 0.0, 1.0)
+        r, g = _rg(surface, xt)
+        rt = np.concatenate([xt - A[idx] - tt[:, None] * E[idx]
+                             + (lam[idx] + step[idx, 3])[:, None] * g, (r - 1.0)[:, None],
+                             np.where(fixed[idx], 0.0, np.einsum("ki,ki->k", g, E[idx]))[:, None]],
+                            axis=1)
+        with np.errstate(all="ignore"):
+            worse = ~(np.linalg.norm(rt, axis=1) <= norm0[idx])
+        pending[idx[~worse]] = False
+        step[idx[worse]] *= 0.5
+        pending &= np.abs(step[:, :3]).max(axis=1) > tol
+    return step
+
+
+def _rg(surface: Surface, x: np.ndarray):
+    """r and ∇r at x, shape (k, 3), in one pass where the surface has one."""
+    if type(surface).implicit_hessian is Superquadric.implicit_hessian:
+        return surface._radial_v(x, 1)
+    return surface.radial(x), surface.implicit_grad(x)
+
+
+def _revolution_exponent(surface: Surface) -> float | None:
+    """p = 2 / ε1 for a superquadric of revolution about z whose meridian is a superellipse
+    ``(ρ/a)^p + (|z|/c)^p = 1`` with p ≥ 2 (exponents (ε1 ≤ 1, 1), semi-axes (a, a, c): the
+    rounded cylinder), else None."""
+    if type(surface) is not Superquadric:
+        return None
+    e1, e2 = surface.exponents
+    a, b, _ = surface.semi_axes
+    if e2 != 1.0 or a != b or not 0.0 < e1 <= 1.0:
+        return None
+    return 2.0 / e1
+
+
+def _nearest_inside_revolution(surface: Surface, P: np.ndarray, d: np.ndarray,
+                               gn: np.ndarray) -> np.ndarray:
+    """Whether the surface point x at depth δ = −d < 0 below each point of P (shape (k, 3)),
+    with ``x − p + λ ∇r(x) = 0`` (λ = −δ / |∇r(x)|, gn = |∇r(x)|), is p's closest boundary
+    point, on a superquadric of revolution (:func:`_revolution_exponent`).
+
+    Certificate: L(y) = |y − p|² / 2 + λ (r(y) − 1) has ∇L(x) = 0 and equals |y − p|² / 2 on
+    the boundary.  If ∇²L = I + λ ∇²r ⪰ 0 on the convex set K = B(p, δ) ∩ object, which holds
+    every boundary point closer than x, L is convex there and L(y) ≥ L(x), so none is closer.
+    ∇²r(y) has the eigenvalues 0, the meridian's (p − 1)/N [s^α (1 − s)/a² + (1 − s)^α s/c²]
+    and the parallel's s^α / (a² N), with N = r(y), s = ũ^p the share of (ρ/a)^p in N^p and
+    α = 1 − 2/p.  Over K, N ≥ N_lo (from ρ, |z| and r's Lipschitz bound) and s lies in the
+    interval that K's ranges of ρ and |z| allow; both meridian terms are unimodal in s, the
+    parallel's increasing, so their largest values over that interval bound λ_max(∇²r).
+    Returns shape (k,) bool (False where d ≥ 0)."""
+    p = _revolution_exponent(surface)
+    a, _, c = (float(v) for v in surface.semi_axes)
+    delta = np.maximum(-d, 0.0)
+    rho0 = np.hypot(P[:, 0], P[:, 1])
+    z0 = np.abs(P[:, 2])
+    rho_lo, rho_hi = np.maximum(rho0 - delta, 0.0), np.minimum(rho0 + delta, a)
+    z_lo, z_hi = np.maximum(z0 - delta, 0.0), np.minimum(z0 + delta, c)
+    N_lo = np.maximum.reduce([rho_lo / a, z_lo / c, surface.radial(P) - delta / min(a, c)])
+    alpha = 1.0 - 2.0 / p
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        # s = 1 / (1 + w^p), w = (|z|/c) / (ρ/a): decreasing in w
+        w_lo = (z_lo / c) / (rho_hi / a)
+        w_hi = np.where(rho_lo > 0.0, (z_hi / c) / np.where(rho_lo > 0.0, rho_lo, 1.0) * a,
+                        np.inf)
+        s_lo, s_hi = 1.0 / (1.0 + w_hi**p), 1.0 / (1.0 + w_lo**p)
+        sa = np.clip(alpha / (1.0 + alpha), s_lo, s_hi)  # the peak of s^α (1 − s)
+        sb = np.clip(1.0 / (1.0 + alpha), s_lo, s_hi)  # the peak of (1 − s)^α s
+        meridian = (p - 1.0) * (sa**alpha * (1.0 - sa) / a**2 + (1.0 - sb)**alpha * sb / c**2)
+        parallel = s_hi**alpha / a**2
+        bound = np.maximum(meridian, parallel) / N_lo
+        # (a relative margin for the candidate's own convergence error)
+        ok = (d < 0.0) & (N_lo > 0.0) & (delta / gn * bound <= 1.0 - 1e-6)
+    return ok & np.isfinite(bound)
 
 
 def _ellipsoid_nearest(surface: Surface, P: np.ndarray) -> np.ndarray:
