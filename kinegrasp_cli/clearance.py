@@ -152,10 +152,13 @@ def _project(surface: Surface, P: np.ndarray, hessian: bool,
     done = np.zeros(k, dtype=bool)
     ok = np.ones(k, dtype=bool)
     K = np.zeros((k, 4, 4))
+    combined = type(surface).implicit_hessian is Superquadric.implicit_hessian
     for _ in range(PROJECTION_ITERATIONS):
-        g = surface.implicit_grad(x)
-        Hr = surface.implicit_hessian(x)
-        res = np.concatenate([x - P + lam[:, None] * g, (surface.radial(x) - 1.0)[:, None]], 1)
+        if combined:  # (one pass of the general superquadric for r, ∇r and ∇²r)
+            r, g, Hr = surface._radial_v(x, 2)
+        else:
+            r, g, Hr = surface.radial(x), surface.implicit_grad(x), surface.implicit_hessian(x)
+        res = np.concatenate([x - P + lam[:, None] * g, (r - 1.0)[:, None]], 1)
         K[:, :3, :3] = eye + lam[:, None, None] * Hr
         K[:, :3, 3] = g
         K[:, 3, :3] = g
@@ -168,16 +171,20 @@ def _project(surface: Surface, P: np.ndarray, hessian: bool,
         step[done] = 0.0
         # backtracking on the residual's norm (Newton overshoots near sharp edges: a rounded
         # cylinder's rim has radii of curvature far below L)
+        # (only the rows still being halved are evaluated)
         norm0 = np.linalg.norm(res, axis=1)
+        pending = ~done & (np.abs(step[:, :3]).max(axis=1) > PROJECTION_TOL * L)
         for _ in range(12):
-            xt, lt = x + step[:, :3], lam + step[:, 3]
-            rt = np.concatenate([xt - P + lt[:, None] * surface.implicit_grad(xt),
-                                 (surface.radial(xt) - 1.0)[:, None]], 1)
-            worse = (np.linalg.norm(rt, axis=1) > norm0) & ~done
-            worse &= np.abs(step[:, :3]).max(axis=1) > PROJECTION_TOL * L
-            if not worse.any():
+            idx = np.flatnonzero(pending)
+            if not idx.size:
                 break
-            step[worse] *= 0.5
+            xt, lt = x[idx] + step[idx, :3], lam[idx] + step[idx, 3]
+            rt_r, rt_g = _rg(surface, xt)
+            rt = np.concatenate([xt - P[idx] + lt[:, None] * rt_g, (rt_r - 1.0)[:, None]], 1)
+            worse = np.linalg.norm(rt, axis=1) > norm0[idx]
+            pending[idx[~worse]] = False
+            step[idx[worse]] *= 0.5
+            pending &= np.abs(step[:, :3]).max(axis=1) > PROJECTION_TOL * L
         x = x + step[:, :3]
         lam = lam + step[:, 3]
         small = np.abs(step[:, :3]).max(axis=1) <= PROJECTION_TOL * L
@@ -444,6 +451,8 @@ def _nearest_inside_revolution(surface: Surface, P: np.ndarray, d: np.ndarray,
     Certificate: L(y) = |y − p|² / 2 + λ (r(y) − 1) has ∇L(x) = 0 and equals |y − p|² / 2 on
     the boundary.  If ∇²L = I + λ ∇²r ⪰ 0 on the convex set K = B(p, δ) ∩ object, which holds
     every boundary point closer than x, L is convex there and L(y) ≥ L(x), so none is closer.
+    The same holds with r²/2 in place of r (the same λ at x, where r = 1), whose Hessian
+    r ∇²r + ∇r ∇rᵀ has no 1/N: the deeper points' certificate.
     ∇²r(y) has the eigenvalues 0, the meridian's (p − 1)/N [s^α (1 − s)/a² + (1 − s)^α s/c²]
     and the parallel's s^α / (a² N), with N = r(y), s = ũ^p the share of (ρ/a)^p in N^p and
     α = 1 − 2/p.  Over K, N ≥ N_lo (from ρ, |z| and r's Lipschitz bound) and s lies in the
@@ -469,7 +478,12 @@ def _nearest_inside_revolution(surface: Surface, P: np.ndarray, d: np.ndarray,
         sb = np.clip(1.0 / (1.0 + alpha), s_lo, s_hi)  # the peak of (1 − s)^α s
         meridian = (p - 1.0) * (sa**alpha * (1.0 - sa) / a**2 + (1.0 - sb)**alpha * sb / c**2)
         parallel = s_hi**alpha / a**2
-        bound = np.maximum(meridian, parallel) / N_lo
+        # |∇r|² on the unit level set: s^(2 − 2/p) / a² + (1 − s)^(2 − 2/p) / c²
+        grad2 = s_hi**(2.0 - 2.0 / p) / a**2 + (1.0 - s_lo)**(2.0 - 2.0 / p) / c**2
+        # L with r (∇²r ≤ the unit level's bound / N) or with r²/2 (∇²(r²/2) = r ∇²r + ∇r ∇rᵀ,
+        # the level's bound + |∇r|², no 1/N): either certifies
+        bound = np.minimum(np.maximum(meridian, parallel) / N_lo,
+                           np.maximum(meridian, parallel) + grad2)
         # (a relative margin for the candidate's own convergence error)
         ok = (d < 0.0) & (N_lo > 0.0) & (delta / gn * bound <= 1.0 - 1e-6)
     return ok & np.isfinite(bound)
