@@ -255,9 +255,10 @@ def segment_distances(surface: Surface, A: np.ndarray, B: np.ndarray,
 
     warm: (t, x), shapes (k,) and (k, 3), a previous result's witnesses (``t``, ``x``) to
     start from.  Every segment is first solved by a joint Newton iteration
-    (:func:`_segment_newton`, from ``warm`` or from the best of its ends and midpoint); one
-    that it cannot certify as the global minimum (its core inside the object, a flat face
-    parallel to it, no convergence) is solved by the safeguarded nested search.  Both converge
+    (:func:`_segment_newton`, from ``warm`` or from the best of its ends and midpoint), one
+    that it cannot certify as the global minimum once more from each end and the midpoint;
+    one still not certified (its core deep inside the object, a flat face parallel to it, no
+    convergence) is solved by the safeguarded nested search.  Both converge
     to the same unique minimum, so the start changes the result only by rounding.
     """
     A = np.asarray(A, dtype=float).reshape(-1, 3)
@@ -271,6 +272,19 @@ def segment_distances(surface: Surface, A: np.ndarray, B: np.ndarray,
         t0 = np.array([0.0, 0.5, 1.0])[np.argmin(surface.radial(ends), axis=0)]
         x0 = surface.radial_projection(A + t0[:, None] * E)
     t, x, n, d, ok = _segment_newton(surface, A, E, t0, x0)
+    if not ok.all():  # the others again from both ends and the midpoint, in one call
+        retry = np.flatnonzero(~ok)
+        m = retry.size
+        Ar, Er = np.tile(A[retry], (3, 1)), np.tile(E[retry], (3, 1))
+        tr = np.repeat([0.0, 0.5, 1.0], m)
+        rt, rx, rn, rd, rok = _segment_newton(surface, Ar, Er, tr,
+                                              surface.radial_projection(Ar + tr[:, None] * Er))
+        rok = rok.reshape(3, m)
+        got = rok.any(axis=0)
+        src = (np.argmax(rok, axis=0) * m + np.arange(m))[got]
+        rows = retry[got]
+        t, x, n, d, ok = t.copy(), x.copy(), n.copy(), d.copy(), ok.copy()
+        t[rows], x[rows], n[rows], d[rows], ok[rows] = rt[src], rx[src], rn[src], rd[src], True
     if ok.all():
         return SegmentDistance(d, (1.0 - t)[:, None] * n, t[:, None] * n, t,
                                np.ones(k, dtype=bool), x)
@@ -370,15 +384,16 @@ def _segment_newton(surface: Surface, A: np.ndarray, E: np.ndarray, t: np.ndarra
         done |= small | failed | ~np.isfinite(step).all(axis=1)
         if done.all():
             break
-    r, g, Hr = _rgh(surface, x)
-    gn = np.sqrt(np.einsum("ki,ki->k", g, g))
-    n = g / np.where(gn > 0, gn, 1.0)[:, None]
-    d = np.einsum("ki,ki->k", P - x, n)
-    gE = np.einsum("ki,ki->k", n, E)
-    # Outside a convex set, a surface point x with p − x along its outward normal is the
-    # projection of p; φ is convex in t, so φ'(t) = 0 (or the right sign at an end) is its
-    # global minimum over the segment.
-    resid = np.linalg.norm(x - P + d[:, None] * n, axis=1)
+    with np.errstate(all="ignore"):  # (a row that diverged is not certified below)
+        r, g, Hr = _rgh(surface, x)
+        gn = np.sqrt(np.einsum("ki,ki->k", g, g))
+        n = g / np.where(gn > 0, gn, 1.0)[:, None]
+        d = np.einsum("ki,ki->k", P - x, n)
+        gE = np.einsum("ki,ki->k", n, E)
+        # Outside a convex set, a surface point x with p − x along its outward normal is the
+        # projection of p; φ is convex in t, so φ'(t) = 0 (or the right sign at an end) is its
+        # global minimum over the segment.
+        resid = np.linalg.norm(x - P + d[:, None] * n, axis=1)
     stat = np.where(point, True, np.where(t <= 0.0, gE >= -1e-9 * np.sqrt(e2),
                                           np.where(t >= 1.0, gE <= 1e-9 * np.sqrt(e2),
                                                    np.abs(gE) <= 1e-9 * np.sqrt(e2))))
@@ -456,7 +471,7 @@ def _nearest_inside_revolution(surface: Surface, P: np.ndarray, d: np.ndarray,
     ∇²r(y) has the eigenvalues 0, the meridian's (p − 1)/N [s^α (1 − s)/a² + (1 − s)^α s/c²]
     and the parallel's s^α / (a² N), with N = r(y), s = ũ^p the share of (ρ/a)^p in N^p and
     α = 1 − 2/p.  Over K, N ≥ N_lo (from ρ, |z| and r's Lipschitz bound) and s lies in the
-    interval that K's ranges of ρ and |z| allow; both meridian terms are unimodal in s, the
+    interval that K's ranges of ρ, |z| and polar angle in the meridian allow; both meridian terms are unimodal in s, the
     parallel's increasing, so their largest values over that interval bound λ_max(∇²r).
     Returns shape (k,) bool (False where d ≥ 0)."""
     p = _revolution_exponent(surface)
@@ -469,10 +484,18 @@ def _nearest_inside_revolution(surface: Surface, P: np.ndarray, d: np.ndarray,
     N_lo = np.maximum.reduce([rho_lo / a, z_lo / c, surface.radial(P) - delta / min(a, c)])
     alpha = 1.0 - 2.0 / p
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        # s = 1 / (1 + w^p), w = (|z|/c) / (ρ/a): decreasing in w
-        w_lo = (z_lo / c) / (rho_hi / a)
-        w_hi = np.where(rho_lo > 0.0, (z_hi / c) / np.where(rho_lo > 0.0, rho_lo, 1.0) * a,
-                        np.inf)
+        # s = 1 / (1 + w^p), w = (|z|/c) / (ρ/a): decreasing in w.  K's (ρ, |z|) lie in
+        # the disk of radius δ about (ρ0, |z0|), so their polar angle within asin(δ / R0)
+        # of its centre's; and in the box of the ranges above
+        R0 = np.hypot(rho0, z0)
+        beta = np.where(delta < R0, np.arcsin(np.minimum(delta / R0, 1.0)), np.pi)
+        theta = np.arctan2(z0, rho0)
+        w_lo = np.maximum((z_lo / c) / (rho_hi / a),
+                          a / c * np.tan(np.clip(theta - beta, 0.0, 0.5 * np.pi)))
+        w_hi = np.minimum(np.where(rho_lo > 0.0, (z_hi / c) / np.where(rho_lo > 0.0, rho_lo,
+                                                                         1.0) * a, np.inf),
+                          np.where(theta + beta < 0.5 * np.pi, a / c * np.tan(theta + beta),
+                                   np.inf))
         s_lo, s_hi = 1.0 / (1.0 + w_hi**p), 1.0 / (1.0 + w_lo**p)
         sa = np.clip(alpha / (1.0 + alpha), s_lo, s_hi)  # the peak of s^α (1 − s)
         sb = np.clip(1.0 / (1.0 + alpha), s_lo, s_hi)  # the peak of (1 − s)^α s

@@ -105,6 +105,88 @@ def test_the_joint_newton_and_a_warm_start_agree_with_the_safe_search(name, make
         assert np.all(np.abs(got.dB - safe.dB)[ok] < 1e-6)
 
 
+REVOLUTION = [
+    ("rounded-cylinder", lambda: Superquadric((0.035, 0.035, 0.06), (0.1, 1.0))),
+    ("superquadric-of-revolution", lambda: Superquadric((0.03, 0.03, 0.05), (0.5, 1.0))),
+]
+
+
+def _capsules_through_the_surface(surface, rng, k):
+    """k segments (about 20 mm) whose middles lie up to 6 mm inside the surface, at random
+    surface points: cores partly inside, as a finger's during a solve."""
+    S = surface.points(surface.sample_gammas(rng, k))
+    n = surface.implicit_grad(S)
+    n /= np.linalg.norm(n, axis=1)[:, None]
+    M = S - rng.uniform(0.0, 0.006, size=(k, 1)) * n
+    half = rng.normal(size=(k, 3)) * 0.006
+    return M - half, M + half
+
+
+def _joint_newton(surface, A, B):
+    from kinegrasp_cli.clearance import _segment_newton
+    E = B - A
+    t0 = np.full(len(A), 0.5)
+    return _segment_newton(surface, A, E, t0, surface.radial_projection(A + 0.5 * E))
+
+
+@pytest.mark.parametrize("name,make", REVOLUTION, ids=[s[0] for s in REVOLUTION])
+def test_capsules_inside_a_superquadric_of_revolution_take_the_certified_fast_path(name, make):
+    """docs/volumes.md: inside a rounded cylinder the joint Newton result is certified the
+    global minimum (a convex Lagrangian on the ball B(p, δ)); it must agree with the nested
+    search and with a dense grid along the segment, and most such capsules must take it."""
+    from kinegrasp_cli.clearance import _segment_search
+    surface, rng = make(), np.random.default_rng(5)
+    A, B = _capsules_through_the_surface(surface, rng, 32)
+    _, _, _, d, certified = _joint_newton(surface, A, B)
+    inside = certified & (d < 0.0)
+    assert inside.sum() >= 12
+    # (the nested search and the grid on 6 of them: each inside point takes seven projections)
+    A, B = A[inside][:6], B[inside][:6]
+    inside = np.ones(len(A), dtype=bool)
+    fast = segment_distances(surface, A, B)
+    safe = _segment_search(surface, A, B)
+    assert np.all(safe.exact[inside])
+    assert np.all(np.abs(fast.d - safe.d)[inside] < 1e-10)
+    assert np.all(np.abs(fast.dA - safe.dA)[inside] < 1e-6)
+    assert np.all(np.abs(fast.dB - safe.dB)[inside] < 1e-6)
+    T = np.linspace(0.0, 1.0, 801)
+    pts = (A[:, None] + T[None, :, None] * (B - A)[:, None]).reshape(-1, 3)
+    brute = point_distances(surface, pts).d.reshape(len(A), -1).min(axis=1)
+    assert np.all(fast.d <= brute + 1e-12)
+    assert np.all(brute - fast.d < 5e-5)  # the grid's spacing (30 µm)
+
+
+@pytest.mark.parametrize("name,make", REVOLUTION, ids=[s[0] for s in REVOLUTION])
+def test_fast_path_gradients_inside_match_finite_differences(name, make):
+    surface, rng, h = make(), np.random.default_rng(6), 1e-7
+    A, B = _capsules_through_the_surface(surface, rng, 16)
+    _, _, _, d, certified = _joint_newton(surface, A, B)
+    pick = np.flatnonzero(certified & (d < 0.0))[:6]
+    assert pick.size >= 4
+    A, B = A[pick], B[pick]
+    sd = segment_distances(surface, A, B)
+    for i, e in enumerate(np.eye(3)):
+        fa = (segment_distances(surface, A + h * e, B).d
+              - segment_distances(surface, A - h * e, B).d) / (2 * h)
+        fb = (segment_distances(surface, A, B + h * e).d
+              - segment_distances(surface, A, B - h * e).d) / (2 * h)
+        assert np.all(np.abs(fa - sd.dA[:, i]) < 1e-6)
+        assert np.all(np.abs(fb - sd.dB[:, i]) < 1e-6)
+
+
+def test_a_farther_stationary_point_inside_is_not_certified():
+    """A point 5 mm below a rounded cylinder's cap and 30 mm from its side: Newton started on
+    the side converges to the side's stationary point (30 mm deep), which the certificate
+    must refuse; the distance is the cap's."""
+    surface = Superquadric((0.03, 0.03, 0.05), (0.1, 1.0))
+    P = np.array([[0.0, 0.0, 0.045]])
+    from kinegrasp_cli.clearance import _segment_newton
+    _, _, _, d, certified = _segment_newton(surface, P, np.zeros((1, 3)), np.zeros(1),
+                                            np.array([[0.03, 0.0, 0.045]]))
+    assert d[0] < -0.02 and not certified[0]
+    assert abs(segment_distances(surface, P, P).d[0] + 0.005) < 1e-9
+
+
 def test_palm_finger_pairs_skip_the_finger_bases_and_the_verifier_checks_the_rest():
     """SAH: the index's and middle's proximal capsules start at the palm box's edge (joined by
     construction, not paired); the thumb, which can fold onto the palm, is paired with every
