@@ -19,10 +19,14 @@ its own exact gradient) is used instead, flagged in ``PointDistance.exact``.
 Segment to object (:func:`segment_distances`): a capsule (segment A-B, radius ρ) is at
 ``D = min_{t ∈ [0, 1]} d(A + t (B − A)) − ρ``.  The signed distance to a convex set is a convex
 function, so the minimum over t is one-dimensional and convex.  Every capsule is first solved by
-one Newton iteration on the joint conditions in (x, λ, t), vectorised over the capsules, and
-kept where it is certified the global minimum (outside the object, or on an ellipse/ellipsoid
-on the closest point's branch λ > −min a_i²); the others by a safeguarded Newton iteration on
-``φ'(t) = n · (B − A)``, ``φ'' = (B − A)ᵀ ∇²d (B − A)``, a projection per trial t.  Its gradient
+one Newton iteration on the joint conditions in (x, λ, t), vectorised over the capsules (with
+backtracking on a superquadric), and kept where it is certified the global minimum: outside
+the object; on an ellipse/ellipsoid on the closest point's branch λ > −min a_i²; inside a
+superquadric of revolution (the rounded cylinder) where ``|y − p|²/2 + λ (r(y) − 1)`` is
+convex on the ball of the depth (:func:`_nearest_inside_revolution`).  The others are tried
+once more from both ends and the midpoint, and what is still not certified gets a safeguarded
+Newton iteration on ``φ'(t) = n · (B − A)``, ``φ'' = (B − A)ᵀ ∇²d (B − A)``, a projection per
+trial t.  Its gradient
 is ``∂D/∂A = (1 − t*) n*``, ``∂D/∂B = t* n*`` (envelope theorem).  A sphere is a capsule with
 A = B.  On an ellipse or ellipsoid a point's closest boundary point is computed directly
 (:func:`_ellipsoid_nearest`).
@@ -416,7 +420,8 @@ def _backtrack(surface: Surface, A: np.ndarray, E: np.ndarray, state, fixed: np.
     state) that would increase the residual's norm, up to 12 times; rows ``frozen`` and steps
     below ``tol`` are kept.  Only the rows still being halved are evaluated."""
     x, lam, t = state
-    norm0 = np.linalg.norm(res, axis=1)
+    with np.errstate(all="ignore"):  # (a diverging row's norm may overflow: it is halved)
+        norm0 = np.linalg.norm(res, axis=1)
     pending = ~frozen & (np.abs(step[:, :3]).max(axis=1) > tol)
     for _ in range(12):
         idx = np.flatnonzero(pending)
