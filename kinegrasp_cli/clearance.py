@@ -468,17 +468,21 @@ def _nearest_inside_revolution(surface: Surface, P: np.ndarray, d: np.ndarray,
     with ``x − p + λ ∇r(x) = 0`` (λ = −δ / |∇r(x)|, gn = |∇r(x)|), is p's closest boundary
     point, on a superquadric of revolution (:func:`_revolution_exponent`).
 
-    Certificate: L(y) = |y − p|² / 2 + λ (r(y) − 1) has ∇L(x) = 0 and equals |y − p|² / 2 on
-    the boundary.  If ∇²L = I + λ ∇²r ⪰ 0 on the convex set K = B(p, δ) ∩ object, which holds
-    every boundary point closer than x, L is convex there and L(y) ≥ L(x), so none is closer.
-    The same holds with r²/2 in place of r (the same λ at x, where r = 1), whose Hessian
-    r ∇²r + ∇r ∇rᵀ has no 1/N: the deeper points' certificate.
-    ∇²r(y) has the eigenvalues 0, the meridian's (p − 1)/N [s^α (1 − s)/a² + (1 − s)^α s/c²]
-    and the parallel's s^α / (a² N), with N = r(y), s = ũ^p the share of (ρ/a)^p in N^p and
-    α = 1 − 2/p.  Over K, N ≥ N_lo (from ρ, |z| and r's Lipschitz bound) and s lies in the
-    interval that K's ranges of ρ, |z| and polar angle in the meridian allow; both meridian terms are unimodal in s, the
-    parallel's increasing, so their largest values over that interval bound λ_max(∇²r).
-    Returns shape (k,) bool (False where d ≥ 0)."""
+    The meridian: a boundary point y at (ρ_y, θ_y, z_y) is at |y − p|² ≥ (ρ_y − ρ0)² +
+    (z_y − z0)² from p (equality at θ_y = θ0), so p's distance to the boundary is that of
+    (ρ0, z0) to the superellipse R(u, v) = ((|u|/a)^p + (|v|/c)^p)^(1/p) = 1, and x (in p's
+    meridian plane, as x − p ∥ ∇r(x)) is the 2-D candidate with the same λ.
+    Certificate: L(w) = |w − w_p|² / 2 + λ (R(w) − 1) has ∇L = 0 at x and equals
+    |w − w_p|² / 2 on the curve.  If ∇²L = I + λ ∇²R ⪰ 0 on the convex K = disk(w_p, δ) ∩
+    section, which holds every curve point closer than x, L is convex there and L(w) ≥ L(x):
+    none is closer.  The same with R²/2 in place of R (the same λ at x, where R = 1), whose
+    Hessian R ∇²R + ∇R ∇Rᵀ has no 1/N: the deeper points' certificate.  ∇²R(w) has the
+    eigenvalues 0 and (p − 1)/N [s^α (1 − s)/a² + (1 − s)^α s/c²], N = R(w), s = ũ^p the share
+    of (|u|/a)^p in N^p, α = 1 − 2/p; |∇R|² = [s^(2 − 2/p)/a² + (1 − s)^(2 − 2/p)/c²] (both
+    homogeneous).  Over K, N ≥ N_lo (from |u|, |v| and R's Lipschitz bound), and s lies in
+    the interval that K's ranges of |u|, |v| and polar angle allow; the two terms of the
+    eigenvalue are unimodal in s and those of |∇R|² monotone, so their largest values over
+    that interval bound them.  Returns shape (k,) bool (False where d ≥ 0)."""
     p = _revolution_exponent(surface)
     a, _, c = (float(v) for v in surface.semi_axes)
     delta = np.maximum(-d, 0.0)
@@ -489,7 +493,7 @@ def _nearest_inside_revolution(surface: Surface, P: np.ndarray, d: np.ndarray,
     N_lo = np.maximum.reduce([rho_lo / a, z_lo / c, surface.radial(P) - delta / min(a, c)])
     alpha = 1.0 - 2.0 / p
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        # s = 1 / (1 + w^p), w = (|z|/c) / (ρ/a): decreasing in w.  K's (ρ, |z|) lie in
+        # s = 1 / (1 + w^p), w = (|v|/c) / (|u|/a): decreasing in w.  K's (|u|, |v|) lie in
         # the disk of radius δ about (ρ0, |z0|), so their polar angle within asin(δ / R0)
         # of its centre's; and in the box of the ranges above
         R0 = np.hypot(rho0, z0)
@@ -505,13 +509,10 @@ def _nearest_inside_revolution(surface: Surface, P: np.ndarray, d: np.ndarray,
         sa = np.clip(alpha / (1.0 + alpha), s_lo, s_hi)  # the peak of s^α (1 − s)
         sb = np.clip(1.0 / (1.0 + alpha), s_lo, s_hi)  # the peak of (1 − s)^α s
         meridian = (p - 1.0) * (sa**alpha * (1.0 - sa) / a**2 + (1.0 - sb)**alpha * sb / c**2)
-        parallel = s_hi**alpha / a**2
-        # |∇r|² on the unit level set: s^(2 − 2/p) / a² + (1 − s)^(2 − 2/p) / c²
         grad2 = s_hi**(2.0 - 2.0 / p) / a**2 + (1.0 - s_lo)**(2.0 - 2.0 / p) / c**2
-        # L with r (∇²r ≤ the unit level's bound / N) or with r²/2 (∇²(r²/2) = r ∇²r + ∇r ∇rᵀ,
-        # the level's bound + |∇r|², no 1/N): either certifies
-        bound = np.minimum(np.maximum(meridian, parallel) / N_lo,
-                           np.maximum(meridian, parallel) + grad2)
+        # L with R (∇²R ≤ the unit level's bound / N) or with R²/2 (the level's bound +
+        # |∇R|², no 1/N): either certifies
+        bound = np.minimum(meridian / N_lo, meridian + grad2)
         # (a relative margin for the candidate's own convergence error)
         ok = (d < 0.0) & (N_lo > 0.0) & (delta / gn * bound <= 1.0 - 1e-6)
     return ok & np.isfinite(bound)
