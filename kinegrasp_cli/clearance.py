@@ -130,10 +130,15 @@ def point_distances(surface: Surface, P: np.ndarray, hessian: bool = False,
         best = _project(surface, P, hessian, x0)
     inside = np.flatnonzero((best.d < 0.0) | ~best.exact)
     if inside.size:
-        L = _size(surface)
+        L, m = _size(surface), inside.size
         Pi = P[inside]
-        for e in np.concatenate([np.eye(3), -np.eye(3)]):
-            trial = _project(surface, Pi, hessian, surface.radial_projection(Pi + L * e))
+        # the six starts in one projection (rows are independent), then taken in turn
+        dirs = np.concatenate([np.eye(3), -np.eye(3)])
+        trials = _project(surface, np.tile(Pi, (6, 1)), hessian,
+                          surface.radial_projection((Pi[None] + L * dirs[:, None]).reshape(-1, 3)))
+        for j in range(6):
+            trial = [None if f is None else f[j * m:(j + 1) * m] for f in trials]
+            trial = PointDistance(*trial)
             better = trial.exact & ((trial.d > best.d[inside]) | ~best.exact[inside])
             if better.any():
                 rows = inside[better]
