@@ -187,6 +187,21 @@ def test_a_farther_stationary_point_inside_is_not_certified():
     assert abs(segment_distances(surface, P, P).d[0] + 0.005) < 1e-9
 
 
+def test_a_singular_newton_system_fails_only_its_own_capsule():
+    """Pins the batch failure: a capsule whose start is the object's centre (∇r = 0 there: an
+    exactly singular joint Newton system) sent every capsule of its batch to the nested
+    search; the others must still be certified."""
+    from kinegrasp_cli.clearance import _segment_newton
+    surface = Superquadric((0.035, 0.035, 0.06), (0.1, 1.0))
+    A = np.array([[-0.01, 0.0, 0.0], [0.05, 0.0, 0.0], [0.0, 0.06, 0.02], [0.0, 0.0, 0.08]])
+    B = np.array([[0.01, 0.0, 0.0], [0.06, 0.01, 0.0], [0.01, 0.07, 0.02], [0.01, 0.0, 0.09]])
+    E = B - A
+    t0 = np.array([0.5, 0.0, 0.0, 0.0])
+    _, _, _, d, certified = _segment_newton(surface, A, E, t0, surface.radial_projection(A + t0[:, None] * E))
+    assert not certified[0] and certified[1:].all()
+    assert np.allclose(d[1:], [0.015, 0.025, 0.02], atol=1e-3)
+
+
 def test_palm_finger_pairs_skip_the_finger_bases_and_the_verifier_checks_the_rest():
     """SAH: the index's and middle's proximal capsules start at the palm box's edge (joined by
     construction, not paired); the thumb, which can fold onto the palm, is paired with every
