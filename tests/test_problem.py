@@ -66,6 +66,9 @@ CASES = [
     ("ex2-volumes", lambda: with_geometry(example2(), chains=0.006)),
     ("ex2-superquadric-volumes", lambda: with_geometry(replace(example2(), object=ObjectSpec(
         "superquadric", (0.06, 0.04, 0.03), (0.6, 0.8))), chains=0.006)),
+    # the rounded cylinder: capsules inside take the certified joint Newton (docs/volumes.md)
+    ("ex2-cylinder-volumes", lambda: with_geometry(replace(example2(), object=ObjectSpec(
+        "cylinder", (0.035, 0.035, 0.06))), chains=0.006)),
     # contact spheres (SPEC §7): every contact model, mixed with a fixed point, with volumes
     ("ex1-spheres", lambda: with_contact_spheres(example1(), 0.002)),
     ("ex2-spheres", lambda: with_contact_spheres(example2(), 0.008, fingers=(0, 2))),
