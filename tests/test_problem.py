@@ -97,7 +97,7 @@ def test_jacobians_match_finite_differences(name, make, seed):
         stages = (stages[0], stages[1], stages[2], stages[8])
     if "superquadric-volumes" in name:
         # seed 0's point has capsule cores deep inside the superquadric, where the distance
-        # takes the slow nested search (~0.5 s an evaluation): that point in the compliant
+        # takes the slow nested search (~0.2 s an evaluation): that point in the compliant
         # stage only, the four stages at seed 2's point (capsules near the surface, 5 ms)
         nlp = GraspNLP(model, place.R0, place.align_axes, stages[2])
         _fd_check(nlp, nlp.z_from_y(y))
