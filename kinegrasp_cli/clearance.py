@@ -19,10 +19,14 @@ its own exact gradient) is used instead, flagged in ``PointDistance.exact``.
 Segment to object (:func:`segment_distances`): a capsule (segment A-B, radius ρ) is at
 ``D = min_{t ∈ [0, 1]} d(A + t (B − A)) − ρ``.  The signed distance to a convex set is a convex
 function, so the minimum over t is one-dimensional and convex.  Every capsule is first solved by
-one Newton iteration on the joint conditions in (x, λ, t), vectorised over the capsules, and
-kept where it is certified the global minimum (outside the object, or on an ellipse/ellipsoid
-on the closest point's branch λ > −min a_i²); the others by a safeguarded Newton iteration on
-``φ'(t) = n · (B − A)``, ``φ'' = (B − A)ᵀ ∇²d (B − A)``, a projection per trial t.  Its gradient
+one Newton iteration on the joint conditions in (x, λ, t), vectorised over the capsules (with
+backtracking on a superquadric), and kept where it is certified the global minimum: outside
+the object; on an ellipse/ellipsoid on the closest point's branch λ > −min a_i²; inside a
+superquadric of revolution (the rounded cylinder) where ``|y − p|²/2 + λ (r(y) − 1)`` is
+convex on the ball of the depth (:func:`_nearest_inside_revolution`).  The others are tried
+once more from both ends and the midpoint, and what is still not certified gets a safeguarded
+Newton iteration on ``φ'(t) = n · (B − A)``, ``φ'' = (B − A)ᵀ ∇²d (B − A)``, a projection per
+trial t.  Its gradient
 is ``∂D/∂A = (1 − t*) n*``, ``∂D/∂B = t* n*`` (envelope theorem).  A sphere is a capsule with
 A = B.  On an ellipse or ellipsoid a point's closest boundary point is computed directly
 (:func:`_ellipsoid_nearest`).
@@ -126,10 +130,15 @@ def point_distances(surface: Surface, P: np.ndarray, hessian: bool = False,
         best = _project(surface, P, hessian, x0)
     inside = np.flatnonzero((best.d < 0.0) | ~best.exact)
     if inside.size:
-        L = _size(surface)
+        L, m = _size(surface), inside.size
         Pi = P[inside]
-        for e in np.concatenate([np.eye(3), -np.eye(3)]):
-            trial = _project(surface, Pi, hessian, surface.radial_projection(Pi + L * e))
+        # the six starts in one projection (rows are independent), then taken in turn
+        dirs = np.concatenate([np.eye(3), -np.eye(3)])
+        trials = _project(surface, np.tile(Pi, (6, 1)), hessian,
+                          surface.radial_projection((Pi[None] + L * dirs[:, None]).reshape(-1, 3)))
+        for j in range(6):
+            trial = [None if f is None else f[j * m:(j + 1) * m] for f in trials]
+            trial = PointDistance(*trial)
             better = trial.exact & ((trial.d > best.d[inside]) | ~best.exact[inside])
             if better.any():
                 rows = inside[better]
@@ -152,10 +161,13 @@ def _project(surface: Surface, P: np.ndarray, hessian: bool,
     done = np.zeros(k, dtype=bool)
     ok = np.ones(k, dtype=bool)
     K = np.zeros((k, 4, 4))
+    combined = type(surface).implicit_hessian is Superquadric.implicit_hessian
     for _ in range(PROJECTION_ITERATIONS):
-        g = surface.implicit_grad(x)
-        Hr = surface.implicit_hessian(x)
-        res = np.concatenate([x - P + lam[:, None] * g, (surface.radial(x) - 1.0)[:, None]], 1)
+        if combined:  # (one pass of the general superquadric for r, ∇r and ∇²r)
+            r, g, Hr = surface._radial_v(x, 2)
+        else:
+            r, g, Hr = surface.radial(x), surface.implicit_grad(x), surface.implicit_hessian(x)
+        res = np.concatenate([x - P + lam[:, None] * g, (r - 1.0)[:, None]], 1)
         K[:, :3, :3] = eye + lam[:, None, None] * Hr
         K[:, :3, 3] = g
         K[:, 3, :3] = g
@@ -168,16 +180,20 @@ def _project(surface: Surface, P: np.ndarray, hessian: bool,
         step[done] = 0.0
         # backtracking on the residual's norm (Newton overshoots near sharp edges: a rounded
         # cylinder's rim has radii of curvature far below L)
+        # (only the rows still being halved are evaluated)
         norm0 = np.linalg.norm(res, axis=1)
+        pending = ~done & (np.abs(step[:, :3]).max(axis=1) > PROJECTION_TOL * L)
         for _ in range(12):
-            xt, lt = x + step[:, :3], lam + step[:, 3]
-            rt = np.concatenate([xt - P + lt[:, None] * surface.implicit_grad(xt),
-                                 (surface.radial(xt) - 1.0)[:, None]], 1)
-            worse = (np.linalg.norm(rt, axis=1) > norm0) & ~done
-            worse &= np.abs(step[:, :3]).max(axis=1) > PROJECTION_TOL * L
-            if not worse.any():
+            idx = np.flatnonzero(pending)
+            if not idx.size:
                 break
-            step[worse] *= 0.5
+            xt, lt = x[idx] + step[idx, :3], lam[idx] + step[idx, 3]
+            rt_r, rt_g = _rg(surface, xt)
+            rt = np.concatenate([xt - P[idx] + lt[:, None] * rt_g, (rt_r - 1.0)[:, None]], 1)
+            worse = np.linalg.norm(rt, axis=1) > norm0[idx]
+            pending[idx[~worse]] = False
+            step[idx[worse]] *= 0.5
+            pending &= np.abs(step[:, :3]).max(axis=1) > PROJECTION_TOL * L
         x = x + step[:, :3]
         lam = lam + step[:, 3]
         small = np.abs(step[:, :3]).max(axis=1) <= PROJECTION_TOL * L
@@ -248,9 +264,10 @@ def segment_distances(surface: Surface, A: np.ndarray, B: np.ndarray,
 
     warm: (t, x), shapes (k,) and (k, 3), a previous result's witnesses (``t``, ``x``) to
     start from.  Every segment is first solved by a joint Newton iteration
-    (:func:`_segment_newton`, from ``warm`` or from the best of its ends and midpoint); one
-    that it cannot certify as the global minimum (its core inside the object, a flat face
-    parallel to it, no convergence) is solved by the safeguarded nested search.  Both converge
+    (:func:`_segment_newton`, from ``warm`` or from the best of its ends and midpoint), one
+    that it cannot certify as the global minimum once more from each end and the midpoint;
+    one still not certified (its core deep inside the object, a flat face parallel to it, no
+    convergence) is solved by the safeguarded nested search.  Both converge
     to the same unique minimum, so the start changes the result only by rounding.
     """
     A = np.asarray(A, dtype=float).reshape(-1, 3)
@@ -264,13 +281,24 @@ def segment_distances(surface: Surface, A: np.ndarray, B: np.ndarray,
         t0 = np.array([0.0, 0.5, 1.0])[np.argmin(surface.radial(ends), axis=0)]
         x0 = surface.radial_projection(A + t0[:, None] * E)
     t, x, n, d, ok = _segment_newton(surface, A, E, t0, x0)
+    if not ok.all():  # the others again from both ends and the midpoint, in one call
+        retry = np.flatnonzero(~ok)
+        m = retry.size
+        Ar, Er = np.tile(A[retry], (3, 1)), np.tile(E[retry], (3, 1))
+        tr = np.repeat([0.0, 0.5, 1.0], m)
+        rt, rx, rn, rd, rok = _segment_newton(surface, Ar, Er, tr,
+                                              surface.radial_projection(Ar + tr[:, None] * Er))
+        rok = rok.reshape(3, m)
+        got = rok.any(axis=0)
+        src = (np.argmax(rok, axis=0) * m + np.arange(m))[got]
+        rows = retry[got]
+        t, x, n, d, ok = t.copy(), x.copy(), n.copy(), d.copy(), ok.copy()
+        t[rows], x[rows], n[rows], d[rows], ok[rows] = rt[src], rx[src], rn[src], rd[src], True
     if ok.all():
         return SegmentDistance(d, (1.0 - t)[:, None] * n, t[:, None] * n, t,
                                np.ones(k, dtype=bool), x)
     slow = np.flatnonzero(~ok)
     s = _segment_search(surface, A[slow], B[slow])
-    if n is None:  # (a singular Newton system: every segment the safe way)
-        return s
     dA, dB = (1.0 - t)[:, None] * n, t[:, None] * n
     t, x, d = t.copy(), x.copy(), d.copy()
     t[slow], x[slow], d[slow], dA[slow], dB[slow] = s.t, s.x, s.d, s.dA, s.dB
@@ -323,6 +351,7 @@ def _segment_newton(surface: Surface, A: np.ndarray, E: np.ndarray, t: np.ndarra
     K = np.zeros((k, 5, 5))
     res = np.zeros((k, 5))
     done = np.zeros(k, dtype=bool)
+    failed = np.zeros(k, dtype=bool)
     tol = SEGMENT_TOL * L
     for _ in range(SEGMENT_ITERATIONS):
         r, g, Hr = _rgh(surface, x)
@@ -341,13 +370,19 @@ def _segment_newton(surface: Surface, A: np.ndarray, E: np.ndarray, t: np.ndarra
         with np.errstate(all="ignore"):
             try:
                 step = np.linalg.solve(K, -res[:, :, None])[:, :, 0]
-            except np.linalg.LinAlgError:
-                return t, x, None, None, np.zeros(k, dtype=bool)
-        step[done] = 0.0
+            except np.linalg.LinAlgError:  # (one singular row must not fail the others)
+                singular = np.linalg.det(K) == 0.0
+                failed |= singular
+                K[singular] = np.eye(5)
+                step = np.linalg.solve(K, -res[:, :, None])[:, :, 0]
+                step[failed] = 0.0
+        step[done | failed] = 0.0
         if floor is not None:
             over = lam + step[:, 3] <= floor
             if over.any():
                 step[over] *= (0.5 * (floor - lam[over]) / step[over, 3])[:, None]
+        else:  # (a superquadric: undamped Newton overshoots at a rounded cylinder's rim)
+            step = _backtrack(surface, A, E, (x, lam, t), fixed, step, res, done | failed, tol)
         x = x + step[:, :3]
         lam = lam + step[:, 3]
         tn = np.clip(t + step[:, 4], 0.0, 1.0)
@@ -355,30 +390,137 @@ def _segment_newton(surface: Surface, A: np.ndarray, E: np.ndarray, t: np.ndarra
         t = tn
         P = A + t[:, None] * E
         small = (np.abs(step[:, :3]).max(axis=1) <= tol) & (dt * np.sqrt(e2) <= tol)
-        done |= small | ~np.isfinite(step).all(axis=1)
+        done |= small | failed | ~np.isfinite(step).all(axis=1)
         if done.all():
             break
-    r, g, Hr = _rgh(surface, x)
-    gn = np.sqrt(np.einsum("ki,ki->k", g, g))
-    n = g / np.where(gn > 0, gn, 1.0)[:, None]
-    d = np.einsum("ki,ki->k", P - x, n)
-    gE = np.einsum("ki,ki->k", n, E)
-    # Outside a convex set, a surface point x with p − x along its outward normal is the
-    # projection of p; φ is convex in t, so φ'(t) = 0 (or the right sign at an end) is its
-    # global minimum over the segment.
-    resid = np.linalg.norm(x - P + d[:, None] * n, axis=1)
+    with np.errstate(all="ignore"):  # (a row that diverged is not certified below)
+        r, g, Hr = _rgh(surface, x)
+        gn = np.sqrt(np.einsum("ki,ki->k", g, g))
+        n = g / np.where(gn > 0, gn, 1.0)[:, None]
+        d = np.einsum("ki,ki->k", P - x, n)
+        gE = np.einsum("ki,ki->k", n, E)
+        # Outside a convex set, a surface point x with p − x along its outward normal is the
+        # projection of p; φ is convex in t, so φ'(t) = 0 (or the right sign at an end) is its
+        # global minimum over the segment.
+        resid = np.linalg.norm(x - P + d[:, None] * n, axis=1)
     stat = np.where(point, True, np.where(t <= 0.0, gE >= -1e-9 * np.sqrt(e2),
                                           np.where(t >= 1.0, gE <= 1e-9 * np.sqrt(e2),
                                                    np.abs(gE) <= 1e-9 * np.sqrt(e2))))
     nearest = (d > 1e-9 * L) & (surface.radial(P) > 1.0)
+    if _revolution_exponent(surface) is not None:
+        nearest |= _nearest_inside_revolution(surface, P, d, gn)
     if floor is not None:
         # An ellipse or ellipsoid: x_i = p_i a_i² / (a_i² + λ), and the closest boundary point
         # (inside too) is the one stationary point with λ > −min a_i² (Eberly, "Distance from
         # a point to an ellipse, an ellipsoid, or a hyperellipsoid").
         nearest |= lam > floor
-    certified = (done & np.isfinite(d) & (np.abs(r - 1.0) <= 1e-9) & (resid <= 1e-9 * L)
+    certified = (done & ~failed & np.isfinite(d) & (np.abs(r - 1.0) <= 1e-9) & (resid <= 1e-9 * L)
                  & stat & nearest)
     return t, x, n, d, certified
+
+
+def _backtrack(surface: Surface, A: np.ndarray, E: np.ndarray, state, fixed: np.ndarray,
+               step: np.ndarray, res: np.ndarray, frozen: np.ndarray, tol: float) -> np.ndarray:
+    """Halve each joint Newton step of :func:`_segment_newton` (shape (k, 5), on (x, λ, t) =
+    state) that would increase the residual's norm, up to 12 times; rows ``frozen`` and steps
+    below ``tol`` are kept.  Only the rows still being halved are evaluated."""
+    x, lam, t = state
+    with np.errstate(all="ignore"):  # (a diverging row's norm may overflow: it is halved)
+        norm0 = np.linalg.norm(res, axis=1)
+    pending = ~frozen & (np.abs(step[:, :3]).max(axis=1) > tol)
+    for _ in range(12):
+        idx = np.flatnonzero(pending)
+        if not idx.size:
+            break
+        xt = x[idx] + step[idx, :3]
+        tt = np.clip(t[idx] + step[idx, 4], 0.0, 1.0)
+        r, g = _rg(surface, xt)
+        rt = np.concatenate([xt - A[idx] - tt[:, None] * E[idx]
+                             + (lam[idx] + step[idx, 3])[:, None] * g, (r - 1.0)[:, None],
+                             np.where(fixed[idx], 0.0, np.einsum("ki,ki->k", g, E[idx]))[:, None]],
+                            axis=1)
+        with np.errstate(all="ignore"):
+            worse = ~(np.linalg.norm(rt, axis=1) <= norm0[idx])
+        pending[idx[~worse]] = False
+        step[idx[worse]] *= 0.5
+        pending &= np.abs(step[:, :3]).max(axis=1) > tol
+    return step
+
+
+def _rg(surface: Surface, x: np.ndarray):
+    """r and ∇r at x, shape (k, 3), in one pass where the surface has one."""
+    if type(surface).implicit_hessian is Superquadric.implicit_hessian:
+        return surface._radial_v(x, 1)
+    return surface.radial(x), surface.implicit_grad(x)
+
+
+def _revolution_exponent(surface: Surface) -> float | None:
+    """p = 2 / ε1 for a superquadric of revolution about z whose meridian is a superellipse
+    ``(ρ/a)^p + (|z|/c)^p = 1`` with p ≥ 2 (exponents (ε1 ≤ 1, 1), semi-axes (a, a, c): the
+    rounded cylinder), else None."""
+    if type(surface) is not Superquadric:
+        return None
+    e1, e2 = surface.exponents
+    a, b, _ = surface.semi_axes
+    if e2 != 1.0 or a != b or not 0.0 < e1 <= 1.0:
+        return None
+    return 2.0 / e1
+
+
+def _nearest_inside_revolution(surface: Surface, P: np.ndarray, d: np.ndarray,
+                               gn: np.ndarray) -> np.ndarray:
+    """Whether the surface point x at depth δ = −d < 0 below each point of P (shape (k, 3)),
+    with ``x − p + λ ∇r(x) = 0`` (λ = −δ / |∇r(x)|, gn = |∇r(x)|), is p's closest boundary
+    point, on a superquadric of revolution (:func:`_revolution_exponent`).
+
+    The meridian: a boundary point y at (ρ_y, θ_y, z_y) is at |y − p|² ≥ (ρ_y − ρ0)² +
+    (z_y − z0)² from p (equality at θ_y = θ0), so p's distance to the boundary is that of
+    (ρ0, z0) to the superellipse R(u, v) = ((|u|/a)^p + (|v|/c)^p)^(1/p) = 1, and x (in p's
+    meridian plane, as x − p ∥ ∇r(x)) is the 2-D candidate with the same λ.
+    Certificate: L(w) = |w − w_p|² / 2 + λ (R(w) − 1) has ∇L = 0 at x and equals
+    |w − w_p|² / 2 on the curve.  If ∇²L = I + λ ∇²R ⪰ 0 on the convex K = disk(w_p, δ) ∩
+    section, which holds every curve point closer than x, L is convex there and L(w) ≥ L(x):
+    none is closer.  The same with R²/2 in place of R (the same λ at x, where R = 1), whose
+    Hessian R ∇²R + ∇R ∇Rᵀ has no 1/N: the deeper points' certificate.  ∇²R(w) has the
+    eigenvalues 0 and (p − 1)/N [s^α (1 − s)/a² + (1 − s)^α s/c²], N = R(w), s = ũ^p the share
+    of (|u|/a)^p in N^p, α = 1 − 2/p; |∇R|² = [s^(2 − 2/p)/a² + (1 − s)^(2 − 2/p)/c²] (both
+    homogeneous).  Over K, N ≥ N_lo (from |u|, |v| and R's Lipschitz bound), and s lies in
+    the interval that K's ranges of |u|, |v| and polar angle allow; the two terms of the
+    eigenvalue are unimodal in s and those of |∇R|² monotone, so their largest values over
+    that interval bound them.  Returns shape (k,) bool (False where d ≥ 0)."""
+    p = _revolution_exponent(surface)
+    a, _, c = (float(v) for v in surface.semi_axes)
+    delta = np.maximum(-d, 0.0)
+    rho0 = np.hypot(P[:, 0], P[:, 1])
+    z0 = np.abs(P[:, 2])
+    rho_lo, rho_hi = np.maximum(rho0 - delta, 0.0), np.minimum(rho0 + delta, a)
+    z_lo, z_hi = np.maximum(z0 - delta, 0.0), np.minimum(z0 + delta, c)
+    N_lo = np.maximum.reduce([rho_lo / a, z_lo / c, surface.radial(P) - delta / min(a, c)])
+    alpha = 1.0 - 2.0 / p
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        # s = 1 / (1 + w^p), w = (|v|/c) / (|u|/a): decreasing in w.  K's (|u|, |v|) lie in
+        # the disk of radius δ about (ρ0, |z0|), so their polar angle within asin(δ / R0)
+        # of its centre's; and in the box of the ranges above
+        R0 = np.hypot(rho0, z0)
+        beta = np.where(delta < R0, np.arcsin(np.minimum(delta / R0, 1.0)), np.pi)
+        theta = np.arctan2(z0, rho0)
+        w_lo = np.maximum((z_lo / c) / (rho_hi / a),
+                          a / c * np.tan(np.clip(theta - beta, 0.0, 0.5 * np.pi)))
+        w_hi = np.minimum(np.where(rho_lo > 0.0, (z_hi / c) / np.where(rho_lo > 0.0, rho_lo,
+                                                                         1.0) * a, np.inf),
+                          np.where(theta + beta < 0.5 * np.pi, a / c * np.tan(theta + beta),
+                                   np.inf))
+        s_lo, s_hi = 1.0 / (1.0 + w_hi**p), 1.0 / (1.0 + w_lo**p)
+        sa = np.clip(alpha / (1.0 + alpha), s_lo, s_hi)  # the peak of s^α (1 − s)
+        sb = np.clip(1.0 / (1.0 + alpha), s_lo, s_hi)  # the peak of (1 − s)^α s
+        meridian = (p - 1.0) * (sa**alpha * (1.0 - sa) / a**2 + (1.0 - sb)**alpha * sb / c**2)
+        grad2 = s_hi**(2.0 - 2.0 / p) / a**2 + (1.0 - s_lo)**(2.0 - 2.0 / p) / c**2
+        # L with R (∇²R ≤ the unit level's bound / N) or with R²/2 (the level's bound +
+        # |∇R|², no 1/N): either certifies
+        bound = np.minimum(meridian / N_lo, meridian + grad2)
+        # (a relative margin for the candidate's own convergence error)
+        ok = (d < 0.0) & (N_lo > 0.0) & (delta / gn * bound <= 1.0 - 1e-6)
+    return ok & np.isfinite(bound)
 
 
 def _ellipsoid_nearest(surface: Surface, P: np.ndarray) -> np.ndarray:

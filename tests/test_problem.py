@@ -66,6 +66,9 @@ CASES = [
     ("ex2-volumes", lambda: with_geometry(example2(), chains=0.006)),
     ("ex2-superquadric-volumes", lambda: with_geometry(replace(example2(), object=ObjectSpec(
         "superquadric", (0.06, 0.04, 0.03), (0.6, 0.8))), chains=0.006)),
+    # the rounded cylinder: capsules inside take the certified joint Newton (docs/volumes.md)
+    ("ex2-cylinder-volumes", lambda: with_geometry(replace(example2(), object=ObjectSpec(
+        "cylinder", (0.035, 0.035, 0.06))), chains=0.006)),
     # contact spheres (SPEC §7): every contact model, mixed with a fixed point, with volumes
     ("ex1-spheres", lambda: with_contact_spheres(example1(), 0.002)),
     ("ex2-spheres", lambda: with_contact_spheres(example2(), 0.008, fingers=(0, 2))),
@@ -94,7 +97,7 @@ def test_jacobians_match_finite_differences(name, make, seed):
         stages = (stages[0], stages[1], stages[2], stages[8])
     if "superquadric-volumes" in name:
         # seed 0's point has capsule cores deep inside the superquadric, where the distance
-        # takes the slow nested search (~0.5 s an evaluation): that point in the compliant
+        # takes the slow nested search (~0.2 s an evaluation): that point in the compliant
         # stage only, the four stages at seed 2's point (capsules near the surface, 5 ms)
         nlp = GraspNLP(model, place.R0, place.align_axes, stages[2])
         _fd_check(nlp, nlp.z_from_y(y))
