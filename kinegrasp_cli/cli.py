@@ -436,7 +436,7 @@ def _simulate_module():
 
 def run_simulate(path: Path, *, output: Path | None, grasps: int | None, push: float,
                  gravity: bool, friction_scale: float, command: str = "reference",
-                 keep_held: bool = False, quiet: bool = False) -> None:
+                 keep_held: bool = False, quiet: bool = False, fastened: bool = False) -> None:
     """Replay the stored grasps of ``path`` in MuJoCo, print the table, write /simulation
     into ``output`` (``path`` itself when None), atomically."""
     sim_mod = _simulate_module()
@@ -456,6 +456,7 @@ def run_simulate(path: Path, *, output: Path | None, grasps: int | None, push: f
                 length=n, label=f"{spec.name}: replaying {n} grasps", file=sys.stderr,
                 show_pos=True, show_eta=True))
         sim = sim_mod.simulate_results(res, spec, grasps=grasps, params=params,
+                                       settings=sim_mod.ReplaySettings(rolling_tips=not fastened),
                                        progress=None if bar is None else lambda r: bar.update(1))
     typer.echo(sim_mod.format_simulation(sim, spec.name))
     columns = sim.arrays()
@@ -561,13 +562,17 @@ def simulate(
                           "touch (q^t), mirrored (2 q^g − q^r).")] = "reference",
     output: Annotated[Path | None, typer.Option(
         "-o", "--output", help="Write here (default: add /simulation to RESULTS itself).")] = None,
+    fastened: Annotated[bool, typer.Option(
+        "--fastened-tips", help="A contact sphere replayed as a small tip fixed where it "
+                                "touched, not as the rolling fingertip sphere.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
 ) -> None:
     """Replay stored grasps in MuJoCo (servos to q^r, spring fingertips, free object), push
     the object, and record whether each grasp holds (a /simulation group)."""
     with _reporting(ctx):
         run_simulate(results, output=output, grasps=grasps, push=push, gravity=gravity,
-                     friction_scale=friction_scale, command=command, quiet=quiet)
+                     friction_scale=friction_scale, command=command, quiet=quiet,
+                     fastened=fastened)
 
 
 @app.command()

@@ -274,6 +274,11 @@ def test_cli_simulate_writes_the_group_into_another_file(ex1, tmp_path):
     cols, attrs = read_simulation(out)
     assert list(cols["rank"]) == [0, 1]
     assert attrs["push"] == 0.5 and attrs["friction_scale"] == 1.0
+    assert attrs["rolling_tips"]  # (the default; --fastened-tips: the small fixed tip)
+    fastened = tmp_path / "fastened.h5"
+    assert invoke("simulate", res.path, "--grasps", "1", "--fastened-tips",
+                  "-o", fastened).exit_code == 0
+    assert not read_simulation(fastened)[1]["rolling_tips"]
     assert invoke("check", out).exit_code == 0
     assert invoke("show", out, "-o", tmp_path / "fig.png").exit_code == 0
 
